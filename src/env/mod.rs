@@ -1,0 +1,196 @@
+//! Environments: one [`Env`] trait, the MuJoCo robots and the LQG system.
+//!
+//! The semantics follow Gymnasium v5 (frame skip, reset noise, observation layout,
+//! termination), with one deliberate change: the control cost is charged on the action the
+//! actuators receive (clamped to the control range), not on the raw action, so that the
+//! confounding noise does not dominate every return.
+
+mod ant;
+mod half_cheetah;
+pub mod lqg;
+mod mujoco;
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+pub use ant::Ant;
+pub use half_cheetah::HalfCheetah;
+pub use mujoco::{MjEnv, Robot};
+
+use crate::error::Result;
+use crate::sim::SimState;
+
+/// The environments causil knows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum EnvName {
+    /// Planar half-cheetah runner (obs 17, act 6).
+    HalfCheetah,
+    /// Four-legged ant (obs 105, act 8).
+    Ant,
+    /// The sliding brick of the paper's appendix B.3 (obs 2, act 1), with a known optimal
+    /// linear controller.
+    Lqg,
+}
+
+impl EnvName {
+    /// The name as written on the command line and in files.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            EnvName::HalfCheetah => "half-cheetah",
+            EnvName::Ant => "ant",
+            EnvName::Lqg => "lqg",
+        }
+    }
+
+    /// Parses the name written by [`EnvName::as_str`].
+    pub fn parse(name: &str) -> Option<EnvName> {
+        [EnvName::HalfCheetah, EnvName::Ant, EnvName::Lqg]
+            .into_iter()
+            .find(|e| e.as_str() == name)
+    }
+
+    /// Builds the environment, from the shipped model or from a user's MJCF file with the
+    /// same joint and actuator layout.
+    pub fn make(self, model: Option<&Path>) -> Result<Box<dyn Env>> {
+        Ok(match self {
+            EnvName::HalfCheetah => Box::new(MjEnv::<HalfCheetah>::load(model)?),
+            EnvName::Ant => Box::new(MjEnv::<Ant>::load(model)?),
+            EnvName::Lqg => {
+                if let Some(path) = model {
+                    return Err(crate::Error::Invalid(format!(
+                        "the lqg environment has no model file (got --model {})",
+                        path.display()
+                    )));
+                }
+                Box::new(lqg::Lqg::new(lqg::LqgConfig::default()))
+            }
+        })
+    }
+}
+
+impl std::fmt::Display for EnvName {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// What an environment is: sizes, timing, action box and the model it simulates.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EnvSpec {
+    /// Which environment.
+    pub name: EnvName,
+    /// Observation length.
+    pub obs_dim: usize,
+    /// Action length.
+    pub act_dim: usize,
+    /// Seconds of simulated time per env step (timestep x frame skip).
+    pub dt: f64,
+    /// Physics steps per env step.
+    pub frame_skip: usize,
+    /// Lower bound of the action box (act_dim).
+    pub act_low: Vec<f64>,
+    /// Upper bound of the action box (act_dim).
+    pub act_high: Vec<f64>,
+    /// Steps after which an episode is truncated.
+    pub max_steps: usize,
+    /// Hash of the model definition (SHA-256 of the MJCF text, or of the LQG constants).
+    pub model_hash: String,
+}
+
+impl EnvSpec {
+    /// Clamps an action into the action box, as the actuators see it.
+    pub fn clamp(&self, action: &[f64]) -> Vec<f64> {
+        action
+            .iter()
+            .zip(self.act_low.iter().zip(&self.act_high))
+            .map(|(&a, (&lo, &hi))| a.clamp(lo, hi))
+            .collect()
+    }
+
+    /// Checks an action's length and that it is finite.
+    pub fn check_action(&self, action: &[f64]) -> Result<()> {
+        if action.len() != self.act_dim {
+            return Err(crate::Error::Invalid(format!(
+                "{} takes actions of length {}, got {}",
+                self.name,
+                self.act_dim,
+                action.len()
+            )));
+        }
+        if let Some(i) = action.iter().position(|a| !a.is_finite()) {
+            return Err(crate::Error::Invalid(format!(
+                "action component {i} is not finite ({})",
+                action[i]
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// The reward of one step, by term; costs are negative.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Reward {
+    /// Forward progress: x velocity of the root (LQG: minus the state cost).
+    pub forward: f64,
+    /// Minus the control cost, on the clamped action.
+    pub control: f64,
+    /// Minus the contact cost (ant).
+    pub contact: f64,
+    /// The healthy bonus (ant).
+    pub healthy: f64,
+}
+
+impl Reward {
+    /// The reward: the sum of its terms.
+    pub fn total(&self) -> f64 {
+        self.forward + self.control + self.contact + self.healthy
+    }
+
+    /// Adds another step's terms to these.
+    pub fn accumulate(&mut self, other: &Reward) {
+        self.forward += other.forward;
+        self.control += other.control;
+        self.contact += other.contact;
+        self.healthy += other.healthy;
+    }
+}
+
+/// The outcome of one env step.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Step {
+    /// The observation after the step (obs_dim).
+    pub obs: Vec<f64>,
+    /// The reward, by term.
+    pub reward: Reward,
+    /// The episode ended in a terminal state (ant unhealthy).
+    pub terminated: bool,
+    /// The episode reached its step limit.
+    pub truncated: bool,
+}
+
+/// An environment that can be reset, stepped, and captured and restored exactly.
+pub trait Env: Send {
+    /// Sizes, timing and model of this environment.
+    fn spec(&self) -> &EnvSpec;
+    /// Starts an episode from a seeded random initial state; returns the observation.
+    fn reset(&mut self, seed: u64) -> Result<Vec<f64>>;
+    /// Applies an action (clamped to the action box) for one env step.
+    fn step(&mut self, action: &[f64]) -> Result<Step>;
+    /// The observation of the current state.
+    fn observe(&self) -> Vec<f64>;
+    /// The full state, enough to continue bit for bit.
+    fn state(&self) -> SimState;
+    /// Restores a captured state; the step count follows from its time.
+    fn restore(&mut self, state: &SimState) -> Result<()>;
+    /// A fresh environment on the same model (for parallel work).
+    fn fork(&self) -> Result<Box<dyn Env>>;
+}
+
+/// SHA-256 of some bytes, as 16 hex digits (64 bits; names a model or a file).
+pub fn short_hash(bytes: &[u8]) -> String {
+    use sha2::Digest;
+    let digest = sha2::Sha256::digest(bytes);
+    digest[..8].iter().map(|b| format!("{b:02x}")).collect()
+}

@@ -1,0 +1,208 @@
+//! The MuJoCo robots' shared env loop: frame skip, reset noise, clamping, step counting.
+//! What differs between robots (observation, reward, health) is the [`Robot`] trait.
+
+use std::marker::PhantomData;
+use std::path::Path;
+use std::sync::Arc;
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+
+use super::{short_hash, Env, EnvName, EnvSpec, Reward, Step};
+use crate::error::{Error, Result};
+use crate::sim::{Data, Model, SimState};
+
+/// Physics steps per env step for both robots.
+const FRAME_SKIP: usize = 5;
+/// Episode length in env steps.
+const MAX_STEPS: usize = 1000;
+/// Reset noise: qpos = qpos0 + U(-s, s), qvel = s N(0, 1).
+const RESET_NOISE: f64 = 0.1;
+
+/// What makes one MuJoCo robot: its model, layout, observation, reward and health rule.
+pub trait Robot: Send + Sync + 'static {
+    /// Which environment this robot is.
+    const NAME: EnvName;
+    /// The shipped MJCF.
+    const XML: &'static str;
+    /// Observation length.
+    const OBS_DIM: usize;
+    /// Every joint's name, in model order.
+    const JOINTS: &'static [&'static str];
+    /// The joint each actuator drives, in actuator order.
+    const ACTUATED: &'static [&'static str];
+    /// Weight of the control cost `w |clamp(a)|^2`.
+    const CTRL_COST: f64;
+
+    /// The root's x position, whose change per dt is the forward reward.
+    fn x_position(data: &Data) -> f64;
+    /// Appends the observation of `data` to `out`.
+    fn observe(data: &Data, out: &mut Vec<f64>);
+    /// Post-step computations the observation needs (e.g. contact forces).
+    fn after_step(_data: &mut Data) {}
+    /// The contact cost and healthy bonus of the state after a step, and whether the
+    /// episode terminates there.
+    fn health(data: &Data) -> (Reward, bool);
+}
+
+/// A MuJoCo robot as an [`Env`].
+pub struct MjEnv<R: Robot> {
+    data: Data,
+    spec: EnvSpec,
+    steps: usize,
+    robot: PhantomData<R>,
+}
+
+impl<R: Robot> MjEnv<R> {
+    /// Loads the shipped model, or a user's MJCF file (`path`) with the same layout.
+    pub fn load(path: Option<&Path>) -> Result<Self> {
+        let (model, text, source) = match path {
+            None => (Model::from_xml(R::XML)?, R::XML.as_bytes().to_vec(), None),
+            Some(p) => {
+                let text = std::fs::read(p).map_err(|e| Error::io(p, e))?;
+                (Model::from_file(p)?, text, Some(p.display().to_string()))
+            }
+        };
+        let source = source.unwrap_or_else(|| format!("shipped {}", R::NAME));
+        Self::with_model(model, short_hash(&text), &source)
+    }
+
+    fn with_model(model: Arc<Model>, model_hash: String, source: &str) -> Result<Self> {
+        check_layout::<R>(&model, source)?;
+        let ranges = model.ctrl_range();
+        let (act_low, act_high) = ranges
+            .iter()
+            .map(|r| r.expect("layout check requires limited controls"))
+            .unzip();
+        let spec = EnvSpec {
+            name: R::NAME,
+            obs_dim: R::OBS_DIM,
+            act_dim: model.nu(),
+            dt: model.timestep() * FRAME_SKIP as f64,
+            frame_skip: FRAME_SKIP,
+            act_low,
+            act_high,
+            max_steps: MAX_STEPS,
+            model_hash,
+        };
+        let mut env = MjEnv {
+            data: Data::new(&model)?,
+            spec,
+            steps: 0,
+            robot: PhantomData,
+        };
+        env.data.forward()?;
+        Ok(env)
+    }
+
+    /// The simulation data (read only).
+    pub fn data(&self) -> &Data {
+        &self.data
+    }
+
+    /// The simulation data, to set up states a test needs (call `forward` afterwards).
+    pub fn data_mut(&mut self) -> &mut Data {
+        &mut self.data
+    }
+}
+
+fn check_layout<R: Robot>(model: &Model, source: &str) -> Result<()> {
+    let layout_error = |problem: String| Error::Layout {
+        model: source.to_string(),
+        robot: R::NAME.to_string(),
+        problem,
+    };
+    let joints = model.joint_names();
+    if joints != R::JOINTS {
+        return Err(layout_error(format!(
+            "joints are {joints:?}, expected {:?}",
+            R::JOINTS
+        )));
+    }
+    let actuated = model.actuator_joints();
+    if actuated != R::ACTUATED {
+        return Err(layout_error(format!(
+            "actuators drive {actuated:?}, expected {:?}",
+            R::ACTUATED
+        )));
+    }
+    if let Some(i) = model.ctrl_range().iter().position(Option::is_none) {
+        return Err(layout_error(format!(
+            "actuator {i} ({}) has no control range (ctrllimited)",
+            R::ACTUATED[i]
+        )));
+    }
+    Ok(())
+}
+
+impl<R: Robot> Env for MjEnv<R> {
+    fn spec(&self) -> &EnvSpec {
+        &self.spec
+    }
+
+    fn reset(&mut self, seed: u64) -> Result<Vec<f64>> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        self.data.reset();
+        let qpos0 = self.data.model().qpos0().to_vec();
+        for (q, q0) in self.data.qpos_mut().iter_mut().zip(qpos0) {
+            *q = q0 + rng.gen_range(-RESET_NOISE..RESET_NOISE);
+        }
+        for v in self.data.qvel_mut() {
+            *v = RESET_NOISE * rng.sample::<f64, _>(StandardNormal);
+        }
+        self.data.forward()?;
+        R::after_step(&mut self.data);
+        self.steps = 0;
+        Ok(self.observe())
+    }
+
+    fn step(&mut self, action: &[f64]) -> Result<Step> {
+        self.spec.check_action(action)?;
+        let clamped = self.spec.clamp(action);
+        self.data.ctrl_mut().copy_from_slice(&clamped);
+        let x_before = R::x_position(&self.data);
+        self.data.step(self.spec.frame_skip)?;
+        R::after_step(&mut self.data);
+        let x_after = R::x_position(&self.data);
+        self.steps += 1;
+        let (mut reward, terminated) = R::health(&self.data);
+        reward.forward = (x_after - x_before) / self.spec.dt;
+        reward.control = -R::CTRL_COST * clamped.iter().map(|a| a * a).sum::<f64>();
+        Ok(Step {
+            obs: self.observe(),
+            reward,
+            terminated,
+            truncated: !terminated && self.steps >= self.spec.max_steps,
+        })
+    }
+
+    fn observe(&self) -> Vec<f64> {
+        let mut obs = Vec::with_capacity(R::OBS_DIM);
+        R::observe(&self.data, &mut obs);
+        obs
+    }
+
+    fn state(&self) -> SimState {
+        self.data.capture()
+    }
+
+    fn restore(&mut self, state: &SimState) -> Result<()> {
+        self.data.restore(state)?;
+        R::after_step(&mut self.data);
+        self.steps = (state.time / self.spec.dt).round() as usize;
+        Ok(())
+    }
+
+    fn fork(&self) -> Result<Box<dyn Env>> {
+        let model = Arc::clone(self.data.model());
+        let mut env = MjEnv::<R> {
+            data: Data::new(&model)?,
+            spec: self.spec.clone(),
+            steps: 0,
+            robot: PhantomData,
+        };
+        env.data.forward()?;
+        Ok(Box::new(env))
+    }
+}

@@ -1,0 +1,12 @@
+//! causil: causal imitation learning under temporally correlated noise (TCN), with MuJoCo
+//! in the loop.
+//!
+//! Dependencies point one way: `cli -> {record, eval, algos} -> {rollout, data, policy,
+//! noise} -> env -> sim`. All `unsafe` lives in [`sim`].
+
+pub mod env;
+pub mod error;
+pub mod policy;
+pub mod sim;
+
+pub use error::{Error, Result};
