@@ -10,3 +10,6 @@ pub mod policy;
 pub mod sim;
 
 pub use error::{Error, Result};
+pub mod noise;
+pub mod rollout;
+pub mod seeds;

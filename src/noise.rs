@@ -1,0 +1,234 @@
+//! Temporally correlated noise (TCN): `n_t = u_t + u_{t-1} + ... + u_{t-H}`,
+//! `u ~ N(0, sigma^2)`, added to the expert's action. Consecutive steps share H draws, so
+//! the noise that pushed the state `s_t` (through `a_{t-1}`) also sits in `a_t`.
+
+use std::collections::VecDeque;
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+
+/// How the noise draws map onto action dimensions.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum NoiseDims {
+    /// One scalar draw per step, added to every action dimension (the paper's experiments).
+    Shared,
+    /// One draw per action dimension per step.
+    Independent,
+}
+
+/// The TCN process's parameters.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct NoiseConfig {
+    /// Standard deviation of each draw u.
+    pub sigma: f64,
+    /// How many past draws each step carries (H); the instrument lag.
+    pub horizon: usize,
+    /// Shared or independent draws across action dimensions.
+    pub dims: NoiseDims,
+}
+
+impl NoiseConfig {
+    /// No noise at all.
+    pub fn none() -> Self {
+        NoiseConfig {
+            sigma: 0.0,
+            horizon: 0,
+            dims: NoiseDims::Shared,
+        }
+    }
+
+    /// Checks the parameters.
+    pub fn validate(&self) -> Result<()> {
+        if !(self.sigma.is_finite() && self.sigma >= 0.0) {
+            return Err(Error::Invalid(format!(
+                "noise sigma must be finite and >= 0, got {}",
+                self.sigma
+            )));
+        }
+        Ok(())
+    }
+
+    /// Variance of the summed noise per dimension: (H + 1) sigma^2.
+    pub fn variance(&self) -> f64 {
+        (self.horizon as f64 + 1.0) * self.sigma * self.sigma
+    }
+}
+
+/// The TCN process for one run: seeded, reset per episode.
+pub struct Tcn {
+    config: NoiseConfig,
+    act_dim: usize,
+    rng: ChaCha8Rng,
+    /// The last H + 1 draws, newest first (each of length 1 or act_dim).
+    window: VecDeque<Vec<f64>>,
+}
+
+impl Tcn {
+    /// A process for actions of length `act_dim`; call [`Tcn::reset`] before each episode.
+    pub fn new(config: NoiseConfig, act_dim: usize) -> Self {
+        Tcn {
+            config,
+            act_dim,
+            rng: ChaCha8Rng::seed_from_u64(0),
+            window: VecDeque::new(),
+        }
+    }
+
+    /// The parameters.
+    pub fn config(&self) -> &NoiseConfig {
+        &self.config
+    }
+
+    fn draw(&mut self) -> Vec<f64> {
+        let n = match self.config.dims {
+            NoiseDims::Shared => 1,
+            NoiseDims::Independent => self.act_dim,
+        };
+        (0..n)
+            .map(|_| {
+                self.config.sigma * Distribution::<f64>::sample(&StandardNormal, &mut self.rng)
+            })
+            .collect()
+    }
+
+    /// Starts an episode: reseeds and draws the H pre-episode terms, so the process is
+    /// stationary from the first step.
+    pub fn reset(&mut self, seed: u64) {
+        self.rng = ChaCha8Rng::seed_from_u64(seed);
+        self.window.clear();
+        for _ in 0..self.config.horizon {
+            let u = self.draw();
+            self.window.push_front(u);
+        }
+    }
+
+    /// Advances one step and returns the summed noise `n_t` (act_dim).
+    pub fn sample(&mut self) -> Vec<f64> {
+        let u = self.draw();
+        self.window.push_front(u);
+        self.window.truncate(self.config.horizon + 1);
+        let mut total = vec![0.0; self.act_dim];
+        for u in &self.window {
+            for (i, n) in total.iter_mut().enumerate() {
+                *n += if u.len() == 1 { u[0] } else { u[i] };
+            }
+        }
+        total
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Samples `episodes` x `len` steps of noise (act_dim 2).
+    fn samples(config: NoiseConfig, episodes: u64, len: usize) -> Vec<Vec<[f64; 2]>> {
+        let mut tcn = Tcn::new(config, 2);
+        (0..episodes)
+            .map(|e| {
+                tcn.reset(e);
+                (0..len)
+                    .map(|_| {
+                        let n = tcn.sample();
+                        [n[0], n[1]]
+                    })
+                    .collect()
+            })
+            .collect()
+    }
+
+    fn lag_correlation(runs: &[Vec<[f64; 2]>], dim: usize, k: usize) -> f64 {
+        let (mut xy, mut xx, mut yy) = (0.0, 0.0, 0.0);
+        for run in runs {
+            for t in k..run.len() {
+                let (x, y) = (run[t][dim], run[t - k][dim]);
+                xy += x * y;
+                xx += x * x;
+                yy += y * y;
+            }
+        }
+        xy / (xx * yy).sqrt()
+    }
+
+    // 400 episodes x 200 steps = 80k samples per statistic: the standard error of a
+    // correlation is about 1/sqrt(80k / (2H+1)) < 0.01 here, so 0.03 is a 3-sigma band; the
+    // variance's relative standard error is about sqrt(2 (2H+1) / 80k) < 0.015, band 0.06.
+    const EPISODES: u64 = 400;
+    const LEN: usize = 200;
+
+    #[test]
+    fn mean_variance_and_autocorrelation_match_the_process() {
+        for horizon in [0, 1, 3] {
+            let sigma = 1.5;
+            let config = NoiseConfig {
+                sigma,
+                horizon,
+                dims: NoiseDims::Independent,
+            };
+            let runs = samples(config, EPISODES, LEN);
+            let all: Vec<f64> = runs.iter().flatten().map(|n| n[0]).collect();
+            let count = all.len() as f64;
+            let mean = all.iter().sum::<f64>() / count;
+            let var = all.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / count;
+            let expected = config.variance();
+            assert!(
+                mean.abs() < 4.0 * (expected / count).sqrt(),
+                "H={horizon} mean {mean}"
+            );
+            assert!(
+                (var / expected - 1.0).abs() < 0.06,
+                "H={horizon} var {var} vs {expected}"
+            );
+            for k in 1..=horizon + 2 {
+                let rho = lag_correlation(&runs, 0, k);
+                let truth = if k <= horizon {
+                    (horizon + 1 - k) as f64 / (horizon + 1) as f64
+                } else {
+                    0.0
+                };
+                assert!(
+                    (rho - truth).abs() < 0.03,
+                    "H={horizon} lag {k}: {rho} vs {truth}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn shared_noise_is_one_draw_for_every_dimension_and_independent_is_not() {
+        let config = |dims| NoiseConfig {
+            sigma: 2.0,
+            horizon: 1,
+            dims,
+        };
+        let shared = samples(config(NoiseDims::Shared), 50, LEN);
+        assert!(shared.iter().flatten().all(|n| n[0] == n[1]));
+        let independent = samples(config(NoiseDims::Independent), EPISODES, LEN);
+        let (mut xy, mut xx, mut yy) = (0.0, 0.0, 0.0);
+        for n in independent.iter().flatten() {
+            xy += n[0] * n[1];
+            xx += n[0] * n[0];
+            yy += n[1] * n[1];
+        }
+        let rho = xy / (xx * yy).sqrt();
+        assert!(rho.abs() < 0.03, "cross-dimension correlation {rho}");
+    }
+
+    #[test]
+    fn reset_with_a_seed_replays_the_same_noise() {
+        let config = NoiseConfig {
+            sigma: 1.0,
+            horizon: 2,
+            dims: NoiseDims::Shared,
+        };
+        let a = samples(config, 3, 50);
+        let b = samples(config, 3, 50);
+        assert_eq!(a, b);
+        assert_ne!(a[0], a[1]);
+    }
+}
