@@ -10,6 +10,8 @@ pub mod policy;
 pub mod sim;
 
 pub use error::{Error, Result};
+pub mod bench;
+pub mod cli;
 pub mod noise;
 pub mod rollout;
 pub mod seeds;

@@ -1,1 +1,5 @@
-fn main() {}
+//! The `causil` command line: parsing and dispatch live in `causil::cli`.
+
+fn main() -> std::process::ExitCode {
+    causil::cli::main()
+}

@@ -1,0 +1,18 @@
+#!/usr/bin/env bash
+# Installs everything causil needs on a fresh Debian 12 machine: MuJoCo 2.2, libclang for
+# bindgen, libtorch 1.13 with the OpenMP OpenBLAS, and the Python readers the interop
+# tests use. Idempotent; run as root or with sudo available.
+set -euo pipefail
+packages=(libmujoco-dev libclang1-14 libclang-common-14-dev libtorch-dev libopenblas0-openmp)
+sudo=""
+if [ "$(id -u)" -ne 0 ]; then sudo="sudo"; fi
+missing=()
+for p in "${packages[@]}"; do
+  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
+done
+if [ ${#missing[@]} -gt 0 ]; then
+  $sudo apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq --no-install-recommends "${missing[@]}"
+fi
+python3 -c "import mcap, safetensors, numpy" 2>/dev/null \
+  || python3 -m pip install -q mcap safetensors numpy

@@ -1,0 +1,264 @@
+//! `causil env info|rollout` and `causil bench sim`.
+
+use std::path::PathBuf;
+
+use clap::{Args, Subcommand, ValueEnum};
+use serde::Serialize;
+
+use super::output::{mean_se, print_json, progress};
+use crate::env::{EnvName, EnvSpec, Reward};
+use crate::noise::{NoiseConfig, Tcn};
+use crate::policy::{Policy, RandomPolicy, ZeroPolicy};
+use crate::rollout::{episode_seeds, run_episode, EpisodeSummary};
+
+#[derive(Subcommand)]
+pub enum EnvCommand {
+    /// Dimensions, timing, actuator ranges and model hash of an environment.
+    Info(InfoArgs),
+    /// Runs a baseline policy (zero or uniform random actions) headlessly.
+    Rollout(RolloutArgs),
+}
+
+#[derive(Args)]
+pub struct EnvArgs {
+    /// Which environment.
+    #[arg(long, value_enum)]
+    pub env: EnvName,
+    /// A user MJCF file for the same robot (same joints and actuators) instead of the
+    /// shipped model.
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+}
+
+#[derive(Args)]
+pub struct InfoArgs {
+    #[command(flatten)]
+    env: EnvArgs,
+    /// Print JSON instead of text.
+    #[arg(long)]
+    json: bool,
+}
+
+/// The baseline policies of `env rollout`.
+#[derive(Clone, Copy, ValueEnum)]
+pub enum Baseline {
+    /// Always the zero action.
+    Zero,
+    /// Uniform random actions in the action box.
+    Random,
+}
+
+#[derive(Args)]
+pub struct RolloutArgs {
+    #[command(flatten)]
+    env: EnvArgs,
+    /// The policy to run.
+    #[arg(long, value_enum, default_value = "zero")]
+    policy: Baseline,
+    /// Number of episodes.
+    #[arg(long, default_value_t = 10)]
+    episodes: usize,
+    /// Seed of the episode resets (and of the random policy).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Print JSON instead of text.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Subcommand)]
+pub enum BenchCommand {
+    /// Env steps per second against the bare mj_step loop on the same model.
+    Sim(SimBenchArgs),
+}
+
+#[derive(Args)]
+pub struct SimBenchArgs {
+    /// Robots to measure.
+    #[arg(long, value_enum, num_args = 1.., default_values_t = [EnvName::HalfCheetah, EnvName::Ant])]
+    env: Vec<EnvName>,
+    /// Env steps per measurement round.
+    #[arg(long, default_value_t = 5000)]
+    steps: usize,
+    /// Print JSON instead of text.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Serialize)]
+struct Info {
+    #[serde(flatten)]
+    spec: EnvSpec,
+    mujoco: Option<String>,
+}
+
+/// Per-episode results and their means, as `env rollout` and `eval` report them.
+#[derive(Serialize)]
+pub struct RolloutReport {
+    /// Environment.
+    pub env: EnvName,
+    /// What acted.
+    pub policy: String,
+    /// Episodes run.
+    pub episodes: usize,
+    /// Mean return.
+    pub return_mean: f64,
+    /// Standard error of the mean return.
+    pub return_se: f64,
+    /// Mean episode length.
+    pub length_mean: f64,
+    /// Mean of each reward term per episode.
+    pub terms_mean: Reward,
+    /// Every episode's return and length.
+    pub per_episode: Vec<EpisodeSummary>,
+}
+
+impl RolloutReport {
+    /// Summarises episodes.
+    pub fn new(env: EnvName, policy: String, per_episode: Vec<EpisodeSummary>) -> Self {
+        let returns: Vec<f64> = per_episode.iter().map(EpisodeSummary::ret).collect();
+        let (return_mean, return_se) = mean_se(&returns);
+        let n = per_episode.len().max(1) as f64;
+        let mut terms = Reward::default();
+        for e in &per_episode {
+            terms.accumulate(&e.reward);
+        }
+        let terms_mean = Reward {
+            forward: terms.forward / n,
+            control: terms.control / n,
+            contact: terms.contact / n,
+            healthy: terms.healthy / n,
+        };
+        RolloutReport {
+            env,
+            policy,
+            episodes: per_episode.len(),
+            return_mean,
+            return_se,
+            length_mean: per_episode.iter().map(|e| e.steps as f64).sum::<f64>() / n,
+            terms_mean,
+            per_episode,
+        }
+    }
+
+    /// Prints the report as text.
+    pub fn print(&self) {
+        println!(
+            "{} x {} episodes: return {:.2} ± {:.2} (s.e.), length {:.1}",
+            self.policy, self.episodes, self.return_mean, self.return_se, self.length_mean
+        );
+        let t = &self.terms_mean;
+        println!(
+            "  per episode: forward {:.2}, control {:.2}, contact {:.2}, healthy {:.2}",
+            t.forward, t.control, t.contact, t.healthy
+        );
+        for (i, e) in self.per_episode.iter().enumerate() {
+            println!(
+                "  episode {i:>3}: return {:>10.2}  length {:>4}{}",
+                e.ret(),
+                e.steps,
+                if e.terminated { "  (terminated)" } else { "" }
+            );
+        }
+    }
+}
+
+pub fn run(cmd: EnvCommand) -> anyhow::Result<()> {
+    match cmd {
+        EnvCommand::Info(args) => {
+            let env = args.env.env.make(args.env.model.as_deref())?;
+            let info = Info {
+                spec: env.spec().clone(),
+                mujoco: (args.env.env != EnvName::Lqg).then(|| crate::sim::version().1),
+            };
+            if args.json {
+                return print_json(&info);
+            }
+            let s = &info.spec;
+            println!("env          {}", s.name);
+            println!("observation  {}", s.obs_dim);
+            println!(
+                "action       {} in [{:?}, {:?}]",
+                s.act_dim, s.act_low, s.act_high
+            );
+            println!("dt           {} s ({} physics steps)", s.dt, s.frame_skip);
+            println!("episode      {} steps", s.max_steps);
+            println!("model hash   {}", s.model_hash);
+            if let Some(v) = &info.mujoco {
+                println!("mujoco       {v}");
+            }
+            Ok(())
+        }
+        EnvCommand::Rollout(args) => {
+            let mut env = args.env.env.make(args.env.model.as_deref())?;
+            let spec = env.spec().clone();
+            let policy: Box<dyn Policy> = match args.policy {
+                Baseline::Zero => Box::new(ZeroPolicy {
+                    obs_dim: spec.obs_dim,
+                    act_dim: spec.act_dim,
+                }),
+                Baseline::Random => Box::new(RandomPolicy::new(
+                    spec.obs_dim,
+                    spec.act_low.clone(),
+                    spec.act_high.clone(),
+                    crate::seeds::derive(args.seed, "random-policy", 0),
+                )),
+            };
+            let mut noise = Tcn::new(NoiseConfig::none(), spec.act_dim);
+            let bar = progress(args.episodes as u64, "rollout");
+            let mut episodes = Vec::new();
+            for i in 0..args.episodes {
+                let seeds = episode_seeds(args.seed, i as u64);
+                let summary = run_episode(
+                    env.as_mut(),
+                    policy.as_ref(),
+                    &mut noise,
+                    seeds,
+                    false,
+                    &mut |_| Ok(()),
+                )?;
+                bar.set_message(format!("return {:.1}", summary.ret()));
+                bar.inc(1);
+                episodes.push(summary);
+            }
+            bar.finish_and_clear();
+            let name = match args.policy {
+                Baseline::Zero => "zero",
+                Baseline::Random => "random",
+            };
+            let report = RolloutReport::new(spec.name, name.into(), episodes);
+            if args.json {
+                print_json(&report)
+            } else {
+                report.print();
+                Ok(())
+            }
+        }
+    }
+}
+
+pub fn bench(cmd: BenchCommand) -> anyhow::Result<()> {
+    match cmd {
+        BenchCommand::Sim(args) => {
+            let mut results = Vec::new();
+            for env in args.env {
+                let r = crate::bench::sim(env, args.steps)?;
+                if !args.json {
+                    println!(
+                        "{:<13} env {:>9.0} steps/s   bare mj_step loop {:>9.0} steps/s ({:>8.0} mj_step/s)   ratio {:.3}",
+                        r.env.as_str(),
+                        r.env_steps_per_s,
+                        r.bare_steps_per_s,
+                        r.mj_steps_per_s,
+                        r.ratio
+                    );
+                }
+                results.push(r);
+            }
+            if args.json {
+                print_json(&results)?;
+            }
+            Ok(())
+        }
+    }
+}
