@@ -12,6 +12,7 @@ pub mod sim;
 pub use error::{Error, Result};
 pub mod bench;
 pub mod cli;
+pub mod eval;
 pub mod noise;
 pub mod rollout;
 pub mod seeds;

@@ -73,7 +73,38 @@ pub fn run_episode(
     capture: bool,
     on_step: &mut dyn FnMut(StepRecord) -> Result<()>,
 ) -> Result<EpisodeSummary> {
-    let spec = env.spec().clone();
+    let mut lanes = [Lane { env, noise, seeds }];
+    let summaries = run_episodes(&mut lanes, policy, capture, &mut |_, record| {
+        on_step(record)
+    })?;
+    Ok(summaries[0])
+}
+
+/// One episode of a batched rollout: its env, its noise process and its seeds
+/// (env reset, noise).
+pub struct Lane<'a> {
+    /// The env this episode runs in.
+    pub env: &'a mut dyn Env,
+    /// The episode's noise process.
+    pub noise: &'a mut Tcn,
+    /// Seeds of the env reset and the noise.
+    pub seeds: (u64, u64),
+}
+
+/// Runs one episode in each lane, in lockstep: one batched policy call per step for all
+/// running episodes, the env steps in parallel. `on_step(lane, record)` sees every step
+/// in lane order. Returns each lane's summary.
+pub fn run_episodes(
+    lanes: &mut [Lane<'_>],
+    policy: &dyn Policy,
+    capture: bool,
+    on_step: &mut dyn FnMut(usize, StepRecord) -> Result<()>,
+) -> Result<Vec<EpisodeSummary>> {
+    use rayon::prelude::*;
+    let Some(first) = lanes.first() else {
+        return Ok(Vec::new());
+    };
+    let spec = first.env.spec().clone();
     if policy.obs_dim() != spec.obs_dim || policy.act_dim() != spec.act_dim {
         return Err(Error::Invalid(format!(
             "the policy maps {} -> {} numbers, but {} has observations of {} and actions of {}",
@@ -84,38 +115,84 @@ pub fn run_episode(
             spec.act_dim
         )));
     }
-    let mut obs = env.reset(seeds.0)?;
-    noise.reset(seeds.1);
-    let mut summary = EpisodeSummary::default();
+    let mut obs = Vec::with_capacity(lanes.len());
+    for lane in lanes.iter_mut() {
+        obs.push(lane.env.reset(lane.seeds.0)?);
+        lane.noise.reset(lane.seeds.1);
+    }
+    let mut summaries = vec![EpisodeSummary::default(); lanes.len()];
+    let mut running: Vec<usize> = (0..lanes.len()).collect();
     for t in 0..spec.max_steps {
-        let state = capture.then(|| env.state());
-        let expert_action = policy.act(&obs);
-        if expert_action.iter().any(|a| !a.is_finite()) {
-            return Err(Error::Diverged(format!(
-                "the policy produced a non-finite action at step {t}"
-            )));
-        }
-        let n = noise.sample();
-        let action: Vec<f64> = expert_action.iter().zip(&n).map(|(a, n)| a + n).collect();
-        let step = env.step(&action)?;
-        summary.steps += 1;
-        summary.reward.accumulate(&step.reward);
-        summary.terminated = step.terminated;
-        let done = step.terminated || step.truncated;
-        on_step(StepRecord {
-            t,
-            obs: std::mem::replace(&mut obs, step.obs),
-            action,
-            expert_action,
-            noise: n,
-            reward: step.reward,
-            terminated: step.terminated,
-            truncated: step.truncated,
-            state,
-        })?;
-        if done {
+        if running.is_empty() {
             break;
         }
+        let batch: Vec<f64> = running
+            .iter()
+            .flat_map(|&i| obs[i].iter().copied())
+            .collect();
+        let expert = policy.act_batch(&batch, running.len());
+        if let Some(bad) = expert.iter().position(|a| !a.is_finite()) {
+            return Err(Error::Diverged(format!(
+                "the policy produced a non-finite action ({}) at step {t}",
+                expert[bad]
+            )));
+        }
+        // Noise and state in lane order, then the env steps in parallel.
+        let mut work: Vec<(usize, Vec<f64>, Vec<f64>, Option<SimState>)> = running
+            .iter()
+            .zip(expert.chunks_exact(spec.act_dim))
+            .map(|(&i, a)| {
+                let lane = &mut lanes[i];
+                (
+                    i,
+                    a.to_vec(),
+                    lane.noise.sample(),
+                    capture.then(|| lane.env.state()),
+                )
+            })
+            .collect();
+        let mut envs: Vec<&mut Lane<'_>> = lanes
+            .iter_mut()
+            .enumerate()
+            .filter(|(i, _)| running.binary_search(i).is_ok())
+            .map(|(_, lane)| lane)
+            .collect();
+        let steps: Vec<Result<(Vec<f64>, crate::env::Step)>> = envs
+            .par_iter_mut()
+            .zip(work.par_iter())
+            .map(|(lane, (_, expert_action, n, _))| {
+                let action: Vec<f64> = expert_action.iter().zip(n).map(|(a, n)| a + n).collect();
+                let step = lane.env.step(&action)?;
+                Ok((action, step))
+            })
+            .collect();
+        let mut still = Vec::with_capacity(running.len());
+        for ((i, expert_action, n, state), step) in work.drain(..).zip(steps) {
+            let (action, step) = step?;
+            let summary = &mut summaries[i];
+            summary.steps += 1;
+            summary.reward.accumulate(&step.reward);
+            summary.terminated = step.terminated;
+            let done = step.terminated || step.truncated;
+            on_step(
+                i,
+                StepRecord {
+                    t,
+                    obs: std::mem::replace(&mut obs[i], step.obs),
+                    action,
+                    expert_action,
+                    noise: n,
+                    reward: step.reward,
+                    terminated: step.terminated,
+                    truncated: step.truncated,
+                    state,
+                },
+            )?;
+            if !done {
+                still.push(i);
+            }
+        }
+        running = still;
     }
-    Ok(summary)
+    Ok(summaries)
 }
