@@ -1,0 +1,80 @@
+//! Behavioural cloning: `min_pi E[(a_t - pi(s_t))^2]` over the recorded (noisy) actions.
+//! Under temporally correlated noise its solution is `E[a | s] = pi_E(s) + E[u | s]`, biased
+//! by the noise that also pushed the state; it is also DoubIL's first stage.
+
+use tch::{nn, Device, Tensor};
+
+use super::{fit, mse, seeded_init, FitConfig, FitContext, FitReport, Learner, Rows, Validation};
+use crate::error::Result;
+use crate::nets::Mlp;
+
+/// A trained policy network with the store that owns its variables.
+pub struct Trained {
+    /// The variables.
+    pub vs: nn::VarStore,
+    /// The policy network (normalised obs -> action).
+    pub pi: Mlp,
+    /// What the fit did.
+    pub report: FitReport,
+}
+
+struct Bc<'a> {
+    pi: Mlp,
+    opt: nn::Optimizer,
+    clip_grad: f64,
+    train: &'a Rows,
+    val: &'a Rows,
+}
+
+impl Learner for Bc<'_> {
+    fn step(&mut self, idx: &Tensor) -> Result<f64> {
+        let obs = self.train.obs.index_select(0, idx);
+        let act = self.train.act.index_select(0, idx);
+        let loss = mse(&self.pi.forward(&obs), &act);
+        super::optimizer_step(&mut self.opt, &loss, self.clip_grad);
+        Ok(loss.double_value(&[]))
+    }
+
+    fn validate(&self) -> Validation {
+        let bc_mse =
+            tch::no_grad(|| mse(&self.pi.forward(&self.val.obs), &self.val.act).double_value(&[]));
+        Validation {
+            objective: bc_mse,
+            bc_mse,
+        }
+    }
+
+    fn policy(&mut self) -> &mut Mlp {
+        &mut self.pi
+    }
+}
+
+/// Fits BC on `train`, validating on `val`; `stage` names it in the log.
+pub fn train(
+    train: &Rows,
+    val: &Rows,
+    config: &FitConfig,
+    stage: &str,
+    ctx: &mut FitContext<'_>,
+) -> Result<Trained> {
+    config.validate()?;
+    let vs = nn::VarStore::new(Device::Cpu);
+    let obs_dim = train.obs.size()[1] as usize;
+    let act_dim = train.act.size()[1] as usize;
+    let mut pi = Mlp::new(&vs.root(), obs_dim, act_dim, &config.net())?;
+    seeded_init(&mut pi, crate::seeds::derive(config.seed, stage, 0))?;
+    let opt = config.optimizer(&vs)?;
+    let mut learner = Bc {
+        pi,
+        opt,
+        clip_grad: config.clip_grad,
+        train,
+        val,
+    };
+    let report = fit(&mut learner, train.len(), config, stage, ctx)?;
+    Ok(Trained {
+        vs,
+        pi: learner.pi,
+        report,
+    })
+}

@@ -1,0 +1,382 @@
+//! DoubIL: instrumental-variable regression by resimulation.
+//!
+//! Stage 1 is BC, `pi_1`, with the spread `sigma_hat` of its residuals per action
+//! dimension. For every recorded step `t >= H` the simulator is restored to the recorded
+//! state at `t - H` (exactly: no replay from the episode start) and rolled H steps with
+//! `pi_1(s) + fresh noise`, K times, giving fresh states `s~_t^(k)` drawn from
+//! `P(s_t | s_{t-H})` but independent of the noise in the recorded `a_t`. Stage 2
+//! minimises the projected error `E_z[(E[a_t - pi(s_t) | z])^2]` with the double-sample
+//! loss
+//!
+//! ```text
+//! L = mean_rows( stopgrad(mean_A pi(s~) - a) . (mean_B pi(s~) - a) ) + lambda mean_rows |pi(s_t) - a|^2
+//! ```
+//!
+//! with A and B disjoint random halves of the K samples: an unbiased gradient of the
+//! projected error.
+//!
+//! Why the reference implementation diverges, and what keeps this one stable: the
+//! projected error does not see any change of `pi` whose conditional mean given the
+//! instrument vanishes (the problem is ill-posed), so gradient noise moves `pi` freely
+//! along those directions, and the double-sample loss is unbounded below on a minibatch
+//! (A and B may disagree in sign). Nothing pulls the policy back: its action error grows
+//! without bound. Three things hold it: the BC anchor `lambda` (a Tikhonov term centred
+//! on the recorded actions, which fixes the null directions at a cost of a bias of order
+//! lambda), clipping the gradient norm, and the fit loop's guard, which keeps the weights
+//! with the best held-out projected error and stops a run whose held-out BC error grows
+//! tenfold.
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use tch::{nn, Device, Kind, Tensor};
+
+use super::bc::{self, Trained};
+use super::{fit, matrix, mse, FitConfig, FitContext, FitReport, Learner, Rows, Validation};
+use crate::env::Env;
+use crate::error::{Error, Result};
+use crate::nets::{Mlp, Normalizer};
+use crate::noise::{NoiseConfig, NoiseDims, Tcn};
+use crate::policy::Policy;
+use crate::seeds;
+use crate::sim::SimState;
+
+/// DoubIL's own settings (the optimiser's are the shared [`FitConfig`], used for both
+/// stages, as in the paper).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, clap::Args)]
+pub struct DoubilConfig {
+    /// Fresh states per recorded step (K, even): two halves of K/2 for the double-sample
+    /// loss (paper: 4, 8 on the ant).
+    #[arg(long, default_value_t = 4)]
+    pub samples: usize,
+    /// Weight of the BC anchor in stage 2 (0: the paper's pure double-sample loss).
+    #[arg(long, default_value_t = 0.1)]
+    pub anchor: f64,
+}
+
+impl Default for DoubilConfig {
+    fn default() -> Self {
+        DoubilConfig {
+            samples: 4,
+            anchor: 0.1,
+        }
+    }
+}
+
+impl DoubilConfig {
+    /// Checks the settings.
+    pub fn validate(&self) -> Result<()> {
+        if self.samples < 2 || self.samples % 2 != 0 {
+            return Err(Error::Invalid(format!(
+                "DoubIL needs an even number of samples >= 2, got {}",
+                self.samples
+            )));
+        }
+        if !(self.anchor.is_finite() && self.anchor >= 0.0) {
+            return Err(Error::Invalid(format!(
+                "anchor must be >= 0, got {}",
+                self.anchor
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// The recorded steps to resimulate from: the instrument's observation and simulator state.
+pub struct Anchors<'a> {
+    /// Observations `s_{t-H}` (n x obs_dim, row-major, raw).
+    pub z_obs: &'a [f64],
+    /// Simulator states at `t - H` (n).
+    pub z_states: &'a [SimState],
+}
+
+/// The fresh noise of the resimulation: the recording's TCN structure (horizon and
+/// shared or independent draws), scaled per action dimension to the stage-1 residuals.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FreshNoise {
+    /// Steps rolled from the restored state (H).
+    pub horizon: usize,
+    /// Shared or independent draws, as in the recording.
+    pub dims: NoiseDims,
+    /// Standard deviation of the summed noise per action dimension (act_dim).
+    pub scale: Vec<f64>,
+}
+
+/// Resimulates K fresh observations for each anchor: restore its state, then H steps of
+/// `policy(obs) + noise`. Returns `n x K x obs_dim` row-major. Runs on all cores (one
+/// forked env per worker); anchor i, sample k uses its own noise seed, so the result does
+/// not depend on the number of workers.
+pub fn resimulate(
+    env: &dyn Env,
+    policy: &dyn Policy,
+    anchors: &Anchors<'_>,
+    noise: &FreshNoise,
+    samples: usize,
+    seed: u64,
+) -> Result<Vec<f64>> {
+    let spec = env.spec().clone();
+    let (obs_dim, act_dim) = (spec.obs_dim, spec.act_dim);
+    let n = anchors.z_states.len();
+    if anchors.z_obs.len() != n * obs_dim || noise.scale.len() != act_dim {
+        return Err(Error::Invalid(format!(
+            "resimulation: {} observation numbers and {} noise scales for {n} anchors of {obs_dim} / {act_dim}",
+            anchors.z_obs.len(),
+            noise.scale.len()
+        )));
+    }
+    // Unit-variance TCN with the recording's structure; scaled per dimension below.
+    let unit = NoiseConfig {
+        sigma: 1.0 / ((noise.horizon + 1) as f64).sqrt(),
+        horizon: noise.horizon,
+        dims: noise.dims,
+    };
+    let workers = rayon::current_num_threads().max(1);
+    let chunk = n.div_ceil(workers).max(1);
+    let mut envs = (0..n.div_ceil(chunk))
+        .map(|_| env.fork())
+        .collect::<Result<Vec<_>>>()?;
+    let mut out = vec![0.0; n * samples * obs_dim];
+    envs.par_iter_mut()
+        .zip(out.par_chunks_mut(chunk * samples * obs_dim))
+        .enumerate()
+        .try_for_each(|(w, (env, out))| -> Result<()> {
+            let mut tcn = Tcn::new(unit, act_dim);
+            for (j, fresh) in out.chunks_exact_mut(samples * obs_dim).enumerate() {
+                let i = w * chunk + j;
+                let z = &anchors.z_obs[i * obs_dim..(i + 1) * obs_dim];
+                for (k, sample) in fresh.chunks_exact_mut(obs_dim).enumerate() {
+                    env.restore(&anchors.z_states[i])?;
+                    tcn.reset(seeds::derive(
+                        seed,
+                        "doubil-resim",
+                        (i * samples + k) as u64,
+                    ));
+                    let mut obs = z.to_vec();
+                    for _ in 0..noise.horizon {
+                        let mut action = policy.act(&obs);
+                        for ((a, u), s) in action.iter_mut().zip(tcn.sample()).zip(&noise.scale) {
+                            *a += s * u;
+                        }
+                        let step = env.step(&action)?;
+                        obs = step.obs;
+                        if step.terminated {
+                            break;
+                        }
+                    }
+                    sample.copy_from_slice(&obs);
+                }
+            }
+            Ok(())
+        })?;
+    Ok(out)
+}
+
+/// Per-dimension standard deviation of the residuals `a - pi(s)` (rows: n x act_dim).
+pub fn residual_scale(pi: &Mlp, rows: &Rows) -> Vec<f64> {
+    tch::no_grad(|| {
+        let r = &rows.act - pi.forward(&rows.obs);
+        Vec::<f64>::from(
+            &r.std_dim(Some(&[0i64][..]), false, false)
+                .to_kind(Kind::Double),
+        )
+    })
+}
+
+/// Stage 2's rows: the recorded rows plus K fresh, normalised observations each.
+struct Stage2<'a> {
+    pi: Mlp,
+    opt: nn::Optimizer,
+    config: &'a DoubilConfig,
+    clip_grad: f64,
+    train: &'a Rows,
+    /// Fresh observations, normalised (n x K x obs_dim).
+    train_fresh: Tensor,
+    val: &'a Rows,
+    /// Fresh observations of the held-out rows, normalised (n_val x K x obs_dim).
+    val_fresh: Tensor,
+    rng: rand_chacha::ChaCha8Rng,
+}
+
+/// `pi` over the samples `which` of fresh observations `fresh` (b x K x obs_dim):
+/// the mean over those samples, b x act_dim.
+fn sample_mean(pi: &Mlp, fresh: &Tensor, which: &[i64]) -> Tensor {
+    let (b, d) = (fresh.size()[0], fresh.size()[2]);
+    let m = which.len() as i64;
+    let picked = fresh
+        .index_select(1, &Tensor::of_slice(which))
+        .reshape(&[b * m, d]);
+    pi.forward(&picked)
+        .view([b, m, -1])
+        .mean_dim(Some(&[1i64][..]), false, Kind::Float)
+}
+
+impl Learner for Stage2<'_> {
+    fn step(&mut self, idx: &Tensor) -> Result<f64> {
+        use rand::seq::SliceRandom;
+        let k = self.config.samples as i64;
+        let mut order: Vec<i64> = (0..k).collect();
+        order.shuffle(&mut self.rng);
+        let (a_half, b_half) = order.split_at(order.len() / 2);
+        let fresh = self.train_fresh.index_select(0, idx);
+        let act = self.train.act.index_select(0, idx);
+        let factor_a = tch::no_grad(|| sample_mean(&self.pi, &fresh, a_half) - &act);
+        let factor_b = sample_mean(&self.pi, &fresh, b_half) - &act;
+        let mut loss = (factor_a * factor_b)
+            .sum_dim_intlist(Some(&[1i64][..]), false, Kind::Float)
+            .mean(Kind::Float);
+        if self.config.anchor > 0.0 {
+            let obs = self.train.obs.index_select(0, idx);
+            loss = loss + self.config.anchor * mse(&self.pi.forward(&obs), &act);
+        }
+        super::optimizer_step(&mut self.opt, &loss, self.clip_grad);
+        Ok(loss.double_value(&[]))
+    }
+
+    /// The objective is the held-out projected error, estimated without bias by the
+    /// U-statistic over all pairs of samples: `mean_rows |E^[pi | z] - a|^2` where the square
+    /// of the conditional mean is `((sum_k pi_k)^2 - sum_k pi_k^2) / (K (K - 1))`.
+    fn validate(&self) -> Validation {
+        tch::no_grad(|| {
+            let (n, k, d) = {
+                let s = self.val_fresh.size();
+                (s[0], s[1], s[2])
+            };
+            let p = self
+                .pi
+                .forward(&self.val_fresh.reshape(&[n * k, d]))
+                .view([n, k, -1]);
+            let sum = p.sum_dim_intlist(Some(&[1i64][..]), false, Kind::Float);
+            let sum_sq = p
+                .square()
+                .sum_dim_intlist(Some(&[1i64][..]), false, Kind::Float);
+            let mean_sq = (sum.square() - sum_sq) / (k * (k - 1)) as f64;
+            let a = &self.val.act;
+            let per_dim: Tensor = mean_sq - (a * (&sum / k as f64)) * 2.0 + a.square();
+            let objective = per_dim
+                .sum_dim_intlist(Some(&[1i64][..]), false, Kind::Float)
+                .mean(Kind::Float)
+                .double_value(&[]);
+            let bc_mse = mse(&self.pi.forward(&self.val.obs), a).double_value(&[]);
+            Validation { objective, bc_mse }
+        })
+    }
+
+    fn policy(&mut self) -> &mut Mlp {
+        &mut self.pi
+    }
+}
+
+/// The outcome of DoubIL: the stage-2 policy and what each stage did.
+pub struct Doubil {
+    /// Stage 2's policy network.
+    pub trained: Trained,
+    /// Stage 1 (BC).
+    pub stage1: FitReport,
+    /// The fresh noise used (scale estimated from the stage-1 residuals).
+    pub noise: FreshNoise,
+    /// Fresh states generated (train and validation).
+    pub fresh_states: usize,
+    /// Wall time of the resimulation in seconds.
+    pub resim_s: f64,
+}
+
+/// The data DoubIL learns from: the training and held-out rows with their anchors.
+pub struct DoubilData<'a> {
+    /// Training rows.
+    pub train: &'a Rows,
+    /// Their anchors (same order).
+    pub train_anchors: Anchors<'a>,
+    /// Held-out rows.
+    pub val: &'a Rows,
+    /// Their anchors.
+    pub val_anchors: Anchors<'a>,
+    /// The recording's noise structure (horizon and dims; its sigma is not used).
+    pub noise: NoiseConfig,
+    /// The observation normaliser the rows were built with.
+    pub normalizer: &'a Normalizer,
+}
+
+/// Runs both stages. `env` must simulate the recorded model (the caller checks the hash).
+pub fn train(
+    env: &dyn Env,
+    data: &DoubilData<'_>,
+    fit_config: &FitConfig,
+    config: &DoubilConfig,
+    ctx: &mut FitContext<'_>,
+) -> Result<Doubil> {
+    config.validate()?;
+    fit_config.validate()?;
+    if data.noise.horizon == 0 {
+        return Err(Error::Invalid(
+            "DoubIL needs an instrument lag H >= 1 (the recording has horizon 0)".into(),
+        ));
+    }
+    let stage1 = bc::train(data.train, data.val, fit_config, "doubil-stage1", ctx)?;
+    let pi_1 = crate::net_policy::NetPolicy::from_mlp(&stage1.pi, data.normalizer.clone(), None)?;
+    let noise = FreshNoise {
+        horizon: data.noise.horizon,
+        dims: data.noise.dims,
+        scale: residual_scale(&stage1.pi, data.train),
+    };
+
+    let start = std::time::Instant::now();
+    let k = config.samples;
+    let fresh = |anchors: &Anchors<'_>, stream: u64| -> Result<Tensor> {
+        let n = anchors.z_states.len() as i64;
+        let raw = resimulate(
+            env,
+            &pi_1,
+            anchors,
+            &noise,
+            k,
+            seeds::derive(fit_config.seed, "doubil", stream),
+        )?;
+        let d = env.spec().obs_dim as i64;
+        Ok(data
+            .normalizer
+            .forward(&matrix(&raw, n * k as i64, d))
+            .view([n, k as i64, d]))
+    };
+    let train_fresh = fresh(&data.train_anchors, 0)?;
+    let val_fresh = fresh(&data.val_anchors, 1)?;
+    let resim_s = start.elapsed().as_secs_f64();
+
+    let vs = nn::VarStore::new(Device::Cpu);
+    let (obs_dim, act_dim) = (
+        data.train.obs.size()[1] as usize,
+        data.train.act.size()[1] as usize,
+    );
+    // Stage 2 starts from stage 1: the fit keeps the weights with the best held-out
+    // projected error, so it never ends worse than BC by that measure.
+    let mut pi = Mlp::new(&vs.root(), obs_dim, act_dim, &fit_config.net())?;
+    pi.import(&stage1.pi.export())?;
+    let opt = fit_config.optimizer(&vs)?;
+    let mut learner = Stage2 {
+        pi,
+        opt,
+        config,
+        clip_grad: fit_config.clip_grad,
+        train: data.train,
+        train_fresh,
+        val: data.val,
+        val_fresh,
+        rng: rand::SeedableRng::seed_from_u64(seeds::derive(fit_config.seed, "doubil-halves", 0)),
+    };
+    let report = fit(
+        &mut learner,
+        data.train.len(),
+        fit_config,
+        "doubil-stage2",
+        ctx,
+    )?;
+    Ok(Doubil {
+        trained: Trained {
+            vs,
+            pi: learner.pi,
+            report,
+        },
+        stage1: stage1.report,
+        fresh_states: (data.train_anchors.z_states.len() + data.val_anchors.z_states.len()) * k,
+        noise,
+        resim_s,
+    })
+}

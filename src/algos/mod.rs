@@ -1,0 +1,476 @@
+//! The learners: behavioural cloning and the two instrumental-variable learners of the
+//! paper, DoubIL (resimulation, double-sample loss) and ResiduIL (a game solved with
+//! optimistic Adam). Each file holds one algorithm, readable top to bottom; this module
+//! holds what they share: the training rows, the optimisation settings and the fit loop
+//! with validation, early stopping, divergence guard, log and Ctrl-C.
+
+pub mod bc;
+pub mod doubil;
+pub mod residuil;
+
+use std::io::Write;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use tch::{nn, Kind, Tensor};
+
+use crate::error::{Error, Result};
+use crate::nets::{Layer, Mlp, NetConfig, Normalizer};
+
+/// The learning algorithms.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Algo {
+    /// Behavioural cloning: regress recorded actions on observations.
+    Bc,
+    /// DoubIL: resimulate fresh states from the recorded ones, double-sample IV loss.
+    Doubil,
+    /// ResiduIL: the policy/adversary IV game, offline.
+    Residuil,
+}
+
+impl Algo {
+    /// The name as written on the command line and in files.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Algo::Bc => "bc",
+            Algo::Doubil => "doubil",
+            Algo::Residuil => "residuil",
+        }
+    }
+}
+
+/// How weight decay is applied.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum DecayMode {
+    /// Decoupled from the gradient (AdamW).
+    Decoupled,
+    /// As an L2 term in Adam's gradient (the paper's reference code).
+    L2,
+}
+
+/// Optimisation settings shared by the learners. The defaults are the paper's except for
+/// weight decay (0: the paper's 5e-3 keeps every learned policy from running on MuJoCo)
+/// and early stopping on a validation loss over held-out episodes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, clap::Args)]
+pub struct FitConfig {
+    /// Gradient steps.
+    #[arg(long, default_value_t = 50_000)]
+    pub steps: usize,
+    /// Minibatch size.
+    #[arg(long, default_value_t = 128)]
+    pub batch: usize,
+    /// Adam learning rate.
+    #[arg(long, default_value_t = 3e-4)]
+    pub lr: f64,
+    /// Weight decay (the paper: 1e-3, 5e-3 on the legged robots, as L2).
+    #[arg(long, default_value_t = 0.0)]
+    pub weight_decay: f64,
+    /// How weight decay is applied.
+    #[arg(long, value_enum, default_value = "decoupled")]
+    pub decay_mode: DecayMode,
+    /// Clip the gradient's global norm to this value (0: no clipping).
+    #[arg(long, default_value_t = 0.0)]
+    pub clip_grad: f64,
+    /// Hidden layer widths of the policy (empty with --linear).
+    #[arg(long, value_delimiter = ',', default_value = "256,256")]
+    pub hidden: Vec<usize>,
+    /// A linear policy (no hidden layers), for exact comparisons on the LQG system.
+    #[arg(long)]
+    pub linear: bool,
+    /// Fraction of the episodes held out for validation.
+    #[arg(long, default_value_t = 0.1)]
+    pub val_fraction: f64,
+    /// Validate every this many steps.
+    #[arg(long, default_value_t = 1000)]
+    pub val_every: usize,
+    /// Stop after this many validations without improvement (0: never stop early).
+    #[arg(long, default_value_t = 10)]
+    pub patience: usize,
+    /// Seed of the initialisation, the minibatches and the validation split.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+}
+
+impl Default for FitConfig {
+    fn default() -> Self {
+        FitConfig {
+            steps: 50_000,
+            batch: 128,
+            lr: 3e-4,
+            weight_decay: 0.0,
+            decay_mode: DecayMode::Decoupled,
+            clip_grad: 0.0,
+            hidden: vec![256, 256],
+            linear: false,
+            val_fraction: 0.1,
+            val_every: 1000,
+            patience: 10,
+            seed: 0,
+        }
+    }
+}
+
+impl FitConfig {
+    /// Checks the settings.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |what: String| Err(Error::Invalid(what));
+        if self.steps == 0 || self.batch == 0 || self.val_every == 0 {
+            return bad("steps, batch and val-every must be at least 1".into());
+        }
+        if !(self.lr.is_finite() && self.lr > 0.0) {
+            return bad(format!("learning rate must be positive, got {}", self.lr));
+        }
+        if !(self.weight_decay.is_finite() && self.weight_decay >= 0.0) {
+            return bad(format!(
+                "weight decay must be >= 0, got {}",
+                self.weight_decay
+            ));
+        }
+        if !(self.clip_grad.is_finite() && self.clip_grad >= 0.0) {
+            return bad(format!("clip-grad must be >= 0, got {}", self.clip_grad));
+        }
+        if !(0.0..1.0).contains(&self.val_fraction) {
+            return bad(format!(
+                "val-fraction must be in [0, 1), got {}",
+                self.val_fraction
+            ));
+        }
+        self.net().check()
+    }
+
+    /// The policy network's shape.
+    pub fn net(&self) -> NetConfig {
+        NetConfig {
+            hidden: if self.linear {
+                Vec::new()
+            } else {
+                self.hidden.clone()
+            },
+            ..NetConfig::default()
+        }
+    }
+
+    /// An Adam optimiser over `vs` with these settings.
+    pub(crate) fn optimizer(&self, vs: &nn::VarStore) -> Result<nn::Optimizer> {
+        use tch::nn::OptimizerConfig;
+        let opt = match self.decay_mode {
+            DecayMode::Decoupled => nn::adamw(0.9, 0.999, self.weight_decay).build(vs, self.lr),
+            DecayMode::L2 => nn::adam(0.9, 0.999, self.weight_decay).build(vs, self.lr),
+        };
+        Ok(opt?)
+    }
+}
+
+/// Training rows as f32 tensors: observations already normalised.
+pub struct Rows {
+    /// Instruments `z = s_{t-H}`, normalised (n x obs_dim).
+    pub z: Tensor,
+    /// Observations `s_t`, normalised (n x obs_dim).
+    pub obs: Tensor,
+    /// Recorded (noisy) actions `a_t` (n x act_dim).
+    pub act: Tensor,
+}
+
+impl Rows {
+    /// Builds rows from row-major f64 arrays (`z`, `obs`: n x obs_dim; `act`: n x act_dim).
+    pub fn new(z: &[f64], obs: &[f64], act: &[f64], n: usize, normalizer: &Normalizer) -> Rows {
+        let obs_dim = normalizer.dim() as i64;
+        let act_dim = (act.len() / n.max(1)) as i64;
+        Rows {
+            z: normalizer.forward(&matrix(z, n as i64, obs_dim)),
+            obs: normalizer.forward(&matrix(obs, n as i64, obs_dim)),
+            act: matrix(act, n as i64, act_dim),
+        }
+    }
+
+    /// Number of rows.
+    pub fn len(&self) -> usize {
+        self.act.size()[0] as usize
+    }
+
+    /// Whether there are no rows.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
+/// An `n x d` f32 tensor of row-major f64 numbers.
+pub(crate) fn matrix(values: &[f64], n: i64, d: i64) -> Tensor {
+    let values: Vec<f32> = values.iter().map(|&v| v as f32).collect();
+    Tensor::of_slice(&values).view([n, d])
+}
+
+/// Mean squared error of `pred` against `target`, summed over action dimensions and
+/// averaged over rows (the action error the paper reports).
+pub(crate) fn mse(pred: &Tensor, target: &Tensor) -> Tensor {
+    (pred - target)
+        .square()
+        .sum_dim_intlist(Some(&[1i64][..]), false, Kind::Float)
+        .mean(Kind::Float)
+}
+
+/// Backpropagates `loss` and takes an optimiser step, clipping the gradient's global norm
+/// to `clip_grad` when it is positive.
+pub(crate) fn optimizer_step(opt: &mut nn::Optimizer, loss: &Tensor, clip_grad: f64) {
+    if clip_grad > 0.0 {
+        opt.backward_step_clip_norm(loss, clip_grad);
+    } else {
+        opt.backward_step(loss);
+    }
+}
+
+/// Ridge penalty of [`projected_error`], relative to the number of rows.
+const RIDGE: f64 = 1e-3;
+
+/// Estimates the projected error `E_z[|E[r | z]|^2]` of residuals `r` (n x act_dim) given
+/// instruments `z` (n x obs_dim, normalised) by a ridge regression of `r` on `[1, z]`:
+/// `mean_rows |Phi beta|^2`. Linear in the instrument, so it sees the first-order part of
+/// the conditional mean; cheap and independent of any adversary, which makes it a fair
+/// yardstick across checkpoints.
+pub(crate) fn projected_error(z: &Tensor, r: &Tensor) -> f64 {
+    let n = z.size()[0];
+    let phi = Tensor::cat(
+        &[
+            Tensor::ones(&[n, 1], (Kind::Float, z.device())),
+            z.shallow_clone(),
+        ],
+        1,
+    )
+    .to_kind(Kind::Double);
+    let r = r.to_kind(Kind::Double);
+    let p = phi.size()[1];
+    let gram = phi.transpose(0, 1).matmul(&phi)
+        + Tensor::eye(p, (Kind::Double, z.device())) * (RIDGE * n as f64);
+    let beta = Tensor::linalg_solve(&gram, &phi.transpose(0, 1).matmul(&r), true);
+    phi.matmul(&beta)
+        .square()
+        .sum_dim_intlist(Some(&[1i64][..]), false, Kind::Double)
+        .mean(Kind::Double)
+        .double_value(&[])
+}
+
+/// Draws minibatch indices from a seeded stream (so runs repeat whatever else uses
+/// torch's global generator).
+pub(crate) struct Minibatches {
+    rng: ChaCha8Rng,
+    n: usize,
+    batch: usize,
+}
+
+impl Minibatches {
+    /// Batches of `batch` indices in `0..n`, drawn with replacement.
+    pub fn new(n: usize, batch: usize, seed: u64) -> Minibatches {
+        Minibatches {
+            rng: ChaCha8Rng::seed_from_u64(seed),
+            n,
+            batch,
+        }
+    }
+
+    /// The next batch, as an int64 tensor (batch).
+    pub fn next(&mut self) -> Tensor {
+        let idx: Vec<i64> = (0..self.batch)
+            .map(|_| self.rng.gen_range(0..self.n) as i64)
+            .collect();
+        Tensor::of_slice(&idx)
+    }
+}
+
+/// Initialises an MLP's weights from a seeded stream, uniform in `±1/sqrt(fan_in)` (torch's
+/// default), so the same seed gives the same network.
+pub(crate) fn seeded_init(mlp: &mut Mlp, seed: u64) -> Result<()> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let layers: Vec<Layer> = mlp
+        .export()
+        .iter()
+        .map(|l| {
+            let bound = 1.0 / (l.in_dim as f32).sqrt();
+            let mut draw = |n: usize| (0..n).map(|_| rng.gen_range(-bound..bound)).collect();
+            Layer {
+                in_dim: l.in_dim,
+                out_dim: l.out_dim,
+                weight: draw(l.in_dim * l.out_dim),
+                bias: draw(l.out_dim),
+            }
+        })
+        .collect();
+    mlp.import(&layers)
+}
+
+/// One validation: the value early stopping minimises, and the BC error on held-out rows
+/// (which guards against a run going astray).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Validation {
+    /// The learner's own held-out objective (lower is better).
+    pub objective: f64,
+    /// Mean squared error of the policy against the recorded actions, held out.
+    pub bc_mse: f64,
+}
+
+/// What one learner implements for the fit loop.
+pub(crate) trait Learner {
+    /// One optimisation step on the minibatch `idx` (int64, batch); the training loss.
+    fn step(&mut self, idx: &Tensor) -> Result<f64>;
+    /// Validates on the held-out rows.
+    fn validate(&self) -> Validation;
+    /// The policy network.
+    fn policy(&mut self) -> &mut Mlp;
+}
+
+/// Why a fit stopped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Stop {
+    /// It ran all its steps.
+    Finished,
+    /// The validation objective stopped improving.
+    EarlyStopped,
+    /// A loss became non-finite or the held-out BC error exploded; the best weights
+    /// before that were kept.
+    Diverged,
+    /// Ctrl-C; the best weights so far were kept.
+    Interrupted,
+}
+
+/// What a fit did.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FitReport {
+    /// Which stage ("bc", "doubil-stage1", ...).
+    pub stage: String,
+    /// Gradient steps taken.
+    pub steps: usize,
+    /// Step whose weights were kept.
+    pub best_step: usize,
+    /// Validation at the kept weights.
+    pub best: Validation,
+    /// Why it stopped.
+    pub stop: Stop,
+    /// Wall time in seconds.
+    pub wall_s: f64,
+    /// Milliseconds per gradient step, over the whole run.
+    pub ms_per_step: f64,
+}
+
+/// Where a fit reports: a JSON-lines log, a progress callback, and the Ctrl-C flag.
+pub struct FitContext<'a> {
+    /// JSON-lines training log (one object per validation).
+    pub log: Option<&'a mut dyn Write>,
+    /// Called after every validation with (stage, step, total steps, validation).
+    pub progress: &'a dyn Fn(&str, usize, usize, &Validation),
+    /// Set by a Ctrl-C handler; the fit stops at the next step and keeps its best weights.
+    pub interrupted: &'a AtomicBool,
+}
+
+impl FitContext<'_> {
+    /// A context that logs nothing and cannot be interrupted.
+    pub fn quiet() -> FitContext<'static> {
+        static NEVER: AtomicBool = AtomicBool::new(false);
+        FitContext {
+            log: None,
+            progress: &|_, _, _, _| {},
+            interrupted: &NEVER,
+        }
+    }
+}
+
+/// Factor by which the held-out BC error may grow over its best value before a run is
+/// declared astray.
+const ASTRAY: f64 = 10.0;
+
+#[derive(Serialize)]
+struct LogRow<'a> {
+    stage: &'a str,
+    step: usize,
+    train_loss: f64,
+    val_objective: f64,
+    val_bc_mse: f64,
+    elapsed_s: f64,
+}
+
+/// The fit loop: minibatch steps, validation every `val_every` steps, the best weights
+/// (by validation objective) kept and restored at the end.
+pub(crate) fn fit(
+    learner: &mut dyn Learner,
+    n_rows: usize,
+    config: &FitConfig,
+    stage: &str,
+    ctx: &mut FitContext<'_>,
+) -> Result<FitReport> {
+    if n_rows == 0 {
+        return Err(Error::Invalid(format!("{stage}: no training rows")));
+    }
+    let start = Instant::now();
+    let mut batches = Minibatches::new(
+        n_rows,
+        config.batch,
+        crate::seeds::derive(config.seed, stage, 1),
+    );
+    let mut best = (learner.validate(), 0usize, learner.policy().export());
+    let mut best_bc = best.0.bc_mse;
+    let mut since_best = 0;
+    let mut loss_sum = 0.0;
+    let mut stop = Stop::Finished;
+    let mut steps = 0;
+    while steps < config.steps {
+        if ctx.interrupted.load(Ordering::Relaxed) {
+            stop = Stop::Interrupted;
+            break;
+        }
+        let loss = learner.step(&batches.next())?;
+        steps += 1;
+        if !loss.is_finite() {
+            stop = Stop::Diverged;
+            break;
+        }
+        loss_sum += loss;
+        if steps % config.val_every == 0 || steps == config.steps {
+            let val = learner.validate();
+            let row = LogRow {
+                stage,
+                step: steps,
+                train_loss: loss_sum / config.val_every as f64,
+                val_objective: val.objective,
+                val_bc_mse: val.bc_mse,
+                elapsed_s: start.elapsed().as_secs_f64(),
+            };
+            loss_sum = 0.0;
+            if let Some(log) = ctx.log.as_mut() {
+                let line =
+                    serde_json::to_string(&row).map_err(|e| Error::Invalid(e.to_string()))?;
+                writeln!(log, "{line}").map_err(|e| Error::io("training log", e))?;
+            }
+            (ctx.progress)(stage, steps, config.steps, &val);
+            if !val.objective.is_finite() || !(val.bc_mse <= ASTRAY * best_bc) {
+                stop = Stop::Diverged;
+                break;
+            }
+            best_bc = best_bc.min(val.bc_mse);
+            if val.objective < best.0.objective {
+                best = (val, steps, learner.policy().export());
+                since_best = 0;
+            } else {
+                since_best += 1;
+                if config.patience > 0 && since_best >= config.patience {
+                    stop = Stop::EarlyStopped;
+                    break;
+                }
+            }
+        }
+    }
+    learner.policy().import(&best.2)?;
+    let wall_s = start.elapsed().as_secs_f64();
+    Ok(FitReport {
+        stage: stage.to_string(),
+        steps,
+        best_step: best.1,
+        best: best.0,
+        stop,
+        wall_s,
+        ms_per_step: 1e3 * wall_s / steps.max(1) as f64,
+    })
+}

@@ -1,0 +1,187 @@
+//! ResiduIL: instrumental-variable regression as a game, offline.
+//!
+//! ```text
+//! min_pi max_f  E[ 2 (a_t - pi(s_t)) . f(z) - |f(z)|^2 ]      z = s_{t-H}
+//! ```
+//!
+//! For a fixed `pi` the best adversary is `f(z) = E[a_t - pi(s_t) | z]`, and the game's
+//! value is then the projected error `E_z[|E[a_t - pi(s_t) | z]|^2]`. Both players are
+//! MLPs; the game is solved with optimistic Adam (simultaneous gradient descent-ascent
+//! cycles on such games). As in the paper, the policy's loss may carry a small BC term
+//! and the adversary a penalty on the norm of its outputs.
+
+use serde::{Deserialize, Serialize};
+use tch::{nn, Device, Kind, Tensor};
+
+use super::bc::Trained;
+use super::{fit, seeded_init, FitConfig, FitContext, Learner, Rows, Validation};
+use crate::error::{Error, Result};
+use crate::nets::{Mlp, NetConfig};
+use crate::optim::{OAdam, OAdamConfig};
+use crate::seeds;
+
+/// ResiduIL's own settings; from the shared [`FitConfig`] it takes the steps, batch,
+/// policy shape, validation and seed, but not the Adam learning rate or weight decay.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, clap::Args)]
+pub struct ResiduilConfig {
+    /// OAdam learning rate of both players (paper: 5e-5).
+    #[arg(long, default_value_t = 5e-5)]
+    pub game_lr: f64,
+    /// OAdam's first-moment decay (paper: 0).
+    #[arg(long, default_value_t = 0.0)]
+    pub game_beta1: f64,
+    /// OAdam's second-moment decay (paper: 0.01).
+    #[arg(long, default_value_t = 0.01)]
+    pub game_beta2: f64,
+    /// Penalty on the norm of the adversary's outputs over a minibatch (paper: 1e-3).
+    #[arg(long, default_value_t = 1e-3)]
+    pub f_norm_penalty: f64,
+    /// Weight of a BC term in the policy's loss (paper: 5e-2, 0 on the legged robots).
+    #[arg(long, default_value_t = 5e-2)]
+    pub bc_reg: f64,
+    /// Hidden layer widths of the adversary f.
+    #[arg(long, value_delimiter = ',', default_value = "256,256")]
+    pub adversary_hidden: Vec<usize>,
+}
+
+impl Default for ResiduilConfig {
+    fn default() -> Self {
+        ResiduilConfig {
+            game_lr: 5e-5,
+            game_beta1: 0.0,
+            game_beta2: 0.01,
+            f_norm_penalty: 1e-3,
+            bc_reg: 5e-2,
+            adversary_hidden: vec![256, 256],
+        }
+    }
+}
+
+impl ResiduilConfig {
+    fn oadam(&self) -> OAdamConfig {
+        OAdamConfig {
+            lr: self.game_lr,
+            betas: (self.game_beta1, self.game_beta2),
+            ..OAdamConfig::default()
+        }
+    }
+
+    /// Checks the settings.
+    pub fn validate(&self) -> Result<()> {
+        self.oadam().check()?;
+        for (name, v) in [
+            ("f-norm-penalty", self.f_norm_penalty),
+            ("bc-reg", self.bc_reg),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(Error::Invalid(format!("{name} must be >= 0, got {v}")));
+            }
+        }
+        NetConfig {
+            hidden: self.adversary_hidden.clone(),
+            ..NetConfig::default()
+        }
+        .check()
+    }
+}
+
+struct Game<'a> {
+    pi: Mlp,
+    f: Mlp,
+    opt_pi: OAdam,
+    opt_f: OAdam,
+    config: &'a ResiduilConfig,
+    train: &'a Rows,
+    val: &'a Rows,
+}
+
+/// Sums over action dimensions, averages over rows: `mean_rows sum_dims x` (b x act_dim).
+fn row_mean(x: Tensor) -> Tensor {
+    x.sum_dim_intlist(Some(&[1i64][..]), false, Kind::Float)
+        .mean(Kind::Float)
+}
+
+impl Learner for Game<'_> {
+    fn step(&mut self, idx: &Tensor) -> Result<f64> {
+        let obs = self.train.obs.index_select(0, idx);
+        let z = self.train.z.index_select(0, idx);
+        let act = self.train.act.index_select(0, idx);
+
+        // The policy's move against the current adversary.
+        self.opt_pi.zero_grad();
+        let residual = &act - self.pi.forward(&obs);
+        let f_z = tch::no_grad(|| self.f.forward(&z));
+        let mut loss_pi = row_mean(2.0 * &residual * &f_z);
+        if self.config.bc_reg > 0.0 {
+            loss_pi = loss_pi + self.config.bc_reg * row_mean(residual.square());
+        }
+        loss_pi.backward();
+        self.opt_pi.step();
+
+        // The adversary's move against the updated policy.
+        self.opt_f.zero_grad();
+        let residual = tch::no_grad(|| &act - self.pi.forward(&obs));
+        let f_z = self.f.forward(&z);
+        let value = row_mean(2.0 * &residual * &f_z - f_z.square());
+        let loss_f = -&value + self.config.f_norm_penalty * f_z.norm();
+        loss_f.backward();
+        self.opt_f.step();
+        Ok(value.double_value(&[]))
+    }
+
+    /// The objective is the held-out projected error with `E[a - pi(s) | z]` estimated by
+    /// a ridge regression on the instrument ([`super::projected_error`]). The game's value
+    /// against the current adversary is not used: it is only a lower bound, smallest
+    /// where the adversary is weakest (at the start).
+    fn validate(&self) -> Validation {
+        tch::no_grad(|| {
+            let residual = &self.val.act - self.pi.forward(&self.val.obs);
+            Validation {
+                objective: super::projected_error(&self.val.z, &residual),
+                bc_mse: row_mean(residual.square()).double_value(&[]),
+            }
+        })
+    }
+
+    fn policy(&mut self) -> &mut Mlp {
+        &mut self.pi
+    }
+}
+
+/// Solves the game on `train`, validating on `val`.
+pub fn train(
+    train: &Rows,
+    val: &Rows,
+    fit_config: &FitConfig,
+    config: &ResiduilConfig,
+    ctx: &mut FitContext<'_>,
+) -> Result<Trained> {
+    fit_config.validate()?;
+    config.validate()?;
+    let (obs_dim, act_dim) = (train.obs.size()[1] as usize, train.act.size()[1] as usize);
+    let vs = nn::VarStore::new(Device::Cpu);
+    let mut pi = Mlp::new(&vs.root(), obs_dim, act_dim, &fit_config.net())?;
+    seeded_init(&mut pi, seeds::derive(fit_config.seed, "residuil-pi", 0))?;
+    let vs_f = nn::VarStore::new(Device::Cpu);
+    let adversary = NetConfig {
+        hidden: config.adversary_hidden.clone(),
+        ..NetConfig::default()
+    };
+    let mut f = Mlp::new(&vs_f.root(), obs_dim, act_dim, &adversary)?;
+    seeded_init(&mut f, seeds::derive(fit_config.seed, "residuil-f", 0))?;
+    let mut game = Game {
+        opt_pi: OAdam::new(&vs, config.oadam())?,
+        opt_f: OAdam::new(&vs_f, config.oadam())?,
+        pi,
+        f,
+        config,
+        train,
+        val,
+    };
+    let report = fit(&mut game, train.len(), fit_config, "residuil", ctx)?;
+    Ok(Trained {
+        vs,
+        pi: game.pi,
+        report,
+    })
+}
