@@ -13,10 +13,13 @@ use causil::policy::Policy;
 use causil::rollout::{episode_seeds, run_episode};
 use causil::sim::SimState;
 
+/// LQG rows for t >= H: the instrument z = s_{t-H} with its state, s_t, the recorded
+/// action a_t and the noise in it.
 struct Data {
     z: Vec<f64>,
     obs: Vec<f64>,
     act: Vec<f64>,
+    noise: Vec<f64>,
     states: Vec<SimState>,
     n: usize,
 }
@@ -30,6 +33,7 @@ fn record(episodes: usize, noise: NoiseConfig, seed: u64) -> Data {
         z: vec![],
         obs: vec![],
         act: vec![],
+        noise: vec![],
         states: vec![],
         n: 0,
     };
@@ -52,6 +56,7 @@ fn record(episodes: usize, noise: NoiseConfig, seed: u64) -> Data {
             data.states.push(steps[t - h].state.clone().unwrap());
             data.obs.extend(&steps[t].obs);
             data.act.extend(&steps[t].action);
+            data.noise.extend(&steps[t].noise);
             data.n += 1;
         }
     }
@@ -64,15 +69,11 @@ fn gain(policy: &NetPolicy) -> [f64; 2] {
     [at([1.0, 0.0]) - zero, at([0.0, 1.0]) - zero]
 }
 
-#[test]
-fn lqg_experiment() {
-    let noise = NoiseConfig {
-        sigma: 1.0,
-        horizon: 1,
-        dims: NoiseDims::Shared,
-    };
-    let train = record(100, noise, 1);
-    let val = record(20, noise, 2);
+/// Gain errors `|K - K*|` of BC, DoubIL and ResiduIL with linear policies, trained on 100
+/// LQG episodes of 200 steps (20 more held out) recorded under `noise`.
+fn gain_errors(noise: NoiseConfig, seed: u64) -> [f64; 3] {
+    let train = record(100, noise, 10 * seed + 1);
+    let val = record(20, noise, 10 * seed + 2);
     let normalizer = Normalizer::fit(&train.obs, train.n, 2).unwrap();
     let rows = Rows::new(&train.z, &train.obs, &train.act, train.n, &normalizer);
     let vrows = Rows::new(&val.z, &val.obs, &val.act, val.n, &normalizer);
@@ -83,72 +84,164 @@ fn lqg_experiment() {
         linear: true,
         patience: 0,
         val_every: 500,
+        seed,
         ..FitConfig::default()
     };
     let k_star = LqgExpert::new(&LqgConfig::default()).gain;
-    println!("K* = {k_star}");
-    let t = std::time::Instant::now();
-    let b = bc::train(&rows, &vrows, &fit, "bc", &mut FitContext::quiet()).unwrap();
-    let p = NetPolicy::from_mlp(&b.pi, normalizer.clone(), None).unwrap();
-    println!(
-        "BC gain {:?} {:?} {:.1}s",
-        gain(&p),
-        b.report,
-        t.elapsed().as_secs_f64()
-    );
+    let err = |pi: &causil::nets::Mlp| {
+        let g = gain(&NetPolicy::from_mlp(pi, normalizer.clone(), None).unwrap());
+        ((g[0] - k_star[0]).powi(2) + (g[1] - k_star[1]).powi(2)).sqrt()
+    };
+    let bc = bc::train(&rows, &vrows, &fit, "bc", &mut FitContext::quiet()).unwrap();
     let env = EnvName::Lqg.make(None).unwrap();
-    let t = std::time::Instant::now();
-    let d = doubil::train(
+    let data = DoubilData {
+        train: &rows,
+        train_anchors: Anchors {
+            z_obs: &train.z,
+            z_states: &train.states,
+        },
+        val: &vrows,
+        val_anchors: Anchors {
+            z_obs: &val.z,
+            z_states: &val.states,
+        },
+        noise,
+        normalizer: &normalizer,
+    };
+    let doubil_config = DoubilConfig {
+        anchor: 0.0,
+        ..DoubilConfig::default()
+    };
+    let doubil = doubil::train(
         env.as_ref(),
-        &DoubilData {
-            train: &rows,
-            train_anchors: Anchors {
-                z_obs: &train.z,
-                z_states: &train.states,
-            },
-            val: &vrows,
-            val_anchors: Anchors {
-                z_obs: &val.z,
-                z_states: &val.states,
-            },
-            noise,
-            normalizer: &normalizer,
-        },
+        &data,
         &fit,
-        &DoubilConfig {
-            anchor: 0.0,
-            ..DoubilConfig::default()
-        },
+        &doubil_config,
         &mut FitContext::quiet(),
     )
     .unwrap();
-    let p = NetPolicy::from_mlp(&d.trained.pi, normalizer.clone(), None).unwrap();
-    println!(
-        "DoubIL gain {:?} {:?} noise {:?} {:.1}s",
-        gain(&p),
-        d.trained.report,
-        d.noise,
-        t.elapsed().as_secs_f64()
-    );
-    let t = std::time::Instant::now();
-    let r = residuil::train(
+    let residuil_config = residuil::ResiduilConfig {
+        game_lr: 1e-3,
+        bc_reg: 0.0,
+        adversary_hidden: vec![],
+        ..Default::default()
+    };
+    let residuil = residuil::train(
         &rows,
         &vrows,
         &fit,
-        &residuil::ResiduilConfig {
-            game_lr: 1e-3,
-            bc_reg: 0.0,
-            adversary_hidden: vec![],
-            ..Default::default()
-        },
+        &residuil_config,
         &mut FitContext::quiet(),
     )
     .unwrap();
-    let p = NetPolicy::from_mlp(&r.pi, normalizer.clone(), None).unwrap();
-    println!(
-        "ResiduIL gain {:?} {:?} {:.1}s",
-        gain(&p),
-        r.report,
-        t.elapsed().as_secs_f64()
+    [err(&bc.pi), err(&doubil.trained.pi), err(&residuil.pi)]
+}
+
+fn shared(sigma: f64, horizon: usize) -> NoiseConfig {
+    NoiseConfig {
+        sigma,
+        horizon,
+        dims: NoiseDims::Shared,
+    }
+}
+
+// Tolerances come from 8 seeds (0..8) of each setting, measured with the settings above:
+//   H = 1, sigma 1: BC 1.41..1.64, DoubIL 0.016..0.179, ResiduIL 0.005..0.229
+//   H = 2, sigma 1: BC 2.17..2.28, DoubIL 0.42..0.78 (at most 0.35 of BC), ResiduIL 0.056..0.37
+//   sigma 0:        BC and DoubIL 0.000, ResiduIL at most 0.049
+// The tests run other seeds (100..103), so they check the claim out of sample. |K*| = 4.3.
+
+#[test]
+fn h1_bc_is_biased_while_doubil_and_residuil_recover_the_expert() {
+    for seed in 100..103 {
+        let [bc, doubil, residuil] = gain_errors(shared(1.0, 1), seed);
+        assert!(bc > 1.2, "seed {seed}: BC gain error {bc} is not biased");
+        assert!(doubil < 0.4, "seed {seed}: DoubIL gain error {doubil}");
+        assert!(
+            residuil < 0.4,
+            "seed {seed}: ResiduIL gain error {residuil}"
+        );
+    }
+}
+
+#[test]
+fn h2_instruments_two_steps_back_still_beat_bc() {
+    // DoubIL's stage 1 models P(a | s) alone, so its H-step resimulation misses the
+    // correlation between the intermediate actions' noise and the instrument: at H = 2 it
+    // removes most of BC's bias, not all (see doubil.rs). ResiduIL needs no such model.
+    for seed in 100..103 {
+        let [bc, doubil, residuil] = gain_errors(shared(1.0, 2), seed);
+        assert!(bc > 1.8, "seed {seed}: BC gain error {bc} is not biased");
+        assert!(doubil < 0.5 * bc, "seed {seed}: DoubIL {doubil} vs BC {bc}");
+        assert!(
+            residuil < 0.6,
+            "seed {seed}: ResiduIL gain error {residuil}"
+        );
+    }
+}
+
+#[test]
+fn without_noise_all_three_agree_on_the_expert() {
+    for horizon in [1, 2] {
+        let errors = gain_errors(shared(0.0, horizon), 100 + horizon as u64);
+        for (name, e) in ["BC", "DoubIL", "ResiduIL"].iter().zip(errors) {
+            assert!(e < 0.1, "H={horizon}: {name} gain error {e} without noise");
+        }
+    }
+}
+
+/// Sample correlation of two equally long series.
+fn correlation(x: &[f64], y: &[f64]) -> f64 {
+    let n = x.len() as f64;
+    let (mx, my) = (x.iter().sum::<f64>() / n, y.iter().sum::<f64>() / n);
+    let (mut sxy, mut sxx, mut syy) = (0.0, 0.0, 0.0);
+    for (a, b) in x.iter().zip(y) {
+        sxy += (a - mx) * (b - my);
+        sxx += (a - mx).powi(2);
+        syy += (b - my).powi(2);
+    }
+    sxy / (sxx * syy).sqrt()
+}
+
+#[test]
+fn resimulated_states_are_independent_of_the_recorded_noise() {
+    // H = 1: the recorded state s_t carries u_{t-1}, which is also in the recorded action's
+    // noise n_t = u_t + u_{t-1}; a state resimulated from s_{t-1} with fresh noise is not.
+    let noise = shared(1.0, 1);
+    let data = record(100, noise, 7);
+    let env = EnvName::Lqg.make(None).unwrap();
+    let expert = LqgExpert::new(&LqgConfig::default());
+    let fresh_noise = doubil::FreshNoise {
+        horizon: 1,
+        dims: NoiseDims::Shared,
+        scale: vec![1.0],
+    };
+    let anchors = Anchors {
+        z_obs: &data.z,
+        z_states: &data.states,
+    };
+    let fresh = doubil::resimulate(env.as_ref(), &expert, &anchors, &fresh_noise, 2, 3).unwrap();
+    // Velocity component of the recorded and the first fresh state of each row.
+    let recorded_v: Vec<f64> = data.obs.chunks(2).map(|s| s[1]).collect();
+    let fresh_v: Vec<f64> = fresh.chunks(4).map(|s| s[1]).collect();
+    let n = data.noise.len() as f64;
+    let bound = 4.0 / n.sqrt(); // 4 standard errors of a zero correlation (n = 19 900)
+    let recorded = correlation(&recorded_v, &data.noise);
+    let resimulated = correlation(&fresh_v, &data.noise);
+    assert!(
+        recorded > 0.1,
+        "recorded states barely correlate with the noise: {recorded}"
+    );
+    assert!(
+        resimulated.abs() < bound,
+        "fresh states correlate with the noise: {resimulated}"
+    );
+    // And the fresh states still follow the instrument (a strong one: one step back). Both
+    // share E[s_t | s_{t-1}] and differ by independent noise (measured 0.81; the sampling
+    // error at this n is about 0.005).
+    let follow = correlation(&fresh_v, &recorded_v);
+    assert!(
+        follow > 0.7,
+        "fresh vs recorded {follow}, recorded vs noise {recorded}"
     );
 }

@@ -89,15 +89,16 @@ pub struct Anchors<'a> {
     pub z_states: &'a [SimState],
 }
 
-/// The fresh noise of the resimulation: the recording's TCN structure (horizon and
-/// shared or independent draws), scaled per action dimension to the stage-1 residuals.
+/// The fresh noise of the resimulation: `a = pi_1(s) + scale * xi` with `xi ~ N(0, 1)` drawn
+/// anew at every step (stage 1 models `P(a | s)` as a Gaussian around BC), shared or
+/// independent across action dimensions as in the recording.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FreshNoise {
     /// Steps rolled from the restored state (H).
     pub horizon: usize,
     /// Shared or independent draws, as in the recording.
     pub dims: NoiseDims,
-    /// Standard deviation of the summed noise per action dimension (act_dim).
+    /// Standard deviation of the stage-1 residuals per action dimension (act_dim).
     pub scale: Vec<f64>,
 }
 
@@ -123,10 +124,11 @@ pub fn resimulate(
             noise.scale.len()
         )));
     }
-    // Unit-variance TCN with the recording's structure; scaled per dimension below.
+    // Unit-variance draws, independent across steps, shared or not across dimensions as
+    // in the recording; scaled per dimension below.
     let unit = NoiseConfig {
-        sigma: 1.0 / ((noise.horizon + 1) as f64).sqrt(),
-        horizon: noise.horizon,
+        sigma: 1.0,
+        horizon: 0,
         dims: noise.dims,
     };
     let workers = rayon::current_num_threads().max(1);
