@@ -3,8 +3,9 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::data::Recording;
 use crate::env::Env;
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::noise::{NoiseConfig, Tcn};
 use crate::policy::Policy;
 use crate::rollout::{episode_seeds, run_episodes, EpisodeSummary, Lane};
@@ -52,6 +53,43 @@ pub fn evaluate(
         start += n;
     }
     Ok(summaries)
+}
+
+/// The action error of `policy` on a recording: the mean over its steps of
+/// `|pi(s_t) - pi_E(s_t)|^2` (summed over action dimensions) against the expert's clean
+/// actions, on the recorded states.
+pub fn action_error(policy: &dyn Policy, recording: &Recording) -> Result<f64> {
+    let info = &recording.info;
+    if policy.obs_dim() != info.obs_dim || policy.act_dim() != info.act_dim {
+        return Err(Error::file(
+            &recording.path,
+            format!(
+                "recorded with observations of {} and actions of {}, but the policy maps {} -> {}",
+                info.obs_dim,
+                info.act_dim,
+                policy.obs_dim(),
+                policy.act_dim()
+            ),
+        ));
+    }
+    let steps: Vec<&crate::rollout::StepRecord> =
+        recording.episodes.iter().flat_map(|e| &e.steps).collect();
+    if steps.is_empty() {
+        return Err(Error::file(&recording.path, "the recording holds no steps"));
+    }
+    let obs: Vec<f64> = steps.iter().flat_map(|s| s.obs.iter().copied()).collect();
+    let actions = policy.act_batch(&obs, steps.len());
+    let total: f64 = actions
+        .chunks_exact(info.act_dim)
+        .zip(&steps)
+        .map(|(a, s)| {
+            a.iter()
+                .zip(&s.expert_action)
+                .map(|(a, e)| (a - e).powi(2))
+                .sum::<f64>()
+        })
+        .sum();
+    Ok(total / steps.len() as f64)
 }
 
 #[cfg(test)]

@@ -10,9 +10,18 @@ pub mod policy;
 pub mod sim;
 
 pub use error::{Error, Result};
+pub mod algos;
 pub mod bench;
 pub mod cli;
+pub mod data;
 pub mod eval;
+pub mod expert;
+pub mod net_policy;
+pub mod nets;
 pub mod noise;
+pub mod optim;
+pub mod policy_file;
+pub mod record;
 pub mod rollout;
 pub mod seeds;
+pub mod train;

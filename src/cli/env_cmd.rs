@@ -141,8 +141,8 @@ impl RolloutReport {
         }
     }
 
-    /// Prints the report as text.
-    pub fn print(&self) {
+    /// Prints the means as text.
+    pub fn print_summary(&self) {
         println!(
             "{} x {} episodes: return {:.2} ± {:.2} (s.e.), length {:.1}",
             self.policy, self.episodes, self.return_mean, self.return_se, self.length_mean
@@ -152,6 +152,11 @@ impl RolloutReport {
             "  per episode: forward {:.2}, control {:.2}, contact {:.2}, healthy {:.2}",
             t.forward, t.control, t.contact, t.healthy
         );
+    }
+
+    /// Prints the means and every episode as text.
+    pub fn print(&self) {
+        self.print_summary();
         for (i, e) in self.per_episode.iter().enumerate() {
             println!(
                 "  episode {i:>3}: return {:>10.2}  length {:>4}{}",

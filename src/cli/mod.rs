@@ -2,11 +2,19 @@
 //! work, and `main` prints the error chain and returns an exit code.
 
 mod env_cmd;
+mod eval_cmd;
 mod output;
+mod record_cmd;
+mod train_cmd;
 
 use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::OnceLock;
 
-use clap::{Parser, Subcommand};
+use clap::{Args, Parser, Subcommand};
+
+use crate::env::EnvName;
+use crate::noise::{NoiseConfig, NoiseDims};
 
 /// Causal imitation learning under temporally correlated noise, with MuJoCo in the loop.
 ///
@@ -26,9 +34,64 @@ enum Command {
     /// Inspect the environments and run simple baseline policies.
     #[command(subcommand)]
     Env(env_cmd::EnvCommand),
+    /// Record confounded expert demonstrations to an MCAP file.
+    Record(record_cmd::RecordArgs),
+    /// Summarise a recording.
+    Inspect(record_cmd::InspectArgs),
+    /// Train BC, DoubIL or ResiduIL on a recording.
+    Train(Box<train_cmd::TrainArgs>),
+    /// Evaluate a policy: returns with and without noise, action error on test files.
+    Eval(eval_cmd::EvalArgs),
     /// Throughput benchmarks, each against a baseline measured in the same run.
     #[command(subcommand)]
     Bench(env_cmd::BenchCommand),
+}
+
+/// The confounding noise of a recording or an evaluation.
+#[derive(Args)]
+pub struct NoiseArgs {
+    /// Standard deviation of each noise draw (default: 3 for half-cheetah, 2 for ant, 1
+    /// for lqg, as in the paper).
+    #[arg(long)]
+    sigma: Option<f64>,
+    /// How many past draws each step's noise carries (H): a_t = pi(s_t) + u_t + ... + u_{t-H}.
+    #[arg(long = "noise-horizon", default_value_t = 1)]
+    horizon: usize,
+    /// One draw per step shared by every action dimension, or one per dimension.
+    #[arg(long, value_enum, default_value = "shared")]
+    noise_dims: NoiseDims,
+}
+
+impl NoiseArgs {
+    /// The noise for `env`, with its default sigma unless given.
+    pub fn config(&self, env: EnvName) -> crate::Result<NoiseConfig> {
+        let config = NoiseConfig {
+            sigma: self.sigma.unwrap_or(env.default_sigma()),
+            horizon: self.horizon,
+            dims: self.noise_dims,
+        };
+        config.validate()?;
+        Ok(config)
+    }
+}
+
+/// The process's Ctrl-C flag: the first Ctrl-C sets it (long work stops at a safe point
+/// and keeps what it has), a second one exits at once with code 130.
+pub fn interrupt_flag() -> &'static AtomicBool {
+    static FLAG: OnceLock<&'static AtomicBool> = OnceLock::new();
+    FLAG.get_or_init(|| {
+        let flag: &'static AtomicBool = Box::leak(Box::new(AtomicBool::new(false)));
+        let handler = ctrlc::set_handler(move || {
+            if flag.swap(true, Ordering::SeqCst) {
+                std::process::exit(130);
+            }
+            eprintln!("\ninterrupted: finishing the current step (Ctrl-C again to quit now)");
+        });
+        if let Err(e) = handler {
+            eprintln!("warning: cannot catch Ctrl-C: {e}");
+        }
+        flag
+    })
 }
 
 /// Parses the command line, runs the command, and maps errors to exit code 1 (2 for a
@@ -37,6 +100,10 @@ pub fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Env(cmd) => env_cmd::run(cmd),
+        Command::Record(args) => record_cmd::run_record(args),
+        Command::Inspect(args) => record_cmd::run_inspect(args),
+        Command::Train(args) => train_cmd::run(*args),
+        Command::Eval(args) => eval_cmd::run(args),
         Command::Bench(cmd) => env_cmd::bench(cmd),
     };
     match result {

@@ -51,6 +51,16 @@ impl EnvName {
             .find(|e| e.as_str() == name)
     }
 
+    /// The default confounding noise scale sigma: the paper's 3 for half-cheetah and 2 for
+    /// the ant; 1 (the paper's standard normal) for the LQG system.
+    pub fn default_sigma(self) -> f64 {
+        match self {
+            EnvName::HalfCheetah => 3.0,
+            EnvName::Ant => 2.0,
+            EnvName::Lqg => 1.0,
+        }
+    }
+
     /// Builds the environment, from the shipped model or from a user's MJCF file with the
     /// same joint and actuator layout.
     pub fn make(self, model: Option<&Path>) -> Result<Box<dyn Env>> {

@@ -18,6 +18,7 @@ mod ffi {
     include!(concat!(env!("OUT_DIR"), "/mujoco_bindings.rs"));
 }
 
+pub mod cpu;
 mod state;
 
 pub use state::SimState;

@@ -1,0 +1,131 @@
+//! `causil eval`: returns with and without noise, and the action error on test files.
+
+use std::path::PathBuf;
+
+use clap::{Args, ValueEnum};
+use serde::Serialize;
+
+use super::env_cmd::RolloutReport;
+use super::output::print_json;
+use super::NoiseArgs;
+use crate::data::Recording;
+use crate::eval::{action_error, evaluate, EvalConfig};
+use crate::noise::NoiseConfig;
+
+/// Which noise the evaluation episodes run under.
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum NoiseMode {
+    /// The policy acts alone.
+    None,
+    /// Under the TCN process (--sigma, --horizon, --noise-dims).
+    Tcn,
+    /// Both, reported side by side.
+    Both,
+}
+
+/// Evaluates a policy headlessly: returns (mean, standard error, lengths, reward terms)
+/// and the action error against the expert on recorded test states.
+#[derive(Args)]
+pub struct EvalArgs {
+    /// The policy file.
+    #[arg(long)]
+    policy: PathBuf,
+    /// A user MJCF file for the same robot instead of the shipped model.
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Number of episodes per noise setting.
+    #[arg(long, default_value_t = 100)]
+    episodes: usize,
+    /// Noise during the episodes.
+    #[arg(long, value_enum, default_value = "both")]
+    noise: NoiseMode,
+    #[command(flatten)]
+    tcn: NoiseArgs,
+    /// Recordings whose states measure the action error against the expert's clean actions.
+    #[arg(long)]
+    test: Vec<PathBuf>,
+    /// Seed of the evaluation episodes.
+    #[arg(long, default_value_t = 12345)]
+    seed: u64,
+    /// Print JSON instead of text.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Serialize)]
+struct ActionError {
+    file: String,
+    steps: usize,
+    mse: f64,
+}
+
+#[derive(Serialize)]
+struct EvalReport {
+    policy: String,
+    algo: String,
+    noiseless: Option<RolloutReport>,
+    tcn: Option<(NoiseConfig, RolloutReport)>,
+    action_error: Vec<ActionError>,
+}
+
+pub fn run(args: EvalArgs) -> anyhow::Result<()> {
+    let (policy, meta) = crate::policy_file::load(&args.policy)?;
+    let env = meta.env.make(args.model.as_deref())?;
+    crate::policy_file::check_env(&meta, env.spec())?;
+    let tcn = args.tcn.config(meta.env)?;
+    let run = |noise: NoiseConfig, label: &str| -> anyhow::Result<RolloutReport> {
+        let config = EvalConfig {
+            episodes: args.episodes,
+            noise,
+            seed: args.seed,
+        };
+        let episodes = evaluate(env.as_ref(), &policy, &config)?;
+        Ok(RolloutReport::new(meta.env, label.to_string(), episodes))
+    };
+    let noiseless = match args.noise {
+        NoiseMode::None | NoiseMode::Both => Some(run(NoiseConfig::none(), "noiseless")?),
+        NoiseMode::Tcn => None,
+    };
+    let under_tcn = match args.noise {
+        NoiseMode::Tcn | NoiseMode::Both => Some((tcn, run(tcn, "tcn")?)),
+        NoiseMode::None => None,
+    };
+    let mut errors = Vec::new();
+    for file in &args.test {
+        let recording = Recording::open(file)?;
+        recording.check_env(env.spec())?;
+        errors.push(ActionError {
+            file: file.display().to_string(),
+            steps: recording.steps(),
+            mse: action_error(&policy, &recording)?,
+        });
+    }
+    let report = EvalReport {
+        policy: args.policy.display().to_string(),
+        algo: meta.algo.clone(),
+        noiseless,
+        tcn: under_tcn,
+        action_error: errors,
+    };
+    if args.json {
+        return print_json(&report);
+    }
+    println!("{} ({}, {})", report.policy, report.algo, meta.env);
+    if let Some(r) = &report.noiseless {
+        r.print_summary();
+    }
+    if let Some((noise, r)) = &report.tcn {
+        println!(
+            "  tcn: sigma {}, horizon {}, {:?}",
+            noise.sigma, noise.horizon, noise.dims
+        );
+        r.print_summary();
+    }
+    for e in &report.action_error {
+        println!(
+            "  action error {:.5} on {} ({} steps)",
+            e.mse, e.file, e.steps
+        );
+    }
+    Ok(())
+}

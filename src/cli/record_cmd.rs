@@ -1,0 +1,117 @@
+//! `causil record` and `causil inspect`.
+
+use std::path::PathBuf;
+
+use clap::Args;
+
+use super::output::{print_json, progress};
+use super::{interrupt_flag, NoiseArgs};
+use crate::data::{Recorder, Recording, RecordingInfo};
+use crate::env::EnvName;
+use crate::record::{record, summary, RecordConfig};
+
+/// Records confounded expert demonstrations to an MCAP file.
+#[derive(Args)]
+pub struct RecordArgs {
+    /// Which environment.
+    #[arg(long, value_enum)]
+    env: EnvName,
+    /// The expert's policy file (default: the shipped expert of the env; the optimal
+    /// controller for lqg).
+    #[arg(long)]
+    expert: Option<PathBuf>,
+    /// A user MJCF file for the same robot instead of the shipped model.
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Number of episodes.
+    #[arg(long, default_value_t = 50)]
+    episodes: usize,
+    #[command(flatten)]
+    noise: NoiseArgs,
+    /// Seed of the episode resets and the noise.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Output MCAP file.
+    #[arg(short, long)]
+    output: PathBuf,
+    /// Overwrite the output if it exists.
+    #[arg(long)]
+    force: bool,
+    /// Print a JSON summary of the recording.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Summarises a recording: env, episodes, steps, noise, returns.
+#[derive(Args)]
+pub struct InspectArgs {
+    /// The MCAP file.
+    file: PathBuf,
+    /// Print JSON instead of text.
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn run_record(args: RecordArgs) -> anyhow::Result<()> {
+    let mut env = args.env.make(args.model.as_deref())?;
+    let expert = crate::expert::load(args.env, args.expert.as_deref())?;
+    let noise = args.noise.config(args.env)?;
+    let config = RecordConfig {
+        episodes: args.episodes,
+        noise,
+        seed: args.seed,
+    };
+    let info = RecordingInfo::new(
+        env.spec(),
+        noise,
+        &expert.description,
+        &expert.hash,
+        args.seed,
+    );
+    let mut recorder = Recorder::create(&args.output, info, args.force)?;
+    let bar = progress(args.episodes as u64, "record");
+    let interrupted = interrupt_flag();
+    let written = record(
+        env.as_mut(),
+        expert.policy.as_ref(),
+        &config,
+        &mut recorder,
+        interrupted,
+        &|done, summary| {
+            bar.set_position(done as u64);
+            bar.set_message(format!("return {:.1}", summary.ret()));
+        },
+    )?;
+    bar.finish_and_clear();
+    let path = recorder.finish()?;
+    let stopped = written < args.episodes;
+    if stopped {
+        eprintln!(
+            "interrupted: kept the {written} complete episode(s) in {}",
+            path.display()
+        );
+    }
+    let recording = Recording::open(&path)?;
+    let s = summary(&recording);
+    if args.json {
+        print_json(&s)?;
+    } else {
+        println!("wrote {}", path.display());
+        println!("{s}");
+    }
+    if stopped {
+        return Err(crate::Error::Interrupted.into());
+    }
+    Ok(())
+}
+
+pub fn run_inspect(args: InspectArgs) -> anyhow::Result<()> {
+    let recording = Recording::open(&args.file)?;
+    let s = summary(&recording);
+    if args.json {
+        print_json(&s)
+    } else {
+        println!("{s}");
+        Ok(())
+    }
+}

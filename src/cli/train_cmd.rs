@@ -1,0 +1,147 @@
+//! `causil train`: a policy from recorded demonstrations.
+
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::PathBuf;
+
+use clap::Args;
+use serde::Serialize;
+
+use super::interrupt_flag;
+use super::output::{print_json, progress};
+use crate::algos::doubil::DoubilConfig;
+use crate::algos::residuil::ResiduilConfig;
+use crate::algos::{Algo, FitConfig, FitContext, FitReport, Stop};
+use crate::data::Recording;
+use crate::env::short_hash;
+use crate::train::{train, TrainConfig};
+
+/// Trains BC, DoubIL or ResiduIL on an MCAP recording and writes a policy file.
+#[derive(Args)]
+pub struct TrainArgs {
+    /// The learner.
+    #[arg(long, value_enum)]
+    algo: Algo,
+    /// The recording (from `causil record`).
+    #[arg(long)]
+    data: PathBuf,
+    /// Output policy file (safetensors with a JSON header).
+    #[arg(short, long)]
+    output: PathBuf,
+    /// Overwrite the output if it exists.
+    #[arg(long)]
+    force: bool,
+    /// Instrument lag H (default: the recording's noise horizon).
+    #[arg(long)]
+    horizon: Option<usize>,
+    /// JSON-lines training log (default: <output>.log.jsonl).
+    #[arg(long)]
+    log: Option<PathBuf>,
+    /// A user MJCF for DoubIL's resimulation (must match the recording's model hash).
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Threads for libtorch (1 is fastest for these network sizes on 2 cores).
+    #[arg(long, default_value_t = 1)]
+    threads: usize,
+    #[command(flatten)]
+    fit: FitConfig,
+    #[command(flatten)]
+    doubil: DoubilConfig,
+    #[command(flatten)]
+    residuil: ResiduilConfig,
+    /// Print a JSON report.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Serialize)]
+struct Report<'a> {
+    output: String,
+    algo: Algo,
+    stages: &'a [FitReport],
+    resim_s: f64,
+    fresh_states: usize,
+    wall_s: f64,
+}
+
+pub fn run(args: TrainArgs) -> anyhow::Result<()> {
+    if args.output.exists() && !args.force {
+        anyhow::bail!(
+            "{} exists: pass --force to overwrite it",
+            args.output.display()
+        );
+    }
+    crate::nets::init_torch(args.threads)?;
+    let recording = Recording::open(&args.data)?;
+    let bytes = std::fs::read(&args.data).map_err(|e| crate::Error::io(&args.data, e))?;
+    let config = TrainConfig {
+        algo: args.algo,
+        horizon: args.horizon,
+        fit: args.fit,
+        doubil: args.doubil,
+        residuil: args.residuil,
+        model: args.model,
+    };
+    let log_path = args.log.unwrap_or_else(|| {
+        let mut p = args.output.clone().into_os_string();
+        p.push(".log.jsonl");
+        p.into()
+    });
+    let mut log =
+        BufWriter::new(File::create(&log_path).map_err(|e| crate::Error::io(&log_path, e))?);
+    let bar = progress(config.fit.steps as u64, args.algo.as_str());
+    let mut ctx = FitContext {
+        log: Some(&mut log),
+        progress: &|stage, step, _total, val| {
+            bar.set_prefix(stage.to_string());
+            bar.set_position(step as u64);
+            bar.set_message(format!(
+                "val {:.4} (bc mse {:.4})",
+                val.objective, val.bc_mse
+            ));
+        },
+        interrupted: interrupt_flag(),
+    };
+    let outcome = train(&recording, &short_hash(&bytes), &config, &mut ctx)?;
+    bar.finish_and_clear();
+    drop(ctx);
+    std::io::Write::flush(&mut log).map_err(|e| crate::Error::io(&log_path, e))?;
+    let interrupted = outcome.stages.iter().any(|s| s.stop == Stop::Interrupted);
+    crate::policy_file::save(&args.output, &outcome.policy, &outcome.meta)?;
+    let report = Report {
+        output: args.output.display().to_string(),
+        algo: args.algo,
+        stages: &outcome.stages,
+        resim_s: outcome.resim_s,
+        fresh_states: outcome.fresh_states,
+        wall_s: outcome.wall_s,
+    };
+    if args.json {
+        print_json(&report)?;
+    } else {
+        for s in &outcome.stages {
+            println!(
+                "{:<14} {:>6} steps ({:?}), kept step {} with val {:.5} (bc mse {:.5}), {:.1} s, {:.3} ms/step",
+                s.stage, s.steps, s.stop, s.best_step, s.best.objective, s.best.bc_mse, s.wall_s, s.ms_per_step
+            );
+        }
+        if outcome.fresh_states > 0 {
+            println!(
+                "resimulation   {} fresh states in {:.1} s ({:.0}/s)",
+                outcome.fresh_states,
+                outcome.resim_s,
+                outcome.fresh_states as f64 / outcome.resim_s
+            );
+        }
+        println!(
+            "wrote {} (log {})",
+            args.output.display(),
+            log_path.display()
+        );
+    }
+    if interrupted {
+        eprintln!("interrupted: saved the best weights so far");
+        return Err(crate::Error::Interrupted.into());
+    }
+    Ok(())
+}

@@ -1,0 +1,184 @@
+//! Transitions for the learners: `(z, z_state, obs, act, expert_act)` rows, with the
+//! observation and simulator state `H` steps back as the instrument.
+
+use std::collections::BTreeSet;
+
+use rand::seq::SliceRandom;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use super::Recording;
+use crate::error::{Error, Result};
+use crate::seeds;
+use crate::sim::SimState;
+
+/// The steps t >= H of a recording's episodes, one row each, episode by episode in order.
+/// Row-major arrays of `n` = [`Dataset::len`] rows.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Dataset {
+    /// The instrument lag H: `z` is the observation H steps before `obs`.
+    pub horizon: usize,
+    /// Observation length.
+    pub obs_dim: usize,
+    /// Action length.
+    pub act_dim: usize,
+    /// The instrument, obs_{t-H} (n x obs_dim).
+    pub z: Vec<f64>,
+    /// The simulator state at t-H, matching `z` (n), for restoring (DoubIL).
+    pub z_state: Vec<SimState>,
+    /// The observation obs_t (n x obs_dim).
+    pub obs: Vec<f64>,
+    /// The recorded, noisy action a_t (n x act_dim): the learners' target.
+    pub act: Vec<f64>,
+    /// The expert's clean action at t (n x act_dim): for evaluation only.
+    pub expert_act: Vec<f64>,
+    /// The recording's episode index of each row (n).
+    pub episode: Vec<usize>,
+}
+
+impl Dataset {
+    /// The rows of every episode of `recording` with lag `horizon`. Fails when no episode is
+    /// longer than `horizon` steps.
+    pub fn new(recording: &Recording, horizon: usize) -> Result<Dataset> {
+        let info = &recording.info;
+        let mut data = Dataset::empty(horizon, info.obs_dim, info.act_dim);
+        for episode in &recording.episodes {
+            let later = &episode.steps[horizon.min(episode.steps.len())..];
+            // `before` is step t - H of `now`, step t.
+            for (before, now) in episode.steps.iter().zip(later) {
+                let z_state = before.state.as_ref().ok_or_else(|| {
+                    Error::file(
+                        &recording.path,
+                        format!(
+                            "episode {} step {} has no simulator state",
+                            episode.index, before.t
+                        ),
+                    )
+                })?;
+                let row = Row {
+                    z: &before.obs,
+                    z_state,
+                    obs: &now.obs,
+                    act: &now.action,
+                    expert_act: &now.expert_action,
+                    episode: episode.index,
+                };
+                data.push(row);
+            }
+        }
+        if data.is_empty() {
+            let longest = recording.episodes.iter().map(|e| e.steps.len()).max();
+            return Err(Error::file(
+                &recording.path,
+                match longest {
+                    None => "the recording holds no episodes".to_string(),
+                    Some(longest) => format!(
+                        "no step has an instrument {horizon} steps back: the longest episode has \
+                         {longest} steps (lower the horizon H)"
+                    ),
+                },
+            ));
+        }
+        Ok(data)
+    }
+
+    fn empty(horizon: usize, obs_dim: usize, act_dim: usize) -> Dataset {
+        Dataset {
+            horizon,
+            obs_dim,
+            act_dim,
+            z: Vec::new(),
+            z_state: Vec::new(),
+            obs: Vec::new(),
+            act: Vec::new(),
+            expert_act: Vec::new(),
+            episode: Vec::new(),
+        }
+    }
+
+    /// Appends a row.
+    fn push(&mut self, row: Row) {
+        self.z.extend_from_slice(row.z);
+        self.z_state.push(row.z_state.clone());
+        self.obs.extend_from_slice(row.obs);
+        self.act.extend_from_slice(row.act);
+        self.expert_act.extend_from_slice(row.expert_act);
+        self.episode.push(row.episode);
+    }
+
+    /// Row `i`.
+    fn row(&self, i: usize) -> Row<'_> {
+        let (o, a) = (
+            i * self.obs_dim..(i + 1) * self.obs_dim,
+            i * self.act_dim..(i + 1) * self.act_dim,
+        );
+        Row {
+            z: &self.z[o.clone()],
+            z_state: &self.z_state[i],
+            obs: &self.obs[o],
+            act: &self.act[a.clone()],
+            expert_act: &self.expert_act[a],
+            episode: self.episode[i],
+        }
+    }
+
+    /// Number of rows n.
+    pub fn len(&self) -> usize {
+        self.episode.len()
+    }
+
+    /// Whether there are no rows.
+    pub fn is_empty(&self) -> bool {
+        self.episode.is_empty()
+    }
+
+    /// The distinct episode indices, ascending.
+    pub fn episodes(&self) -> Vec<usize> {
+        let set: BTreeSet<usize> = self.episode.iter().copied().collect();
+        set.into_iter().collect()
+    }
+
+    /// Splits by whole episodes into (training, validation): about `validation_fraction` of
+    /// the episodes, drawn with `seed`, go to validation; with two or more episodes each
+    /// side gets at least one, with one episode validation is empty.
+    pub fn split(&self, validation_fraction: f64, seed: u64) -> Result<(Dataset, Dataset)> {
+        if !(validation_fraction > 0.0 && validation_fraction < 1.0) {
+            return Err(Error::Invalid(format!(
+                "the validation fraction must be strictly between 0 and 1, got {validation_fraction}"
+            )));
+        }
+        let mut episodes = self.episodes();
+        let n = episodes.len();
+        let n_val = if n < 2 {
+            0
+        } else {
+            ((validation_fraction * n as f64).round() as usize).clamp(1, n - 1)
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(seeds::derive(seed, "split", 0));
+        episodes.shuffle(&mut rng);
+        let validation: BTreeSet<usize> = episodes[..n_val].iter().copied().collect();
+        Ok((
+            self.select(|e| !validation.contains(&e)),
+            self.select(|e| validation.contains(&e)),
+        ))
+    }
+
+    /// The rows whose episode passes `keep`.
+    fn select(&self, keep: impl Fn(usize) -> bool) -> Dataset {
+        let mut out = Dataset::empty(self.horizon, self.obs_dim, self.act_dim);
+        for i in (0..self.len()).filter(|&i| keep(self.episode[i])) {
+            out.push(self.row(i));
+        }
+        out
+    }
+}
+
+/// One row of a [`Dataset`], borrowed.
+struct Row<'a> {
+    z: &'a [f64],
+    z_state: &'a SimState,
+    obs: &'a [f64],
+    act: &'a [f64],
+    expert_act: &'a [f64],
+    episode: usize,
+}

@@ -1,0 +1,278 @@
+//! Writing recordings: complete episodes only, into `<path>.partial`, renamed into place
+//! when finished.
+
+use std::borrow::Cow;
+use std::collections::BTreeMap;
+use std::fs::{self, File};
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use mcap::records::{MessageHeader, Metadata};
+use serde::Serialize;
+
+use super::messages::{
+    schemas, EpisodeMessage, StateMessage, StepMessage, INFO_KEY, METADATA_NAME,
+};
+use super::{Episode, RecordingInfo, StateSizes};
+use crate::error::{Error, Result};
+
+/// A channel of the file being written.
+#[derive(Default)]
+struct Topic {
+    id: u16,
+    /// Messages written so far (the next message's sequence number).
+    sequence: u32,
+}
+
+impl Topic {
+    /// Writes one message on this topic.
+    fn write(
+        &mut self,
+        mcap: &mut mcap::Writer<'static, BufWriter<File>>,
+        partial: &Path,
+        log_time: u64,
+        message: &impl Serialize,
+    ) -> Result<()> {
+        let data = serde_json::to_vec(message)
+            .map_err(|e| Error::Invalid(format!("a message does not serialise: {e}")))?;
+        let header = MessageHeader {
+            channel_id: self.id,
+            sequence: self.sequence,
+            log_time,
+            publish_time: log_time,
+        };
+        self.sequence = self.sequence.wrapping_add(1);
+        mcap.write_to_known_channel(&header, &data)
+            .map_err(|e| mcap_error(partial, e))
+    }
+}
+
+/// Writes a recording, one complete episode at a time.
+///
+/// The file is written as `<path>.partial` and renamed to `path` by [`Recorder::finish`]. A
+/// recorder dropped without `finish` (an error, a panic) finishes the file itself if it holds
+/// at least one complete episode, so no completed episode is lost; otherwise it removes the
+/// partial file.
+pub struct Recorder {
+    path: PathBuf,
+    partial: PathBuf,
+    info: RecordingInfo,
+    mcap: mcap::Writer<'static, BufWriter<File>>,
+    step: Topic,
+    state: Topic,
+    episode: Topic,
+    /// Episodes written.
+    episodes: usize,
+    /// Log time at which the next episode starts, ns.
+    start_ns: u64,
+    /// One step's simulated time, ns.
+    dt_ns: u64,
+    /// State sizes of the episodes written.
+    state_sizes: Option<StateSizes>,
+    /// An episode's messages are partly written (a write failed): the file is unusable.
+    mid_episode: bool,
+    /// The file was finished (or abandoned) already.
+    closed: bool,
+}
+
+impl Recorder {
+    /// Starts a recording at `path`, refusing an existing file unless `force`.
+    pub fn create(path: impl AsRef<Path>, info: RecordingInfo, force: bool) -> Result<Recorder> {
+        let path = path.as_ref().to_path_buf();
+        info.check()
+            .map_err(|problem| Error::file(&path, format!("cannot record: {problem}")))?;
+        if !force && path.exists() {
+            return Err(Error::file(
+                &path,
+                "already exists; pass --force to overwrite it",
+            ));
+        }
+        let mut partial = path.clone().into_os_string();
+        partial.push(".partial");
+        let partial = PathBuf::from(partial);
+        let file = File::create(&partial).map_err(|e| Error::io(&partial, e))?;
+        let mcap = mcap::WriteOptions::new()
+            .compression(Some(mcap::Compression::Zstd))
+            .create(BufWriter::new(file));
+        let mcap = match mcap {
+            Ok(mcap) => mcap,
+            Err(e) => {
+                // Best effort: the error that matters is the one returned.
+                let _ = fs::remove_file(&partial);
+                return Err(mcap_error(&partial, e));
+            }
+        };
+        // At least 1 ns, so that log times increase even with sub-nanosecond steps.
+        let dt_ns = ((info.dt * 1e9).round() as u64).max(1);
+        // From here on, an error drops the recorder, which removes the partial file.
+        let mut recorder = Recorder {
+            path,
+            partial,
+            info,
+            mcap,
+            step: Topic::default(),
+            state: Topic::default(),
+            episode: Topic::default(),
+            episodes: 0,
+            start_ns: 0,
+            dt_ns,
+            state_sizes: None,
+            mid_episode: false,
+            closed: false,
+        };
+        recorder.write_header()?;
+        Ok(recorder)
+    }
+
+    /// Writes the metadata record and declares the topics with their schemas.
+    fn write_header(&mut self) -> Result<()> {
+        let info_json = serde_json::to_string(&self.info)
+            .map_err(|e| Error::Invalid(format!("the recording info does not serialise: {e}")))?;
+        let metadata = BTreeMap::from([
+            (INFO_KEY.to_string(), info_json),
+            (
+                "format_version".into(),
+                self.info.format_version.to_string(),
+            ),
+            ("env".into(), self.info.env.to_string()),
+            ("expert".into(), self.info.expert.clone()),
+            ("seed".into(), self.info.seed.to_string()),
+            ("tool_version".into(), self.info.tool_version.clone()),
+        ]);
+        self.mcap
+            .write_metadata(&Metadata {
+                name: METADATA_NAME.into(),
+                metadata,
+            })
+            .map_err(|e| mcap_error(&self.partial, e))?;
+        let mut ids = [0; 3];
+        for (id, (topic, name, schema)) in ids.iter_mut().zip(schemas(&self.info)) {
+            let channel = mcap::Channel {
+                topic: topic.into(),
+                schema: Some(Arc::new(mcap::Schema {
+                    name: name.into(),
+                    encoding: "jsonschema".into(),
+                    data: Cow::Owned(schema.to_string().into_bytes()),
+                })),
+                message_encoding: "json".into(),
+                metadata: BTreeMap::new(),
+            };
+            *id = self
+                .mcap
+                .add_channel(&channel)
+                .map_err(|e| mcap_error(&self.partial, e))?;
+        }
+        [self.step.id, self.state.id, self.episode.id] = ids;
+        Ok(())
+    }
+
+    /// The configuration being recorded.
+    pub fn info(&self) -> &RecordingInfo {
+        &self.info
+    }
+
+    /// The file this recorder finishes into.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Episodes written so far; the next episode's index.
+    pub fn episodes(&self) -> usize {
+        self.episodes
+    }
+
+    /// Checks a complete episode (its index must be [`Recorder::episodes`]; every number
+    /// finite; sizes as in the info; a state for every step) and writes it: its `/state` and
+    /// `/step` messages, then its `/episode` record, then ends the chunk.
+    pub fn write_episode(&mut self, episode: &Episode) -> Result<()> {
+        let refuse = |problem: String| {
+            Error::file(
+                &self.path,
+                format!("refusing to write episode {}: {problem}", episode.index),
+            )
+        };
+        if self.mid_episode {
+            return Err(refuse(
+                "an earlier write failed, so the recording cannot continue".into(),
+            ));
+        }
+        if episode.index != self.episodes {
+            return Err(refuse(format!(
+                "the next episode of the recording is {}",
+                self.episodes
+            )));
+        }
+        let sizes = episode
+            .check(&self.info, self.state_sizes)
+            .map_err(refuse)?;
+        self.mid_episode = true;
+        let (mcap, partial) = (&mut self.mcap, &self.partial);
+        for step in &episode.steps {
+            let log_time = self.start_ns + step.t as u64 * self.dt_ns;
+            // `check` made sure every step has its state.
+            if let Some(state) = &step.state {
+                let message = StateMessage::new(episode.index, step.t, state);
+                self.state.write(mcap, partial, log_time, &message)?;
+            }
+            let message = StepMessage::new(episode.index, step);
+            self.step.write(mcap, partial, log_time, &message)?;
+        }
+        // The /episode record shares its last step's log time, so every message of episode
+        // k comes before those of episode k + 1, which starts where k ended.
+        let steps = episode.steps.len() as u64;
+        let last = self.start_ns + (steps - 1) * self.dt_ns;
+        let message = EpisodeMessage::new(episode);
+        self.episode.write(mcap, partial, last, &message)?;
+        self.mcap
+            .flush()
+            .map_err(|e| mcap_error(&self.partial, e))?;
+        self.mid_episode = false;
+        self.episodes += 1;
+        self.start_ns += steps * self.dt_ns;
+        self.state_sizes = Some(sizes);
+        Ok(())
+    }
+
+    /// Finishes the file (summary, footer), flushes it and renames it into place; returns
+    /// its path. A recording without a complete episode is not kept: that is an error.
+    pub fn finish(mut self) -> Result<PathBuf> {
+        self.close()
+    }
+
+    fn close(&mut self) -> Result<PathBuf> {
+        self.closed = true;
+        // The mcap writer's `finish` flushes and closes the file, even when it fails.
+        let finished = self.mcap.finish().map_err(|e| mcap_error(&self.partial, e));
+        let problem = if self.mid_episode {
+            Some("a write failed in the middle of an episode, so nothing was kept")
+        } else if self.episodes == 0 {
+            Some("no episode was completed, so nothing was written")
+        } else {
+            None
+        };
+        if problem.is_some() || finished.is_err() {
+            // Best effort: the partial file holds nothing usable.
+            let _ = fs::remove_file(&self.partial);
+        }
+        finished?;
+        if let Some(problem) = problem {
+            return Err(Error::file(&self.path, problem));
+        }
+        fs::rename(&self.partial, &self.path).map_err(|e| Error::io(&self.path, e))?;
+        Ok(self.path.clone())
+    }
+}
+
+impl Drop for Recorder {
+    fn drop(&mut self) {
+        if !self.closed {
+            // Keeps the completed episodes; there is no one to report an error to.
+            let _ = self.close();
+        }
+    }
+}
+
+fn mcap_error(path: &Path, e: mcap::McapError) -> Error {
+    Error::file(path, format!("cannot write MCAP: {e}"))
+}

@@ -1,0 +1,64 @@
+//! Experts: the shipped trained policies of the robots, the LQG system's optimal
+//! controller, and any policy file a user passes.
+
+use std::path::{Path, PathBuf};
+
+use crate::env::lqg::{LqgConfig, LqgExpert};
+use crate::env::{short_hash, EnvName};
+use crate::error::{Error, Result};
+use crate::policy::Policy;
+
+/// An expert ready to act, with what a recording says about it.
+pub struct Expert {
+    /// The policy.
+    pub policy: Box<dyn Policy>,
+    /// What it is: a file path, or "lqg-optimal".
+    pub description: String,
+    /// Hash of its file (or of its gain for the LQG controller).
+    pub hash: String,
+}
+
+/// Where the shipped expert of `env` lives (`models/experts/<env>.policy`).
+pub fn shipped_path(env: EnvName) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("models/experts")
+        .join(format!("{}.policy", env.as_str()))
+}
+
+/// The expert for `env`: the file `path` if given, else the shipped one (the optimal
+/// controller for the LQG system). The policy must fit the env's dimensions.
+pub fn load(env: EnvName, path: Option<&Path>) -> Result<Expert> {
+    if env == EnvName::Lqg && path.is_none() {
+        let expert = LqgExpert::new(&LqgConfig::default());
+        let hash = short_hash(format!("{:?}", expert.gain).as_bytes());
+        return Ok(Expert {
+            policy: Box::new(expert),
+            description: "lqg-optimal".into(),
+            hash,
+        });
+    }
+    let path = match path {
+        Some(p) => p.to_path_buf(),
+        None => {
+            let p = shipped_path(env);
+            if !p.is_file() {
+                return Err(Error::file(
+                    &p,
+                    format!(
+                        "no shipped expert for {env}: pass --expert FILE (train one with `causil expert train --env {env}`)"
+                    ),
+                ));
+            }
+            p
+        }
+    };
+    let bytes = std::fs::read(&path).map_err(|e| Error::io(&path, e))?;
+    let (policy, meta) = crate::policy_file::load(&path)?;
+    crate::policy_file::check_env(&meta, env.make(None)?.spec())
+        .map_err(|e| Error::file(&path, e.to_string()))?;
+    Ok(Expert {
+        policy: Box::new(policy),
+        description: path.display().to_string(),
+        hash: short_hash(&bytes),
+    })
+}

@@ -1,0 +1,219 @@
+//! The inference side of a trained network: [`NetPolicy`] runs an exported [`Mlp`] with
+//! nalgebra `f32` matrices, without torch, so it is `Sync`, cheap to share between rollout
+//! threads and fast on single observations.
+
+use nalgebra::{DMatrix, DVector};
+
+use crate::error::{Error, Result};
+use crate::nets::{ActionScale, Layer, Mlp, NetConfig, Normalizer, Output};
+use crate::policy::Policy;
+
+/// One affine layer, `y = W x + b`.
+#[derive(Debug, Clone, PartialEq)]
+struct Dense {
+    /// `W`, `out x in`.
+    weight: DMatrix<f32>,
+    /// `b`, `out`.
+    bias: DVector<f32>,
+}
+
+/// A trained network as a policy: `a = scale(act(W_L relu(.. relu(W_1 norm(s) + b_1)) + b_L))`
+/// with `norm` the observation [`Normalizer`], `act` the output activation and `scale` the
+/// optional [`ActionScale`]. Computes in `f32` like training; the normaliser and the action
+/// scale are rounded to `f32` on construction, so that a saved policy loads back identical.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NetPolicy {
+    normalizer: Normalizer,
+    layers: Vec<Dense>,
+    output: Output,
+    action_scale: Option<ActionScale>,
+}
+
+impl NetPolicy {
+    /// Builds a policy from plain layers (first layer first). Checks that every layer is
+    /// well formed and finite, that the widths chain (layer `i`'s output is layer `i+1`'s
+    /// input), that the normaliser fits the first layer's input and the action scale the
+    /// last layer's output.
+    pub fn new(
+        normalizer: Normalizer,
+        layers: &[Layer],
+        output: Output,
+        action_scale: Option<ActionScale>,
+    ) -> Result<NetPolicy> {
+        // Rounded first, so the checks see the numbers that are used (1e-40 is a positive
+        // std in f64 but zero in f32).
+        let normalizer = Normalizer {
+            mean: round_f32(&normalizer.mean),
+            std: round_f32(&normalizer.std),
+        };
+        let action_scale = action_scale.map(|s| ActionScale {
+            offset: round_f32(&s.offset),
+            scale: round_f32(&s.scale),
+        });
+        normalizer.check()?;
+        if layers.is_empty() {
+            return Err(Error::Invalid("a network needs at least one layer".into()));
+        }
+        for (i, layer) in layers.iter().enumerate() {
+            layer.check(&format!("layers.{i}"))?;
+        }
+        for (i, pair) in layers.windows(2).enumerate() {
+            if pair[0].out_dim != pair[1].in_dim {
+                return Err(Error::Invalid(format!(
+                    "layers.{i} has {} outputs, but layers.{} takes {} inputs",
+                    pair[0].out_dim,
+                    i + 1,
+                    pair[1].in_dim
+                )));
+            }
+        }
+        if normalizer.dim() != layers[0].in_dim {
+            return Err(Error::Invalid(format!(
+                "the normaliser has {} dimensions, but the network takes {} inputs",
+                normalizer.dim(),
+                layers[0].in_dim
+            )));
+        }
+        let act_dim = layers[layers.len() - 1].out_dim;
+        if let Some(scale) = &action_scale {
+            scale.check()?;
+            if scale.dim() != act_dim {
+                return Err(Error::Invalid(format!(
+                    "the action scale has {} dimensions, but the network has {act_dim} outputs",
+                    scale.dim()
+                )));
+            }
+        }
+        let layers = layers
+            .iter()
+            .map(|l| Dense {
+                // `weight` is row-major; nalgebra stores column-major.
+                weight: DMatrix::from_row_slice(l.out_dim, l.in_dim, &l.weight),
+                bias: DVector::from_column_slice(&l.bias),
+            })
+            .collect();
+        Ok(NetPolicy {
+            normalizer,
+            layers,
+            output,
+            action_scale,
+        })
+    }
+
+    /// The policy of a trained network, with its observation normaliser and optional
+    /// action scale.
+    pub fn from_mlp(
+        mlp: &Mlp,
+        normalizer: Normalizer,
+        action_scale: Option<ActionScale>,
+    ) -> Result<NetPolicy> {
+        NetPolicy::new(normalizer, &mlp.export(), mlp.output(), action_scale)
+    }
+
+    /// The observation normaliser (f32 values).
+    pub fn normalizer(&self) -> &Normalizer {
+        &self.normalizer
+    }
+
+    /// The layers, first layer first, as plain numbers.
+    pub fn layers(&self) -> Vec<Layer> {
+        self.layers
+            .iter()
+            .map(|d| Layer {
+                in_dim: d.weight.ncols(),
+                out_dim: d.weight.nrows(),
+                // The transpose's column-major storage is the row-major order of `W`.
+                weight: d.weight.transpose().as_slice().to_vec(),
+                bias: d.bias.as_slice().to_vec(),
+            })
+            .collect()
+    }
+
+    /// The output activation.
+    pub fn output(&self) -> Output {
+        self.output
+    }
+
+    /// The action scale, if any (f32 values).
+    pub fn action_scale(&self) -> Option<&ActionScale> {
+        self.action_scale.as_ref()
+    }
+
+    /// The network's shape (hidden widths and output activation).
+    pub fn config(&self) -> NetConfig {
+        NetConfig {
+            hidden: self.layers[..self.layers.len() - 1]
+                .iter()
+                .map(|d| d.weight.nrows())
+                .collect(),
+            output: self.output,
+        }
+    }
+}
+
+impl Policy for NetPolicy {
+    fn obs_dim(&self) -> usize {
+        self.layers[0].weight.ncols()
+    }
+
+    fn act_dim(&self) -> usize {
+        self.layers[self.layers.len() - 1].weight.nrows()
+    }
+
+    /// `obs` is `n x obs_dim` row-major, which is `obs_dim x n` column-major: one
+    /// observation per column, so every layer is one matrix product (`out x in` times
+    /// `in x n`), and the `act_dim x n` result is the `n x act_dim` row-major answer.
+    ///
+    /// # Panics
+    /// If `obs.len() != n * obs_dim` (a broken contract, not bad data).
+    fn act_batch(&self, obs: &[f64], n: usize) -> Vec<f64> {
+        let obs_dim = self.obs_dim();
+        assert_eq!(
+            obs.len(),
+            n * obs_dim,
+            "NetPolicy::act_batch: {} numbers are not {n} observations of length {obs_dim}",
+            obs.len()
+        );
+        let norm = &self.normalizer;
+        let mut x = DMatrix::from_iterator(
+            obs_dim,
+            n,
+            obs.chunks_exact(obs_dim).flat_map(|row| {
+                row.iter()
+                    .zip(&norm.mean)
+                    .zip(&norm.std)
+                    .map(|((x, m), s)| ((x - m) / s) as f32)
+            }),
+        );
+        let last = self.layers.len() - 1;
+        for (i, layer) in self.layers.iter().enumerate() {
+            // h = b (broadcast over columns), then h += W x.
+            let mut h = DMatrix::from_fn(layer.bias.len(), n, |r, _| layer.bias[r]);
+            h.gemm(1.0, &layer.weight, &x, 1.0);
+            if i < last {
+                h.apply(|v| *v = v.max(0.0));
+            }
+            x = h;
+        }
+        if self.output == Output::Tanh {
+            x.apply(|v| *v = v.tanh());
+        }
+        let act_dim = self.act_dim();
+        match &self.action_scale {
+            None => x.iter().map(|&y| f64::from(y)).collect(),
+            Some(s) => x
+                .iter()
+                .enumerate()
+                .map(|(k, &y)| {
+                    let j = k % act_dim;
+                    s.offset[j] + s.scale[j] * f64::from(y)
+                })
+                .collect(),
+        }
+    }
+}
+
+/// The numbers rounded to the nearest `f32`.
+fn round_f32(values: &[f64]) -> Vec<f64> {
+    values.iter().map(|&v| f64::from(v as f32)).collect()
+}

@@ -1,0 +1,202 @@
+//! Recording demonstrations: the expert acts, the TCN noise confounds its actions, every
+//! complete episode goes to a [`Recorder`]. And the summary `causil inspect` prints.
+
+use std::fmt;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use serde::{Deserialize, Serialize};
+
+use crate::data::{Episode, Recorder, Recording};
+use crate::env::{Env, EnvName, Reward};
+use crate::error::{Error, Result};
+use crate::noise::{NoiseConfig, Tcn};
+use crate::policy::Policy;
+use crate::rollout::{self, EpisodeSummary};
+
+/// What to record.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RecordConfig {
+    /// Number of episodes to record.
+    pub episodes: usize,
+    /// The confounding noise added to the expert's actions.
+    pub noise: NoiseConfig,
+    /// Seed of the run: episode k's reset and noise seeds are `rollout::episode_seeds(seed, k)`.
+    pub seed: u64,
+}
+
+/// Records `config.episodes` episodes of `policy` acting on `env` into `recorder`, which
+/// must have been created with the same environment, noise and seed. `interrupted` is
+/// checked between episodes and at every step: once set, the episode under way is dropped
+/// and recording stops. `progress` hears of every episode written (episodes done so far,
+/// its summary). Returns the number of episodes written; the caller finishes the recorder.
+pub fn record(
+    env: &mut dyn Env,
+    policy: &dyn Policy,
+    config: &RecordConfig,
+    recorder: &mut Recorder,
+    interrupted: &AtomicBool,
+    progress: &dyn Fn(usize, &EpisodeSummary),
+) -> Result<usize> {
+    config.noise.validate()?;
+    let info = recorder.info();
+    let problem = info
+        .check_env(env.spec())
+        .err()
+        .or_else(|| (info.noise != config.noise).then(|| "the noise differs".to_string()))
+        .or_else(|| (info.seed != config.seed).then(|| "the seed differs".to_string()));
+    if let Some(problem) = problem {
+        return Err(Error::Invalid(format!(
+            "cannot record into {}: its info does not match the run: {problem}",
+            recorder.path().display()
+        )));
+    }
+    let mut noise = Tcn::new(config.noise, env.spec().act_dim);
+    let mut written = 0;
+    while written < config.episodes && !interrupted.load(Ordering::SeqCst) {
+        let index = recorder.episodes();
+        let (env_seed, noise_seed) = rollout::episode_seeds(config.seed, index as u64);
+        let mut steps = Vec::new();
+        let outcome = rollout::run_episode(
+            env,
+            policy,
+            &mut noise,
+            (env_seed, noise_seed),
+            true,
+            &mut |step| {
+                if interrupted.load(Ordering::SeqCst) {
+                    return Err(Error::Interrupted);
+                }
+                steps.push(step);
+                Ok(())
+            },
+        );
+        let summary = match outcome {
+            Ok(summary) => summary,
+            Err(Error::Interrupted) => break,
+            Err(e) => return Err(e),
+        };
+        recorder.write_episode(&Episode {
+            index,
+            env_seed,
+            noise_seed,
+            steps,
+            summary,
+        })?;
+        written += 1;
+        progress(written, &summary);
+    }
+    Ok(written)
+}
+
+/// Mean, spread and range of a quantity over episodes.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Stats {
+    /// Mean.
+    pub mean: f64,
+    /// Standard deviation (population: divided by n).
+    pub std: f64,
+    /// Smallest value.
+    pub min: f64,
+    /// Largest value.
+    pub max: f64,
+}
+
+impl Stats {
+    /// The statistics of `values` (at least one).
+    fn of(values: &[f64]) -> Stats {
+        let n = values.len() as f64;
+        let mean = values.iter().sum::<f64>() / n;
+        let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n;
+        Stats {
+            mean,
+            std: var.sqrt(),
+            min: values.iter().copied().fold(f64::INFINITY, f64::min),
+            max: values.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+        }
+    }
+}
+
+/// What a recording holds, as `causil inspect` prints it (text via `Display`, or JSON).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Summary {
+    /// The environment recorded.
+    pub env: EnvName,
+    /// Its model hash.
+    pub model_hash: String,
+    /// The expert that acted.
+    pub expert: String,
+    /// The run's seed.
+    pub seed: u64,
+    /// The confounding noise.
+    pub noise: NoiseConfig,
+    /// Number of episodes.
+    pub episodes: usize,
+    /// Number of steps, all episodes together.
+    pub steps: usize,
+    /// Episodes that ended in a terminal state (rather than at the step limit).
+    pub terminated: usize,
+    /// Episode returns.
+    #[serde(rename = "return")]
+    pub ret: Stats,
+    /// Mean per episode of each reward term's sum.
+    pub reward_means: Reward,
+}
+
+/// The summary of a recording.
+pub fn summary(recording: &Recording) -> Summary {
+    let info = &recording.info;
+    let episodes = &recording.episodes;
+    let n = episodes.len() as f64;
+    let returns: Vec<f64> = episodes.iter().map(|e| e.summary.ret()).collect();
+    let mut terms = Reward::default();
+    for episode in episodes {
+        terms.accumulate(&episode.summary.reward);
+    }
+    Summary {
+        env: info.env,
+        model_hash: info.model_hash.clone(),
+        expert: info.expert.clone(),
+        seed: info.seed,
+        noise: info.noise,
+        episodes: episodes.len(),
+        steps: recording.steps(),
+        terminated: episodes.iter().filter(|e| e.summary.terminated).count(),
+        ret: Stats::of(&returns),
+        reward_means: Reward {
+            forward: terms.forward / n,
+            control: terms.control / n,
+            contact: terms.contact / n,
+            healthy: terms.healthy / n,
+        },
+    }
+}
+
+impl fmt::Display for Summary {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let r = &self.ret;
+        let m = &self.reward_means;
+        writeln!(f, "env       {} (model {})", self.env, self.model_hash)?;
+        writeln!(f, "expert    {}", self.expert)?;
+        writeln!(f, "seed      {}", self.seed)?;
+        writeln!(
+            f,
+            "noise     sigma {}, horizon {}, {:?} draws",
+            self.noise.sigma, self.noise.horizon, self.noise.dims
+        )?;
+        writeln!(
+            f,
+            "episodes  {} ({} terminated), {} steps",
+            self.episodes, self.terminated, self.steps
+        )?;
+        writeln!(
+            f,
+            "return    mean {:.3}, std {:.3}, min {:.3}, max {:.3}",
+            r.mean, r.std, r.min, r.max
+        )?;
+        write!(
+            f,
+            "terms     forward {:.3}, control {:.3}, contact {:.3}, healthy {:.3} (mean per episode)",
+            m.forward, m.control, m.contact, m.healthy
+        )
+    }
+}

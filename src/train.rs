@@ -1,0 +1,183 @@
+//! From a recording to a trained policy: the instrument lag, the dataset and its split by
+//! episode, the observation normaliser, the chosen learner, and the policy file's
+//! metadata. `causil train`, `demo`, `sweep` and `detect` all come through here.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use serde::{Deserialize, Serialize};
+
+use crate::algos::doubil::{self, Anchors, DoubilConfig, DoubilData};
+use crate::algos::residuil::{self, ResiduilConfig};
+use crate::algos::{bc, Algo, FitConfig, FitContext, FitReport, Rows};
+use crate::data::{Dataset, Recording};
+use crate::env::Env;
+use crate::error::{Error, Result};
+use crate::net_policy::NetPolicy;
+use crate::nets::Normalizer;
+use crate::policy_file::PolicyMeta;
+
+/// Everything a training run needs besides the data.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainConfig {
+    /// Which learner.
+    pub algo: Algo,
+    /// The instrument lag H; `None` takes the recording's noise horizon (at least 1).
+    pub horizon: Option<usize>,
+    /// Optimisation settings (shared by every learner and stage).
+    pub fit: FitConfig,
+    /// DoubIL's settings.
+    pub doubil: DoubilConfig,
+    /// ResiduIL's settings.
+    pub residuil: ResiduilConfig,
+    /// A user MJCF for DoubIL's resimulation, instead of the shipped model.
+    pub model: Option<PathBuf>,
+}
+
+/// A trained policy with its metadata and what training did.
+pub struct Outcome {
+    /// The policy.
+    pub policy: NetPolicy,
+    /// What the policy file will say about it.
+    pub meta: PolicyMeta,
+    /// Each fit stage's report (DoubIL: stage 1, then stage 2).
+    pub stages: Vec<FitReport>,
+    /// Wall time of DoubIL's resimulation in seconds (0 for the others).
+    pub resim_s: f64,
+    /// Fresh states DoubIL generated (0 for the others).
+    pub fresh_states: usize,
+    /// Total wall time in seconds.
+    pub wall_s: f64,
+}
+
+/// The instrument lag for a recording: `requested`, or its noise horizon, at least 1.
+pub fn horizon_for(recording: &Recording, requested: Option<usize>) -> Result<usize> {
+    let h = requested.unwrap_or(recording.info.noise.horizon.max(1));
+    if h == 0 {
+        return Err(Error::Invalid(
+            "the instrument lag H must be at least 1".into(),
+        ));
+    }
+    let longest = recording
+        .episodes
+        .iter()
+        .map(|e| e.steps.len())
+        .max()
+        .unwrap_or(0);
+    if h >= longest {
+        return Err(Error::file(
+            &recording.path,
+            format!("the instrument lag H = {h} is not shorter than the longest episode ({longest} steps)"),
+        ));
+    }
+    Ok(h)
+}
+
+/// The environment a recording was made in, checked against its model hash.
+pub fn recorded_env(
+    recording: &Recording,
+    model: Option<&std::path::Path>,
+) -> Result<Box<dyn Env>> {
+    let env = recording.info.env.make(model)?;
+    recording.check_env(env.spec())?;
+    Ok(env)
+}
+
+/// Trains `config.algo` on `recording` (whose file hash is `data_hash`).
+pub fn train(
+    recording: &Recording,
+    data_hash: &str,
+    config: &TrainConfig,
+    ctx: &mut FitContext<'_>,
+) -> Result<Outcome> {
+    let start = Instant::now();
+    config.fit.validate()?;
+    if recording.episodes.is_empty() {
+        return Err(Error::file(
+            &recording.path,
+            "the recording holds no episodes",
+        ));
+    }
+    let horizon = horizon_for(recording, config.horizon)?;
+    // DoubIL needs the simulator before any work; fail early on a model mismatch.
+    let env = match config.algo {
+        Algo::Doubil => Some(recorded_env(recording, config.model.as_deref())?),
+        _ => None,
+    };
+    let dataset = Dataset::new(recording, horizon)?;
+    let (train, val) = dataset.split(config.fit.val_fraction, config.fit.seed)?;
+    if train.is_empty() || val.is_empty() {
+        return Err(Error::file(
+            &recording.path,
+            format!(
+                "{} episode(s) cannot be split into training and validation: record at least 2",
+                dataset.episodes().len()
+            ),
+        ));
+    }
+    let normalizer = Normalizer::fit(&train.obs, train.len(), train.obs_dim)?;
+    let rows = |d: &Dataset| Rows::new(&d.z, &d.obs, &d.act, d.len(), &normalizer);
+    let (train_rows, val_rows) = (rows(&train), rows(&val));
+
+    let (pi, stages, resim_s, fresh_states) = match config.algo {
+        Algo::Bc => {
+            let t = bc::train(&train_rows, &val_rows, &config.fit, "bc", ctx)?;
+            (t.pi, vec![t.report], 0.0, 0)
+        }
+        Algo::Residuil => {
+            let t = residuil::train(&train_rows, &val_rows, &config.fit, &config.residuil, ctx)?;
+            (t.pi, vec![t.report], 0.0, 0)
+        }
+        Algo::Doubil => {
+            let env = env.expect("built above for DoubIL");
+            let data = DoubilData {
+                train: &train_rows,
+                train_anchors: Anchors {
+                    z_obs: &train.z,
+                    z_states: &train.z_state,
+                },
+                val: &val_rows,
+                val_anchors: Anchors {
+                    z_obs: &val.z,
+                    z_states: &val.z_state,
+                },
+                noise: crate::noise::NoiseConfig {
+                    horizon,
+                    ..recording.info.noise
+                },
+                normalizer: &normalizer,
+            };
+            let d = doubil::train(env.as_ref(), &data, &config.fit, &config.doubil, ctx)?;
+            (
+                d.trained.pi,
+                vec![d.stage1, d.trained.report],
+                d.resim_s,
+                d.fresh_states,
+            )
+        }
+    };
+    let policy = NetPolicy::from_mlp(&pi, normalizer, None)?;
+    let spec = recording
+        .info
+        .env
+        .make(config.model.as_deref())?
+        .spec()
+        .clone();
+    let mut stored = config.clone();
+    stored.horizon = Some(horizon);
+    let mut meta = PolicyMeta::new(
+        &spec,
+        config.fit.net(),
+        config.algo.as_str(),
+        serde_json::to_value(&stored).map_err(|e| Error::Invalid(e.to_string()))?,
+    );
+    meta.data_hash = Some(data_hash.to_string());
+    Ok(Outcome {
+        policy,
+        meta,
+        stages,
+        resim_s,
+        fresh_states,
+        wall_s: start.elapsed().as_secs_f64(),
+    })
+}

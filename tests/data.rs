@@ -1,0 +1,959 @@
+//! Recordings: write, read back bit for bit, replay states, refuse damaged files clearly,
+//! survive interruptions, and build datasets.
+
+use std::borrow::Cow;
+use std::collections::{BTreeMap, BTreeSet};
+use std::fs;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{mpsc, Arc, OnceLock};
+use std::time::Duration;
+
+use causil::data::{Dataset, Episode, Recorder, Recording, RecordingInfo};
+use causil::env::lqg::{Lqg, LqgConfig, LqgExpert};
+use causil::env::{Env, EnvName};
+use causil::noise::{NoiseConfig, NoiseDims, Tcn};
+use causil::policy::{Policy, RandomPolicy};
+use causil::record::{record, summary, RecordConfig};
+use causil::rollout;
+use proptest::prelude::*;
+
+fn noise() -> NoiseConfig {
+    NoiseConfig {
+        sigma: 0.5,
+        horizon: 2,
+        dims: NoiseDims::Shared,
+    }
+}
+
+fn info(env: &dyn Env, seed: u64) -> RecordingInfo {
+    RecordingInfo::new(env.spec(), noise(), "test-expert", "0123456789abcdef", seed)
+}
+
+/// Records `episodes` episodes of `policy` on `env` into `path` with `record`.
+fn record_with(
+    env: &mut dyn Env,
+    policy: &dyn Policy,
+    path: &Path,
+    episodes: usize,
+    seed: u64,
+) -> PathBuf {
+    let config = RecordConfig {
+        episodes,
+        noise: noise(),
+        seed,
+    };
+    let mut recorder = Recorder::create(path, info(env, seed), false).unwrap();
+    let never = AtomicBool::new(false);
+    let written = record(env, policy, &config, &mut recorder, &never, &|_, _| {}).unwrap();
+    assert_eq!(written, episodes);
+    recorder.finish().unwrap()
+}
+
+/// Records `episodes` episodes of the default LQG system with its optimal expert.
+fn record_lqg(path: &Path, episodes: usize, seed: u64) -> PathBuf {
+    let mut env = EnvName::Lqg.make(None).unwrap();
+    let expert = LqgExpert::new(&LqgConfig::default());
+    record_with(&mut *env, &expert, path, episodes, seed)
+}
+
+/// The episodes `record` would write, rolled out directly.
+fn rollouts(env: &mut dyn Env, policy: &dyn Policy, episodes: usize, seed: u64) -> Vec<Episode> {
+    let mut tcn = Tcn::new(noise(), env.spec().act_dim);
+    (0..episodes)
+        .map(|index| {
+            let seeds = rollout::episode_seeds(seed, index as u64);
+            let mut steps = Vec::new();
+            let summary = rollout::run_episode(env, policy, &mut tcn, seeds, true, &mut |s| {
+                steps.push(s);
+                Ok(())
+            })
+            .unwrap();
+            Episode {
+                index,
+                env_seed: seeds.0,
+                noise_seed: seeds.1,
+                steps,
+                summary,
+            }
+        })
+        .collect()
+}
+
+fn random_policy(env: &dyn Env, seed: u64) -> RandomPolicy {
+    let spec = env.spec();
+    RandomPolicy::new(
+        spec.obs_dim,
+        spec.act_low.clone(),
+        spec.act_high.clone(),
+        seed,
+    )
+}
+
+fn bits(values: &[f64]) -> Vec<u64> {
+    values.iter().map(|v| v.to_bits()).collect()
+}
+
+fn reward_bits(r: &causil::env::Reward) -> Vec<u64> {
+    bits(&[r.forward, r.control, r.contact, r.healthy])
+}
+
+/// Asserts that two episodes hold the same numbers, bit for bit.
+fn assert_same_bits(a: &Episode, b: &Episode) {
+    assert_eq!(
+        (a.index, a.env_seed, a.noise_seed),
+        (b.index, b.env_seed, b.noise_seed)
+    );
+    assert_eq!(a.steps.len(), b.steps.len());
+    for (x, y) in a.steps.iter().zip(&b.steps) {
+        let at = format!("episode {} step {}", a.index, x.t);
+        assert_eq!(x.t, y.t, "{at}");
+        assert_eq!(bits(&x.obs), bits(&y.obs), "{at} obs");
+        assert_eq!(bits(&x.action), bits(&y.action), "{at} action");
+        assert_eq!(
+            bits(&x.expert_action),
+            bits(&y.expert_action),
+            "{at} expert"
+        );
+        assert_eq!(bits(&x.noise), bits(&y.noise), "{at} noise");
+        assert_eq!(
+            reward_bits(&x.reward),
+            reward_bits(&y.reward),
+            "{at} reward"
+        );
+        assert_eq!(
+            (x.terminated, x.truncated),
+            (y.terminated, y.truncated),
+            "{at}"
+        );
+        let (s, r) = (x.state.as_ref().unwrap(), y.state.as_ref().unwrap());
+        assert_eq!(s.time.to_bits(), r.time.to_bits(), "{at} time");
+        for (name, u, v) in [
+            ("qpos", &s.qpos, &r.qpos),
+            ("qvel", &s.qvel, &r.qvel),
+            ("act", &s.act, &r.act),
+            ("ctrl", &s.ctrl, &r.ctrl),
+            ("qacc_warmstart", &s.qacc_warmstart, &r.qacc_warmstart),
+        ] {
+            assert_eq!(bits(u), bits(v), "{at} {name}");
+        }
+    }
+    assert_eq!(a.summary.steps, b.summary.steps);
+    assert_eq!(a.summary.terminated, b.summary.terminated);
+    assert_eq!(
+        reward_bits(&a.summary.reward),
+        reward_bits(&b.summary.reward)
+    );
+}
+
+fn partial(path: &Path) -> PathBuf {
+    PathBuf::from(format!("{}.partial", path.display()))
+}
+
+fn open_err(path: &Path) -> String {
+    match Recording::open(path) {
+        Ok(r) => panic!(
+            "{} opened with {} episodes",
+            path.display(),
+            r.episodes.len()
+        ),
+        Err(e) => e.to_string(),
+    }
+}
+
+/// Asserts that `message` names `path` and contains every one of `parts`.
+fn assert_mentions(message: &str, path: &Path, parts: &[&str]) {
+    assert!(
+        message.contains(&path.display().to_string()),
+        "{message:?} does not name {}",
+        path.display()
+    );
+    for part in parts {
+        assert!(message.contains(part), "{message:?} does not say {part:?}");
+    }
+}
+
+#[test]
+fn recordings_read_back_bit_for_bit() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut lqg = EnvName::Lqg.make(None).unwrap();
+    let expert = LqgExpert::new(&LqgConfig::default());
+    let mut cheetah = EnvName::HalfCheetah.make(None).unwrap();
+    let random = random_policy(&*cheetah, 3);
+    let cases: [(&mut dyn Env, &dyn Policy, usize); 2] =
+        [(&mut *lqg, &expert, 3), (&mut *cheetah, &random, 2)];
+    for (env, policy, episodes) in cases {
+        let path = dir.path().join(format!("{}.mcap", env.spec().name));
+        let written = rollouts(env, policy, episodes, 11);
+        let mut recorder = Recorder::create(&path, info(env, 11), false).unwrap();
+        for episode in &written {
+            recorder.write_episode(episode).unwrap();
+        }
+        assert_eq!(recorder.finish().unwrap(), path);
+        assert!(!partial(&path).exists());
+        let read = Recording::open(&path).unwrap();
+        assert_eq!(read.info, info(env, 11));
+        assert_eq!(read.episodes.len(), episodes);
+        for (a, b) in written.iter().zip(&read.episodes) {
+            assert_same_bits(a, b);
+        }
+        // The noise is really there: the executed action is not the expert's.
+        let step = &read.episodes[0].steps[5];
+        assert_ne!(bits(&step.action), bits(&step.expert_action));
+        read.check_env(env.spec()).unwrap();
+    }
+}
+
+#[test]
+fn record_writes_what_a_direct_rollout_produces() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = record_lqg(&dir.path().join("lqg.mcap"), 3, 5);
+    let mut env = EnvName::Lqg.make(None).unwrap();
+    let expert = LqgExpert::new(&LqgConfig::default());
+    let direct = rollouts(&mut *env, &expert, 3, 5);
+    let read = Recording::open(&path).unwrap();
+    for (a, b) in direct.iter().zip(&read.episodes) {
+        assert_same_bits(a, b);
+    }
+}
+
+#[test]
+fn restoring_a_recorded_state_replays_the_next_observation_exactly() {
+    let dir = tempfile::tempdir().unwrap();
+    for name in [EnvName::HalfCheetah, EnvName::Ant] {
+        let mut env = name.make(None).unwrap();
+        let policy = random_policy(&*env, 9);
+        let path = record_with(
+            &mut *env,
+            &policy,
+            &dir.path().join(format!("{name}.mcap")),
+            1,
+            2,
+        );
+        let steps = &Recording::open(&path).unwrap().episodes[0].steps;
+        assert!(steps.len() > 10, "{name}: {} steps", steps.len());
+        let mut fresh = name.make(None).unwrap();
+        for pair in steps.windows(2) {
+            let (now, next) = (&pair[0], &pair[1]);
+            fresh.restore(now.state.as_ref().unwrap()).unwrap();
+            let step = fresh.step(&now.action).unwrap();
+            assert_eq!(bits(&step.obs), bits(&next.obs), "{name} t={}", now.t);
+            assert_eq!(
+                &fresh.state(),
+                next.state.as_ref().unwrap(),
+                "{name} t={}",
+                now.t
+            );
+        }
+    }
+}
+
+#[test]
+fn the_same_seed_records_the_same_bytes() {
+    let dir = tempfile::tempdir().unwrap();
+    let a = fs::read(record_lqg(&dir.path().join("a.mcap"), 3, 21)).unwrap();
+    let b = fs::read(record_lqg(&dir.path().join("b.mcap"), 3, 21)).unwrap();
+    let c = fs::read(record_lqg(&dir.path().join("c.mcap"), 3, 22)).unwrap();
+    assert!(a == b, "two recordings with seed 21 differ");
+    assert!(a != c, "seeds 21 and 22 recorded the same file");
+}
+
+/// The top-level MCAP records of a file: (opcode, byte range of the whole record).
+fn records(file: &[u8]) -> Vec<(u8, std::ops::Range<usize>)> {
+    let mut out = Vec::new();
+    let mut pos = 8;
+    while pos + 9 <= file.len() - 8 {
+        let len = u64::from_le_bytes(file[pos + 1..pos + 9].try_into().unwrap()) as usize;
+        out.push((file[pos], pos..pos + 9 + len));
+        pos += 9 + len;
+    }
+    out
+}
+
+#[test]
+fn truncated_and_corrupted_files_are_refused_clearly() {
+    let dir = tempfile::tempdir().unwrap();
+    let good = fs::read(record_lqg(&dir.path().join("good.mcap"), 2, 1)).unwrap();
+    let damaged = dir.path().join("damaged.mcap");
+    for keep in [good.len() / 2, good.len() - 3, good.len() - 40, 100] {
+        fs::write(&damaged, &good[..keep]).unwrap();
+        assert_mentions(&open_err(&damaged), &damaged, &["truncated"]);
+    }
+    let all = records(&good);
+    let chunk = all.iter().find(|(op, _)| *op == 0x06).unwrap().1.clone();
+    for offset in [chunk.len() / 2, chunk.len() - 10] {
+        let mut bytes = good.clone();
+        bytes[chunk.start + offset] ^= 0x5a;
+        fs::write(&damaged, &bytes).unwrap();
+        let message = open_err(&damaged);
+        assert_mentions(&message, &damaged, &["the chunk at byte"]);
+        assert!(
+            message.contains("CRC") || message.contains("decompress"),
+            "{message}"
+        );
+    }
+    // A damaged summary (the statistics record) is caught by the summary CRC.
+    let stats = all.iter().find(|(op, _)| *op == 0x0B).unwrap().1.clone();
+    let mut bytes = good.clone();
+    bytes[stats.start + 12] ^= 0x01;
+    fs::write(&damaged, &bytes).unwrap();
+    assert_mentions(&open_err(&damaged), &damaged, &["summary", "CRC"]);
+}
+
+#[test]
+fn non_mcap_and_empty_files_are_refused_clearly() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = dir.path().join("notes.mcap");
+    fs::write(
+        &text,
+        "these are not the demonstrations you are looking for",
+    )
+    .unwrap();
+    assert_mentions(&open_err(&text), &text, &["not an MCAP file"]);
+    let empty = dir.path().join("empty.mcap");
+    fs::write(&empty, "").unwrap();
+    assert_mentions(&open_err(&empty), &empty, &["empty"]);
+    let missing = dir.path().join("missing.mcap");
+    assert_mentions(&open_err(&missing), &missing, &["No such file"]);
+}
+
+#[test]
+fn a_recording_from_another_environment_is_refused_by_check_env() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = record_lqg(&dir.path().join("lqg.mcap"), 1, 0);
+    let recording = Recording::open(&path).unwrap();
+    let lqg = EnvName::Lqg.make(None).unwrap();
+    recording.check_env(lqg.spec()).unwrap();
+    let cheetah = EnvName::HalfCheetah.make(None).unwrap();
+    let message = recording.check_env(cheetah.spec()).unwrap_err().to_string();
+    let expected = format!("recorded on lqg (model {}", lqg.spec().model_hash);
+    assert_mentions(
+        &message,
+        &path,
+        &[&expected, "but the environment is half-cheetah"],
+    );
+    // Another LQG system (other constants) is another model.
+    let other = Lqg::new(LqgConfig {
+        r: 1.0,
+        ..LqgConfig::default()
+    });
+    let message = recording.check_env(other.spec()).unwrap_err().to_string();
+    assert_mentions(&message, &path, &[&other.spec().model_hash]);
+}
+
+#[test]
+fn an_existing_output_needs_force() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("demos.mcap");
+    fs::write(&path, "precious").unwrap();
+    let env = EnvName::Lqg.make(None).unwrap();
+    let message = match Recorder::create(&path, info(&*env, 0), false) {
+        Ok(_) => panic!("overwrote an existing file"),
+        Err(e) => e.to_string(),
+    };
+    assert_mentions(&message, &path, &["already exists", "--force"]);
+    assert_eq!(fs::read_to_string(&path).unwrap(), "precious");
+    assert!(!partial(&path).exists());
+    drop(Recorder::create(&path, info(&*env, 0), true).unwrap());
+    // Nothing was recorded, so the old file stays.
+    assert_eq!(fs::read_to_string(&path).unwrap(), "precious");
+    let mut env = EnvName::Lqg.make(None).unwrap();
+    let expert = LqgExpert::new(&LqgConfig::default());
+    let episodes = rollouts(&mut *env, &expert, 1, 0);
+    let mut recorder = Recorder::create(&path, info(&*env, 0), true).unwrap();
+    recorder.write_episode(&episodes[0]).unwrap();
+    recorder.finish().unwrap();
+    assert_eq!(Recording::open(&path).unwrap().episodes.len(), 1);
+}
+
+/// A change to a valid recording, made by copying it with the `mcap` crate.
+#[derive(Default)]
+struct Edit {
+    /// Leave out the `causil` metadata record.
+    drop_metadata: bool,
+    /// Change the recording info JSON.
+    info: Option<fn(&mut serde_json::Value)>,
+    /// Leave out every message of this topic.
+    drop_topic: Option<&'static str>,
+    /// Write this topic without a schema.
+    no_schema: Option<&'static str>,
+    /// Change message `n` of a topic: its new JSON text, or None to leave it out.
+    message: Option<(&'static str, usize, fn(&str) -> Option<String>)>,
+}
+
+fn rewrite(src: &Path, dst: &Path, edit: &Edit) {
+    let bytes = fs::read(src).unwrap();
+    let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+    let mut out = mcap::Writer::new(BufWriter::new(fs::File::create(dst).unwrap())).unwrap();
+    for index in &summary.metadata_indexes {
+        let mut metadata = mcap::read::metadata(&bytes, index).unwrap();
+        if let Some(change) = edit.info {
+            let mut info: serde_json::Value =
+                serde_json::from_str(&metadata.metadata["info"]).unwrap();
+            change(&mut info);
+            metadata.metadata.insert("info".into(), info.to_string());
+        }
+        if !edit.drop_metadata {
+            out.write_metadata(&metadata).unwrap();
+        }
+    }
+    let mut counts: BTreeMap<String, usize> = BTreeMap::new();
+    for message in mcap::MessageStream::new(&bytes).unwrap() {
+        let mut message = message.unwrap();
+        let topic = message.channel.topic.clone();
+        let n = counts.entry(topic.clone()).or_default();
+        *n += 1;
+        if edit.drop_topic == Some(topic.as_str()) {
+            continue;
+        }
+        if edit.no_schema == Some(topic.as_str()) {
+            let mut channel = (*message.channel).clone();
+            channel.schema = None;
+            message.channel = Arc::new(channel);
+        }
+        if let Some((t, i, change)) = edit.message {
+            if t == topic && i == *n - 1 {
+                match change(std::str::from_utf8(&message.data).unwrap()) {
+                    Some(text) => message.data = Cow::Owned(text.into_bytes()),
+                    None => continue,
+                }
+            }
+        }
+        out.write(&message).unwrap();
+    }
+    out.finish().unwrap();
+}
+
+/// Edits a JSON message's value through a closure.
+fn json_edit(text: &str, change: impl FnOnce(&mut serde_json::Value)) -> Option<String> {
+    let mut value: serde_json::Value = serde_json::from_str(text).unwrap();
+    change(&mut value);
+    Some(value.to_string())
+}
+
+#[test]
+fn foreign_and_inconsistent_recordings_are_refused_clearly() {
+    let dir = tempfile::tempdir().unwrap();
+    let good = record_lqg(&dir.path().join("good.mcap"), 2, 3);
+    // The copy itself reads back: the edits below are what breaks it.
+    let copy = dir.path().join("copy.mcap");
+    rewrite(&good, &copy, &Edit::default());
+    assert_eq!(
+        Recording::open(&copy).unwrap(),
+        Recording {
+            path: copy.clone(),
+            ..Recording::open(&good).unwrap()
+        }
+    );
+    let cases: Vec<(&str, Edit, &[&str])> = vec![
+        (
+            "missing /state topic",
+            Edit {
+                drop_topic: Some("/state"),
+                ..Edit::default()
+            },
+            &["no /state topic"],
+        ),
+        (
+            "schema-less topic",
+            Edit {
+                no_schema: Some("/episode"),
+                ..Edit::default()
+            },
+            &["topic /episode has no schema"],
+        ),
+        (
+            "foreign file",
+            Edit {
+                drop_metadata: true,
+                ..Edit::default()
+            },
+            &["no \"causil\" metadata record", "not a causil recording"],
+        ),
+        (
+            "future format",
+            Edit {
+                info: Some(|v| v["format_version"] = 2.into()),
+                ..Edit::default()
+            },
+            &["format version 2 is not supported"],
+        ),
+        (
+            "info without a field",
+            Edit {
+                info: Some(|v| {
+                    v.as_object_mut().unwrap().remove("obs_dim");
+                }),
+                ..Edit::default()
+            },
+            &["recording info does not parse", "obs_dim"],
+        ),
+        (
+            "a step without obs",
+            Edit {
+                message: Some(("/step", 3, |m| {
+                    json_edit(m, |v| {
+                        v.as_object_mut().unwrap().remove("obs");
+                    })
+                })),
+                ..Edit::default()
+            },
+            &[
+                "/step message 3 is not a valid record",
+                "missing field `obs`",
+            ],
+        ),
+        (
+            "a message that is not JSON",
+            Edit {
+                message: Some(("/episode", 0, |_| Some("{\"episode\": 0,".into()))),
+                ..Edit::default()
+            },
+            &["/episode message 0 is not a valid record"],
+        ),
+        (
+            "a short observation",
+            Edit {
+                message: Some(("/step", 4, |m| {
+                    json_edit(m, |v| v["obs"] = serde_json::json!([1.0]))
+                })),
+                ..Edit::default()
+            },
+            &["episode 0: step 4: obs has 1 numbers, expected 2"],
+        ),
+        (
+            "a state of another size",
+            Edit {
+                message: Some(("/state", 250, |m| {
+                    json_edit(m, |v| v["qpos"] = serde_json::json!([1.0, 2.0]))
+                })),
+                ..Edit::default()
+            },
+            &["episode 1: step 50: qpos has 2 numbers, expected 1"],
+        ),
+        (
+            "a number out of range",
+            Edit {
+                message: Some(("/step", 0, |m| {
+                    Some(m.replacen("\"obs\":[", "\"obs\":[1e999,", 1))
+                })),
+                ..Edit::default()
+            },
+            &[
+                "/step message 0 is not a valid record",
+                "number out of range",
+            ],
+        ),
+        (
+            "a missing step",
+            Edit {
+                message: Some(("/step", 7, |_| None)),
+                ..Edit::default()
+            },
+            &["episode 0 step 7 has no /step message", "episode 0 step 8"],
+        ),
+        (
+            "a missing state",
+            Edit {
+                message: Some(("/state", 399, |_| None)),
+                ..Edit::default()
+            },
+            &["episode 1 has 200 steps, but the /state messages end at its step 199"],
+        ),
+        (
+            "an unclosed episode",
+            Edit {
+                message: Some(("/episode", 1, |_| None)),
+                ..Edit::default()
+            },
+            &["a /step message for episode 1 step 0 follows the last /episode record"],
+        ),
+        (
+            "an episode numbered out of order",
+            Edit {
+                message: Some(("/episode", 0, |m| json_edit(m, |v| v["episode"] = 5.into()))),
+                ..Edit::default()
+            },
+            &["/episode record 0 is numbered 5"],
+        ),
+        (
+            "a wrong reward total",
+            Edit {
+                message: Some(("/step", 2, |m| {
+                    json_edit(m, |v| v["reward"]["total"] = 1e6.into())
+                })),
+                ..Edit::default()
+            },
+            &["episode 0 step 2: the reward total 1000000 is not the sum of its terms"],
+        ),
+        (
+            "an episode sum that does not match its steps",
+            Edit {
+                message: Some(("/episode", 1, |m| {
+                    json_edit(m, |v| v["terminated"] = true.into())
+                })),
+                ..Edit::default()
+            },
+            &[
+                "episode 1: the episode record (200 steps, terminated true",
+                "does not match its steps (200 steps, terminated false",
+            ],
+        ),
+    ];
+    for (name, edit, parts) in cases {
+        let file: String = name
+            .chars()
+            .map(|c| if c.is_ascii_alphanumeric() { c } else { '-' })
+            .collect();
+        let path = dir.path().join(format!("{file}.mcap"));
+        rewrite(&good, &path, &edit);
+        let message = open_err(&path);
+        assert_mentions(&message, &path, parts);
+        println!("{name}: {message}");
+    }
+}
+
+#[test]
+fn non_finite_numbers_and_out_of_order_episodes_are_refused_before_writing() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("nan.mcap");
+    let mut env = EnvName::Lqg.make(None).unwrap();
+    let expert = LqgExpert::new(&LqgConfig::default());
+    let episodes = rollouts(&mut *env, &expert, 2, 4);
+    let mut recorder = Recorder::create(&path, info(&*env, 4), false).unwrap();
+    let mut bad = episodes[0].clone();
+    bad.steps[3].action[0] = f64::NAN;
+    let message = recorder.write_episode(&bad).unwrap_err().to_string();
+    assert_mentions(
+        &message,
+        &path,
+        &["refusing to write episode 0", "step 3: action[0] is NaN"],
+    );
+    let mut bad = episodes[0].clone();
+    bad.steps[9].state.as_mut().unwrap().qvel[0] = f64::INFINITY;
+    let message = recorder.write_episode(&bad).unwrap_err().to_string();
+    assert_mentions(&message, &path, &["step 9: qvel[0] is inf"]);
+    let message = recorder
+        .write_episode(&episodes[1])
+        .unwrap_err()
+        .to_string();
+    assert_mentions(&message, &path, &["the next episode of the recording is 0"]);
+    // The refusals wrote nothing: the good episodes still make a valid file.
+    recorder.write_episode(&episodes[0]).unwrap();
+    recorder.write_episode(&episodes[1]).unwrap();
+    recorder.finish().unwrap();
+    let read = Recording::open(&path).unwrap();
+    assert_eq!(read.episodes, episodes);
+}
+
+/// The expert of the LQG system, which raises `flag` when asked for its `at`-th action.
+struct RaisesFlag {
+    expert: LqgExpert,
+    calls: AtomicUsize,
+    at: usize,
+    flag: Arc<AtomicBool>,
+}
+
+impl Policy for RaisesFlag {
+    fn obs_dim(&self) -> usize {
+        self.expert.obs_dim()
+    }
+    fn act_dim(&self) -> usize {
+        self.expert.act_dim()
+    }
+    fn act_batch(&self, obs: &[f64], n: usize) -> Vec<f64> {
+        if self.calls.fetch_add(1, Ordering::SeqCst) + 1 == self.at {
+            self.flag.store(true, Ordering::SeqCst);
+        }
+        self.expert.act_batch(obs, n)
+    }
+}
+
+#[test]
+fn an_interrupted_recording_keeps_exactly_the_complete_episodes() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut env = EnvName::Lqg.make(None).unwrap();
+    let expert = LqgExpert::new(&LqgConfig::default());
+    let config = RecordConfig {
+        episodes: 5,
+        noise: noise(),
+        seed: 8,
+    };
+    let full = Recording::open(record_lqg(&dir.path().join("full.mcap"), 5, 8)).unwrap();
+
+    // Interrupted between episodes, from the progress callback after episode 2.
+    let path = dir.path().join("between.mcap");
+    let flag = AtomicBool::new(false);
+    let mut recorder = Recorder::create(&path, info(&*env, 8), false).unwrap();
+    let progress = |done: usize, _: &rollout::EpisodeSummary| {
+        if done == 2 {
+            flag.store(true, Ordering::SeqCst);
+        }
+    };
+    let written = record(&mut *env, &expert, &config, &mut recorder, &flag, &progress).unwrap();
+    assert_eq!(written, 2);
+    recorder.finish().unwrap();
+    let read = Recording::open(&path).unwrap();
+    assert_eq!(read.episodes, full.episodes[..2]);
+
+    // Interrupted in the middle of episode 1 (its step 50): episode 1 is dropped.
+    let path = dir.path().join("within.mcap");
+    let flag = Arc::new(AtomicBool::new(false));
+    let policy = RaisesFlag {
+        expert: LqgExpert::new(&LqgConfig::default()),
+        calls: AtomicUsize::new(0),
+        at: 251,
+        flag: flag.clone(),
+    };
+    let mut recorder = Recorder::create(&path, info(&*env, 8), false).unwrap();
+    let written = record(
+        &mut *env,
+        &policy,
+        &config,
+        &mut recorder,
+        &flag,
+        &|_, _| {},
+    )
+    .unwrap();
+    assert_eq!(written, 1);
+    assert_eq!(policy.calls.load(Ordering::SeqCst), 251);
+    recorder.finish().unwrap();
+    assert_eq!(Recording::open(&path).unwrap().episodes, full.episodes[..1]);
+}
+
+#[test]
+fn a_recorder_dropped_without_finish_keeps_its_complete_episodes() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut env = EnvName::Lqg.make(None).unwrap();
+    let expert = LqgExpert::new(&LqgConfig::default());
+    let episodes = rollouts(&mut *env, &expert, 2, 6);
+    let info = info(&*env, 6);
+
+    // An early return: the recorder is simply dropped.
+    let dropped = dir.path().join("dropped.mcap");
+    let mut recorder = Recorder::create(&dropped, info.clone(), false).unwrap();
+    for episode in &episodes {
+        recorder.write_episode(episode).unwrap();
+    }
+    assert!(partial(&dropped).exists() && !dropped.exists());
+    drop(recorder);
+    assert!(!partial(&dropped).exists());
+    assert_eq!(Recording::open(&dropped).unwrap().episodes, episodes);
+
+    // A panic while recording.
+    let panicked = dir.path().join("panicked.mcap");
+    let result = std::panic::catch_unwind(|| {
+        let mut recorder = Recorder::create(&panicked, info.clone(), false).unwrap();
+        for episode in &episodes {
+            recorder.write_episode(episode).unwrap();
+        }
+        panic!("the expert crashed");
+    });
+    assert!(result.is_err());
+    assert_eq!(Recording::open(&panicked).unwrap().episodes, episodes);
+
+    // Without a complete episode nothing is left behind, dropped or finished.
+    let nothing = dir.path().join("nothing.mcap");
+    drop(Recorder::create(&nothing, info.clone(), false).unwrap());
+    assert!(!nothing.exists() && !partial(&nothing).exists());
+    let message = Recorder::create(&nothing, info, false)
+        .unwrap()
+        .finish()
+        .unwrap_err()
+        .to_string();
+    assert_mentions(&message, &nothing, &["no episode was completed"]);
+    assert!(!nothing.exists() && !partial(&nothing).exists());
+}
+
+#[test]
+fn datasets_pair_the_instrument_with_the_step_h_later() {
+    let dir = tempfile::tempdir().unwrap();
+    let recording = Recording::open(record_lqg(&dir.path().join("lqg.mcap"), 4, 2)).unwrap();
+    for horizon in [1, 2] {
+        let data = Dataset::new(&recording, horizon).unwrap();
+        let expected: usize = recording
+            .episodes
+            .iter()
+            .map(|e| e.steps.len() - horizon)
+            .sum();
+        assert_eq!(data.len(), expected);
+        assert_eq!((data.obs_dim, data.act_dim, data.horizon), (2, 1, horizon));
+        assert_eq!(data.z.len(), expected * 2);
+        assert_eq!(data.act.len(), expected);
+        let mut row = 0;
+        for episode in &recording.episodes {
+            for t in horizon..episode.steps.len() {
+                let (before, now) = (&episode.steps[t - horizon], &episode.steps[t]);
+                assert_eq!(data.episode[row], episode.index);
+                assert_eq!(bits(&data.z[row * 2..row * 2 + 2]), bits(&before.obs));
+                assert_eq!(&data.z_state[row], before.state.as_ref().unwrap());
+                assert_eq!(bits(&data.obs[row * 2..row * 2 + 2]), bits(&now.obs));
+                assert_eq!(data.act[row].to_bits(), now.action[0].to_bits());
+                assert_eq!(
+                    data.expert_act[row].to_bits(),
+                    now.expert_action[0].to_bits()
+                );
+                row += 1;
+            }
+        }
+        // obs_t really is another observation than obs_{t-H}.
+        assert_ne!(bits(&data.z[..2]), bits(&data.obs[..2]));
+    }
+}
+
+#[test]
+fn datasets_split_by_whole_episodes() {
+    let dir = tempfile::tempdir().unwrap();
+    let recording = Recording::open(record_lqg(&dir.path().join("lqg.mcap"), 5, 2)).unwrap();
+    let data = Dataset::new(&recording, 1).unwrap();
+    for (fraction, seed, n_val) in [(0.2, 0, 1), (0.4, 1, 2), (0.01, 2, 1), (0.99, 3, 4)] {
+        let (train, val) = data.split(fraction, seed).unwrap();
+        let (a, b): (BTreeSet<usize>, BTreeSet<usize>) = (
+            train.episodes().into_iter().collect(),
+            val.episodes().into_iter().collect(),
+        );
+        assert!(a.is_disjoint(&b), "{a:?} {b:?}");
+        assert_eq!(a.union(&b).copied().collect::<Vec<_>>(), data.episodes());
+        assert_eq!(b.len(), n_val, "fraction {fraction}");
+        assert_eq!(train.len() + val.len(), data.len());
+        assert_eq!(train.z.len(), train.len() * 2);
+        // Rows keep their content: the first validation row is a row of the whole set.
+        let first = (0..data.len())
+            .find(|&i| data.episode[i] == val.episode[0])
+            .unwrap();
+        assert_eq!(
+            bits(&val.obs[..2]),
+            bits(&data.obs[first * 2..first * 2 + 2])
+        );
+        assert_eq!(data.split(fraction, seed).unwrap(), (train, val));
+    }
+    let picks: BTreeSet<Vec<usize>> = (0..20)
+        .map(|seed| data.split(0.2, seed).unwrap().1.episodes())
+        .collect();
+    assert!(
+        picks.len() > 1,
+        "every seed picked the same validation episode"
+    );
+    assert!(data.split(0.0, 0).is_err() && data.split(1.0, 0).is_err());
+}
+
+#[test]
+fn datasets_refuse_a_horizon_beyond_every_episode_and_an_empty_recording() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = record_lqg(&dir.path().join("lqg.mcap"), 1, 2);
+    let recording = Recording::open(&path).unwrap();
+    assert_eq!(Dataset::new(&recording, 199).unwrap().len(), 1);
+    let message = Dataset::new(&recording, 200).unwrap_err().to_string();
+    assert_mentions(&message, &path, &["the longest episode has 200 steps"]);
+    let empty = Recording {
+        episodes: vec![],
+        ..recording
+    };
+    let message = Dataset::new(&empty, 1).unwrap_err().to_string();
+    assert_mentions(&message, &path, &["holds no episodes"]);
+}
+
+#[test]
+fn the_summary_counts_and_averages_the_episodes() {
+    let dir = tempfile::tempdir().unwrap();
+    let recording = Recording::open(record_lqg(&dir.path().join("lqg.mcap"), 3, 2)).unwrap();
+    let s = summary(&recording);
+    assert_eq!(
+        (s.env, s.episodes, s.steps, s.terminated),
+        (EnvName::Lqg, 3, 600, 0)
+    );
+    assert_eq!(s.noise, noise());
+    let returns: Vec<f64> = recording.episodes.iter().map(|e| e.summary.ret()).collect();
+    let mean = returns.iter().sum::<f64>() / 3.0;
+    assert!((s.ret.mean - mean).abs() < 1e-9 * mean.abs());
+    assert!(s.ret.min < s.ret.max && s.ret.std > 0.0);
+    assert!(s.ret.min <= mean && mean <= s.ret.max);
+    let forward: f64 = recording
+        .episodes
+        .iter()
+        .map(|e| e.summary.reward.forward)
+        .sum();
+    assert!((s.reward_means.forward - forward / 3.0).abs() < 1e-9 * forward.abs());
+    let text = s.to_string();
+    assert!(text.contains("lqg") && text.contains("600 steps"), "{text}");
+    let json = serde_json::to_value(&s).unwrap();
+    assert_eq!(json["return"]["mean"].as_f64(), Some(s.ret.mean));
+    assert_eq!(json["episodes"], 3);
+}
+
+/// A small valid recording (2 episodes of 12 LQG steps), for the fuzzing below.
+fn small_recording() -> &'static [u8] {
+    static BYTES: OnceLock<Vec<u8>> = OnceLock::new();
+    BYTES.get_or_init(|| {
+        let dir = tempfile::tempdir().unwrap();
+        let mut env = Lqg::new(LqgConfig {
+            max_steps: 12,
+            ..LqgConfig::default()
+        });
+        let expert = LqgExpert::new(&LqgConfig::default());
+        let path = record_with(&mut env, &expert, &dir.path().join("small.mcap"), 2, 0);
+        fs::read(path).unwrap()
+    })
+}
+
+#[derive(Debug, Clone)]
+enum Damage {
+    Truncate(usize),
+    Flip(Vec<(usize, u8)>),
+    Overwrite(usize, Vec<u8>),
+}
+
+fn damage() -> impl Strategy<Value = Damage> {
+    let len = small_recording().len();
+    prop_oneof![
+        (0..len).prop_map(Damage::Truncate),
+        prop::collection::vec((0..len, 1..=255u8), 1..8).prop_map(Damage::Flip),
+        (0..len, prop::collection::vec(any::<u8>(), 1..64))
+            .prop_map(|(at, bytes)| Damage::Overwrite(at, bytes)),
+    ]
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 300, ..ProptestConfig::default() })]
+
+    #[test]
+    fn damaged_files_never_panic_or_hang(damage in damage()) {
+        let mut bytes = small_recording().to_vec();
+        match &damage {
+            Damage::Truncate(len) => bytes.truncate(*len),
+            Damage::Flip(flips) => {
+                for &(at, mask) in flips {
+                    bytes[at] ^= mask;
+                }
+            }
+            Damage::Overwrite(at, new) => {
+                let end = (*at + new.len()).min(bytes.len());
+                bytes[*at..end].copy_from_slice(&new[..end - *at]);
+            }
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("damaged.mcap");
+        fs::write(&path, &bytes).unwrap();
+        let (tx, rx) = mpsc::channel();
+        let opened = path.clone();
+        std::thread::spawn(move || {
+            let _ = tx.send(Recording::open(&opened).map(|r| r.episodes.len()));
+        });
+        let result = rx.recv_timeout(Duration::from_secs(5));
+        prop_assert!(result.is_ok(), "no answer within 5 s (or a panic) for {:?}", damage);
+        if let Ok(Err(e)) = result {
+            prop_assert!(e.to_string().contains(&path.display().to_string()), "{}", e);
+        }
+    }
+}
+
+#[test]
+fn the_small_recording_for_fuzzing_is_valid() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("small.mcap");
+    fs::write(&path, small_recording()).unwrap();
+    let recording = Recording::open(&path).unwrap();
+    assert_eq!(recording.episodes.len(), 2);
+    assert_eq!(recording.steps(), 24);
+}
