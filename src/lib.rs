@@ -14,6 +14,8 @@ pub mod algos;
 pub mod bench;
 pub mod cli;
 pub mod data;
+pub mod demo;
+pub mod detect;
 pub mod eval;
 pub mod expert;
 pub mod net_policy;

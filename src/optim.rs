@@ -1,5 +1,7 @@
-//! Optimistic Adam (OAdam; Daskalakis, Ilyas, Syrgkanis and Zeng, "Training GANs with
-//! Optimism", ICLR 2018), the optimiser of ResiduIL's game.
+//! Adam and optimistic Adam (OAdam; Daskalakis, Ilyas, Syrgkanis and Zeng, "Training GANs
+//! with Optimism", ICLR 2018), over one moment-tracking core whose state can be saved and
+//! restored (tch's `nn::Optimizer` cannot save its state, so a resumed run would restart
+//! its moments).
 //!
 //! With the gradient `g_t` (plus `weight_decay * theta`, torch-Adam style L2):
 //!
@@ -7,12 +9,15 @@
 //! m_t = b1 m_{t-1} + (1 - b1) g_t        m_hat = m_t / (1 - b1^t)
 //! v_t = b2 v_{t-1} + (1 - b2) g_t^2      v_hat = v_t / (1 - b2^t)
 //! s_t = m_hat / (sqrt(v_hat) + eps)      (the Adam step; s_0 = 0)
-//! theta_t = theta_{t-1} - lr (2 s_t - s_{t-1})
+//! Adam:  theta_t = theta_{t-1} - lr s_t
+//! OAdam: theta_t = theta_{t-1} - lr (2 s_t - s_{t-1})
 //! ```
 //!
-//! The `- s_{t-1}` term extrapolates against the previous step; in a min-max game it damps
-//! the rotation that makes simultaneous gradient descent-ascent spiral away from the
-//! equilibrium.
+//! OAdam is the optimiser of ResiduIL's game: the `- s_{t-1}` term extrapolates against the
+//! previous step, which in a min-max game damps the rotation that makes simultaneous
+//! gradient descent-ascent spiral away from the equilibrium. Plain Adam trains SAC.
+
+use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 use tch::{nn, Tensor};
@@ -46,6 +51,17 @@ impl Default for OAdamConfig {
 }
 
 impl OAdamConfig {
+    /// Plain Adam with torch's defaults and learning rate `lr`: betas (0.9, 0.999), eps
+    /// 1e-8, no weight decay (the settings of [`Adam`]).
+    pub fn adam(lr: f64) -> OAdamConfig {
+        OAdamConfig {
+            lr,
+            betas: (0.9, 0.999),
+            eps: 1e-8,
+            weight_decay: 0.0,
+        }
+    }
+
     /// Checks the ranges: `lr >= 0`, betas in [0, 1), `eps > 0`, `weight_decay >= 0`, all
     /// finite.
     pub fn check(&self) -> Result<()> {
@@ -64,7 +80,7 @@ impl OAdamConfig {
         } else {
             return Ok(());
         };
-        Err(Error::Invalid(format!("OAdam: {problem}")))
+        Err(Error::Invalid(format!("Adam: {problem}")))
     }
 }
 
@@ -76,22 +92,20 @@ struct Slot {
     m: Tensor,
     /// Second moment estimate `v`.
     v: Tensor,
-    /// The previous Adam step `s_{t-1}`.
-    prev_step: Tensor,
+    /// The previous Adam step `s_{t-1}` (OAdam only).
+    prev_step: Option<Tensor>,
 }
 
-/// Optimistic Adam over the trainable variables of a [`nn::VarStore`].
-pub struct OAdam {
+/// The moment-tracking core shared by [`Adam`] and [`OAdam`].
+struct Moments {
     config: OAdamConfig,
     slots: Vec<Slot>,
     /// Steps taken (`t`).
     t: i32,
 }
 
-impl OAdam {
-    /// An optimiser for the trainable variables `vars` holds now (build the networks
-    /// first: variables added later are not tracked).
-    pub fn new(vars: &nn::VarStore, config: OAdamConfig) -> Result<OAdam> {
+impl Moments {
+    fn new(vars: &nn::VarStore, config: OAdamConfig, optimistic: bool) -> Result<Moments> {
         config.check()?;
         let slots = vars
             .trainable_variables()
@@ -99,37 +113,27 @@ impl OAdam {
             .map(|theta| Slot {
                 m: theta.zeros_like(),
                 v: theta.zeros_like(),
-                prev_step: theta.zeros_like(),
+                prev_step: optimistic.then(|| theta.zeros_like()),
                 theta,
             })
             .collect();
-        Ok(OAdam {
+        Ok(Moments {
             config,
             slots,
             t: 0,
         })
     }
 
-    /// Number of tracked parameter tensors.
-    pub fn len(&self) -> usize {
-        self.slots.len()
-    }
-
-    /// Whether no parameter is tracked.
-    pub fn is_empty(&self) -> bool {
-        self.slots.is_empty()
-    }
-
-    /// Resets every tracked gradient to zero (call before `backward()`).
-    pub fn zero_grad(&mut self) {
+    fn zero_grad(&mut self) {
         for slot in &mut self.slots {
             slot.theta.zero_grad();
         }
     }
 
-    /// One update from the gradients left by `backward()`. A parameter without a gradient
-    /// (not in the loss's graph) is left alone.
-    pub fn step(&mut self) {
+    /// One update from the gradients left by `backward()`; a parameter without a gradient
+    /// (not in the loss's graph) is left alone. In-place tensor operations, so a step
+    /// allocates only the denominator and the step of each parameter.
+    fn step(&mut self) {
         self.t += 1;
         let OAdamConfig {
             lr,
@@ -150,14 +154,232 @@ impl OAdam {
                 } else {
                     grad
                 };
-                slot.m *= b1;
-                slot.m += &g * (1.0 - b1);
-                slot.v *= b2;
-                slot.v += &g * &g * (1.0 - b2);
-                let step = (&slot.m / bias1) / ((&slot.v / bias2).sqrt() + eps);
-                slot.theta -= (&step * 2.0 - &slot.prev_step) * lr;
-                slot.prev_step = step;
+                // m = b1 m + (1 - b1) g; v = b2 v + (1 - b2) g^2.
+                let _ = slot.m.lerp_(&g, 1.0 - b1);
+                let _ = slot.v.g_mul_scalar_(b2);
+                let _ = slot.v.addcmul_(&g, &(&g * (1.0 - b2)));
+                // s = m_hat / (sqrt(v_hat) + eps).
+                let mut denom = slot.v.sqrt();
+                let _ = denom.g_div_scalar_(bias2.sqrt());
+                let _ = denom.g_add_scalar_(eps);
+                let mut step = &slot.m / &denom;
+                let _ = step.g_div_scalar_(bias1);
+                match &mut slot.prev_step {
+                    None => {
+                        let _ = slot.theta.g_sub_(&(&step * lr));
+                    }
+                    Some(prev) => {
+                        let _ = slot.theta.g_sub_(&((&step * 2.0 - &*prev) * lr));
+                        *prev = step;
+                    }
+                }
             }
         });
+    }
+
+    /// Writes `t` and every moment to `path` (torch's multi-tensor format).
+    fn save(&self, path: &Path) -> Result<()> {
+        let mut named: Vec<(String, Tensor)> = vec![("t".into(), Tensor::of_slice(&[self.t]))];
+        for (i, slot) in self.slots.iter().enumerate() {
+            named.push((format!("m.{i}"), slot.m.shallow_clone()));
+            named.push((format!("v.{i}"), slot.v.shallow_clone()));
+            if let Some(prev) = &slot.prev_step {
+                named.push((format!("prev.{i}"), prev.shallow_clone()));
+            }
+        }
+        Tensor::save_multi(&named, path).map_err(|e| Error::file(path, e.to_string()))
+    }
+
+    /// Reads what [`Moments::save`] wrote, for the same parameters (count and shapes).
+    fn load(&mut self, path: &Path) -> Result<()> {
+        let bad = |problem: String| Error::file(path, problem);
+        let named: std::collections::HashMap<String, Tensor> = Tensor::load_multi(path)
+            .map_err(|e| bad(e.to_string()))?
+            .into_iter()
+            .collect();
+        let get = |name: &str, like: &Tensor| -> Result<Tensor> {
+            let t = named
+                .get(name)
+                .ok_or_else(|| bad(format!("no tensor {name}: not this optimiser's state")))?;
+            if t.size() != like.size() {
+                return Err(bad(format!(
+                    "{name} has shape {:?}, but the parameter's is {:?}",
+                    t.size(),
+                    like.size()
+                )));
+            }
+            Ok(t.shallow_clone())
+        };
+        let expected = self.slots.len() * if self.is_optimistic() { 3 } else { 2 } + 1;
+        if named.len() != expected {
+            return Err(bad(format!(
+                "{} tensors, but this optimiser's state has {expected}",
+                named.len()
+            )));
+        }
+        let t = named
+            .get("t")
+            .filter(|t| t.numel() == 1)
+            .ok_or_else(|| bad("no step count t".into()))?
+            .int64_value(&[0]);
+        let t = i32::try_from(t).map_err(|_| bad(format!("step count {t} out of range")))?;
+        let mut loaded = Vec::with_capacity(self.slots.len());
+        for (i, slot) in self.slots.iter().enumerate() {
+            let prev = match &slot.prev_step {
+                Some(p) => Some(get(&format!("prev.{i}"), p)?),
+                None => None,
+            };
+            loaded.push((
+                get(&format!("m.{i}"), &slot.m)?,
+                get(&format!("v.{i}"), &slot.v)?,
+                prev,
+            ));
+        }
+        tch::no_grad(|| {
+            for (slot, (m, v, prev)) in self.slots.iter_mut().zip(loaded) {
+                slot.m.copy_(&m);
+                slot.v.copy_(&v);
+                if let (Some(dst), Some(src)) = (slot.prev_step.as_mut(), prev) {
+                    dst.copy_(&src);
+                }
+            }
+        });
+        self.t = t;
+        Ok(())
+    }
+
+    fn is_optimistic(&self) -> bool {
+        self.slots.iter().any(|s| s.prev_step.is_some())
+    }
+}
+
+/// Adam over the trainable variables of a [`nn::VarStore`], with a state that can be saved
+/// ([`Adam::save`]) and restored ([`Adam::load`]) for resumable training.
+pub struct Adam(Moments);
+
+impl Adam {
+    /// An optimiser for the trainable variables `vars` holds now (build the networks
+    /// first: variables added later are not tracked). See [`OAdamConfig::adam`] for
+    /// torch's defaults.
+    pub fn new(vars: &nn::VarStore, config: OAdamConfig) -> Result<Adam> {
+        Ok(Adam(Moments::new(vars, config, false)?))
+    }
+
+    /// Resets every tracked gradient to zero (call before `backward()`).
+    pub fn zero_grad(&mut self) {
+        self.0.zero_grad();
+    }
+
+    /// One update from the gradients left by `backward()`. A parameter without a gradient
+    /// is left alone.
+    pub fn step(&mut self) {
+        self.0.step();
+    }
+
+    /// Steps taken.
+    pub fn steps(&self) -> usize {
+        self.0.t as usize
+    }
+
+    /// Writes the step count and the moments to `path` (torch's multi-tensor format).
+    pub fn save(&self, path: &Path) -> Result<()> {
+        self.0.save(path)
+    }
+
+    /// Restores a state written by [`Adam::save`] for the same variables.
+    pub fn load(&mut self, path: &Path) -> Result<()> {
+        self.0.load(path)
+    }
+}
+
+/// Optimistic Adam over the trainable variables of a [`nn::VarStore`].
+pub struct OAdam(Moments);
+
+impl OAdam {
+    /// An optimiser for the trainable variables `vars` holds now (build the networks
+    /// first: variables added later are not tracked).
+    pub fn new(vars: &nn::VarStore, config: OAdamConfig) -> Result<OAdam> {
+        Ok(OAdam(Moments::new(vars, config, true)?))
+    }
+
+    /// Number of tracked parameter tensors.
+    pub fn len(&self) -> usize {
+        self.0.slots.len()
+    }
+
+    /// Whether no parameter is tracked.
+    pub fn is_empty(&self) -> bool {
+        self.0.slots.is_empty()
+    }
+
+    /// Resets every tracked gradient to zero (call before `backward()`).
+    pub fn zero_grad(&mut self) {
+        self.0.zero_grad();
+    }
+
+    /// One update from the gradients left by `backward()`. A parameter without a gradient
+    /// (not in the loss's graph) is left alone.
+    pub fn step(&mut self) {
+        self.0.step();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::{Device, Kind};
+
+    /// One parameter `x` (3 numbers) minimising `|x - c|^2`; returns the store and `x`.
+    fn quadratic() -> (nn::VarStore, Tensor) {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let x = vs.root().var("x", &[3], nn::Init::Const(0.0));
+        (vs, x)
+    }
+
+    fn grad_step(opt: &mut Adam, x: &Tensor) {
+        opt.zero_grad();
+        let c = Tensor::of_slice(&[1.0f32, -2.0, 0.5]);
+        (x - c).square().sum(Kind::Float).backward();
+        opt.step();
+    }
+
+    #[test]
+    fn adam_first_step_is_lr_times_sign() {
+        // With bias correction, Adam's first step is lr * g / (|g| + eps) = lr * sign(g).
+        let (vs, x) = quadratic();
+        let mut opt = Adam::new(&vs, OAdamConfig::adam(0.1)).unwrap();
+        grad_step(&mut opt, &x);
+        let got = Vec::<f32>::from(&x);
+        for (g, want) in got.iter().zip([0.1f32, -0.1, 0.1]) {
+            assert!((g - want).abs() < 1e-6, "{got:?}");
+        }
+    }
+
+    #[test]
+    fn adam_state_round_trips_through_a_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("adam.ot");
+        let (vs, x) = quadratic();
+        let mut opt = Adam::new(&vs, OAdamConfig::adam(0.05)).unwrap();
+        for _ in 0..5 {
+            grad_step(&mut opt, &x);
+        }
+        opt.save(&path).unwrap();
+        // A second optimiser restored from the file continues exactly like the first.
+        let (vs2, x2) = quadratic();
+        tch::no_grad(|| x2.shallow_clone().copy_(&x));
+        let mut opt2 = Adam::new(&vs2, OAdamConfig::adam(0.05)).unwrap();
+        opt2.load(&path).unwrap();
+        assert_eq!(opt2.steps(), 5);
+        for _ in 0..5 {
+            grad_step(&mut opt, &x);
+            grad_step(&mut opt2, &x2);
+        }
+        assert_eq!(Vec::<f32>::from(&x), Vec::<f32>::from(&x2));
+        // A state for other parameters is refused.
+        let vs3 = nn::VarStore::new(Device::Cpu);
+        let _ = vs3.root().var("y", &[4], nn::Init::Const(0.0));
+        let mut opt3 = Adam::new(&vs3, OAdamConfig::adam(0.05)).unwrap();
+        assert!(opt3.load(&path).is_err());
     }
 }

@@ -378,9 +378,12 @@ struct Edit {
     drop_topic: Option<&'static str>,
     /// Write this topic without a schema.
     no_schema: Option<&'static str>,
-    /// Change message `n` of a topic: its new JSON text, or None to leave it out.
-    message: Option<(&'static str, usize, fn(&str) -> Option<String>)>,
+    /// Change message `n` of a topic: (topic, n, its new JSON text or None to leave it out).
+    message: Option<(&'static str, usize, MessageEdit)>,
 }
+
+/// A message's JSON text to its replacement (None: leave the message out).
+type MessageEdit = fn(&str) -> Option<String>;
 
 fn rewrite(src: &Path, dst: &Path, edit: &Edit) {
     let bytes = fs::read(src).unwrap();

@@ -1,6 +1,7 @@
 //! The command line: clap parses, each command builds its validated config before any
 //! work, and `main` prints the error chain and returns an exit code.
 
+mod demo_cmd;
 mod env_cmd;
 mod eval_cmd;
 mod output;
@@ -42,6 +43,8 @@ enum Command {
     Train(Box<train_cmd::TrainArgs>),
     /// Evaluate a policy: returns with and without noise, action error on test files.
     Eval(eval_cmd::EvalArgs),
+    /// The whole method on shipped defaults: record, train all three learners, evaluate.
+    Demo(demo_cmd::DemoArgs),
     /// Throughput benchmarks, each against a baseline measured in the same run.
     #[command(subcommand)]
     Bench(env_cmd::BenchCommand),
@@ -104,6 +107,7 @@ pub fn main() -> ExitCode {
         Command::Inspect(args) => record_cmd::run_inspect(args),
         Command::Train(args) => train_cmd::run(*args),
         Command::Eval(args) => eval_cmd::run(args),
+        Command::Demo(args) => demo_cmd::run_demo(args),
         Command::Bench(cmd) => env_cmd::bench(cmd),
     };
     match result {

@@ -207,21 +207,23 @@ impl Recorder {
             .check(&self.info, self.state_sizes)
             .map_err(refuse)?;
         self.mid_episode = true;
+        // Log times only order the messages: saturating is fine.
+        let (start, dt) = (self.start_ns, self.dt_ns);
+        let log_time = |t: usize| start.saturating_add((t as u64).saturating_mul(dt));
         let (mcap, partial) = (&mut self.mcap, &self.partial);
         for step in &episode.steps {
-            let log_time = self.start_ns + step.t as u64 * self.dt_ns;
+            let time = log_time(step.t);
             // `check` made sure every step has its state.
             if let Some(state) = &step.state {
                 let message = StateMessage::new(episode.index, step.t, state);
-                self.state.write(mcap, partial, log_time, &message)?;
+                self.state.write(mcap, partial, time, &message)?;
             }
             let message = StepMessage::new(episode.index, step);
-            self.step.write(mcap, partial, log_time, &message)?;
+            self.step.write(mcap, partial, time, &message)?;
         }
         // The /episode record shares its last step's log time, so every message of episode
         // k comes before those of episode k + 1, which starts where k ended.
-        let steps = episode.steps.len() as u64;
-        let last = self.start_ns + (steps - 1) * self.dt_ns;
+        let last = log_time(episode.steps.len() - 1);
         let message = EpisodeMessage::new(episode);
         self.episode.write(mcap, partial, last, &message)?;
         self.mcap
@@ -229,7 +231,7 @@ impl Recorder {
             .map_err(|e| mcap_error(&self.partial, e))?;
         self.mid_episode = false;
         self.episodes += 1;
-        self.start_ns += steps * self.dt_ns;
+        self.start_ns = log_time(episode.steps.len());
         self.state_sizes = Some(sizes);
         Ok(())
     }

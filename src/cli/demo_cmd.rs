@@ -1,0 +1,84 @@
+//! `causil demo`: the whole method on shipped defaults, one comparison table.
+
+use std::path::PathBuf;
+
+use clap::Args;
+
+use super::interrupt_flag;
+use super::output::print_json;
+use crate::algos::FitContext;
+use crate::demo::{run, DemoConfig};
+use crate::env::EnvName;
+
+/// Records confounded half-cheetah demonstrations with the shipped expert, trains BC,
+/// DoubIL and ResiduIL, evaluates them, and prints one comparison table (returns under
+/// TCN and without noise, action error against the expert, wall time per stage). The
+/// defaults finish in about five minutes on two cores.
+#[derive(Args)]
+pub struct DemoArgs {
+    /// A reduced run (a few episodes, short fits) that checks the pipeline in seconds.
+    #[arg(long)]
+    quick: bool,
+    /// The robot (or lqg).
+    #[arg(long, value_enum)]
+    env: Option<EnvName>,
+    /// Training demonstrations.
+    #[arg(long)]
+    episodes: Option<usize>,
+    /// Confounding noise scale.
+    #[arg(long)]
+    sigma: Option<f64>,
+    /// Gradient steps per fit.
+    #[arg(long)]
+    steps: Option<usize>,
+    /// Evaluation episodes per learner and noise setting.
+    #[arg(long)]
+    eval_episodes: Option<usize>,
+    /// Seed of everything.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Where the recordings and policies go.
+    #[arg(long, default_value = "runs/demo")]
+    out_dir: PathBuf,
+    /// Print JSON instead of the table.
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn run_demo(args: DemoArgs) -> anyhow::Result<()> {
+    crate::nets::init_torch(1)?;
+    let base = if args.quick {
+        DemoConfig::quick(args.out_dir)
+    } else {
+        DemoConfig::standard(args.out_dir)
+    };
+    let mut config = DemoConfig {
+        env: args.env.unwrap_or(base.env),
+        episodes: args.episodes.unwrap_or(base.episodes),
+        steps: args.steps.unwrap_or(base.steps),
+        eval_episodes: args.eval_episodes.unwrap_or(base.eval_episodes),
+        seed: args.seed,
+        ..base
+    };
+    if let Some(sigma) = args.sigma {
+        config.noise.sigma = sigma;
+    }
+    let mut ctx = FitContext {
+        log: None,
+        progress: &|stage, step, total, val| {
+            eprint!(
+                "\r  {stage}: step {step}/{total}, val {:.4}        ",
+                val.objective
+            );
+        },
+        interrupted: interrupt_flag(),
+    };
+    let report = run(&config, &mut ctx, &|stage| eprintln!("\n{stage} ..."))?;
+    eprintln!();
+    if args.json {
+        print_json(&report)
+    } else {
+        println!("{report}");
+        Ok(())
+    }
+}

@@ -1,0 +1,142 @@
+//! `causil kappa`: the LQG ill-posedness bound against the confounding horizon H (paper
+//! Fig. 7), by Monte Carlo and exactly from the stationary distribution.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::Args;
+use serde::Serialize;
+
+use super::output::print_json;
+use crate::kappa::{kappa, kappa_stationary, parse_horizons, KappaConfig, KappaRow};
+use crate::plot::{LinePlot, Series};
+
+/// Computes the bound `kappa(H) <= sqrt(lambda_max(E[s s^T]) / lambda_min(E[E[s_t|s_{t-H}]
+/// E[s_t|s_{t-H}]^T]))` on the LQG system with `a_t = K* s_t + u_t + ... + u_{t-H}`, by
+/// Monte Carlo over rollouts (as the paper) and exactly from the stationary distribution
+/// (discrete Lyapunov equation).
+#[derive(Args)]
+pub struct KappaArgs {
+    /// Horizons H: an inclusive range `1..10`, a list `1,2,5`, or both `1..3,8`.
+    #[arg(long, default_value = "1..10", value_parser = horizons)]
+    horizon: Horizons,
+    /// Rollouts per horizon.
+    #[arg(long, default_value_t = KappaConfig::default().rollouts)]
+    rollouts: usize,
+    /// Steps per rollout.
+    #[arg(long, default_value_t = KappaConfig::default().steps)]
+    steps: usize,
+    /// Leading steps of each rollout left out, so the pooled states are near stationary.
+    #[arg(long, default_value_t = KappaConfig::default().burn_in)]
+    burn_in: usize,
+    /// Standard deviation of each confounder draw.
+    #[arg(long, default_value_t = KappaConfig::default().sigma)]
+    sigma: f64,
+    /// Seed of the rollouts.
+    #[arg(long, default_value_t = KappaConfig::default().seed)]
+    seed: u64,
+    /// Print JSON instead of a table.
+    #[arg(long)]
+    json: bool,
+    /// Also draw kappa against H to this file (.png or .svg).
+    #[arg(long)]
+    plot: Option<PathBuf>,
+}
+
+/// The parsed `--horizon` list (a newtype, so clap takes it as one value).
+#[derive(Clone)]
+struct Horizons(Vec<usize>);
+
+fn horizons(text: &str) -> Result<Horizons, String> {
+    parse_horizons(text).map(Horizons).map_err(|e| e.to_string())
+}
+
+#[derive(Serialize)]
+struct Row {
+    #[serde(flatten)]
+    monte_carlo: KappaRow,
+    /// The exact stationary value.
+    stationary: f64,
+}
+
+#[derive(Serialize)]
+struct Report {
+    config: KappaConfig,
+    rows: Vec<Row>,
+}
+
+pub fn run(args: KappaArgs) -> anyhow::Result<()> {
+    let config = KappaConfig {
+        rollouts: args.rollouts,
+        steps: args.steps,
+        burn_in: args.burn_in,
+        sigma: args.sigma,
+        seed: args.seed,
+        ..KappaConfig::default()
+    };
+    let horizons = &args.horizon.0;
+    let rows = kappa(&config, horizons)?
+        .into_iter()
+        .map(|row| {
+            let stationary = kappa_stationary(&config, row.horizon)?;
+            Ok(Row {
+                monte_carlo: row,
+                stationary,
+            })
+        })
+        .collect::<crate::Result<Vec<_>>>()?;
+    if let Some(path) = &args.plot {
+        plot(&config, &rows)
+            .render(path)
+            .with_context(|| format!("writing the plot {}", path.display()))?;
+    }
+    if args.json {
+        return print_json(&Report { config, rows });
+    }
+    println!(
+        "LQG ill-posedness bound, a_t = K* s_t + u_t + ... + u_{{t-H}}, sigma {}: {} rollouts \
+         x {} steps, burn-in {}, seed {}",
+        config.sigma, config.rollouts, config.steps, config.burn_in, config.seed
+    );
+    println!(
+        "{:>3}  {:>11}  {:>9}  {:>10}  {:>8}",
+        "H", "kappa bound", "+- s.e.", "stationary", "samples"
+    );
+    for row in &rows {
+        let r = &row.monte_carlo;
+        println!(
+            "{:>3}  {:>11.4}  {:>9.4}  {:>10.4}  {:>8}",
+            r.horizon, r.kappa_bound, r.standard_error, row.stationary, r.samples
+        );
+    }
+    if let Some(path) = &args.plot {
+        println!("plot: {}", path.display());
+    }
+    Ok(())
+}
+
+fn plot(config: &KappaConfig, rows: &[Row]) -> LinePlot {
+    let horizon = |r: &Row| r.monte_carlo.horizon as f64;
+    LinePlot {
+        title: "Ill-posedness of the LQG problem against confounding length".into(),
+        x_label: "confounding horizon H (instrument s_{t-H})".into(),
+        y_label: "kappa upper bound".into(),
+        series: vec![
+            Series {
+                name: format!("Monte Carlo ({} rollouts, +- s.e.)", config.rollouts),
+                points: rows
+                    .iter()
+                    .map(|r| {
+                        let m = &r.monte_carlo;
+                        (horizon(r), m.kappa_bound, m.standard_error)
+                    })
+                    .collect(),
+            },
+            Series {
+                name: "stationary (Lyapunov)".into(),
+                points: rows.iter().map(|r| (horizon(r), r.stationary, 0.0)).collect(),
+            },
+        ],
+        reference_lines: vec![],
+    }
+}

@@ -1,0 +1,309 @@
+//! The one-command demonstration: record confounded demonstrations with the shipped
+//! expert, train BC, DoubIL and ResiduIL on them, evaluate all three against the expert,
+//! and print one comparison table.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
+use std::time::Instant;
+
+use serde::{Deserialize, Serialize};
+
+use crate::algos::{Algo, FitConfig, FitContext};
+use crate::data::{Recorder, Recording, RecordingInfo};
+use crate::env::{short_hash, EnvName, Reward};
+use crate::error::Result;
+use crate::eval::{action_error, evaluate, EvalConfig};
+use crate::noise::{NoiseConfig, NoiseDims};
+use crate::policy::Policy;
+use crate::record::{record, RecordConfig};
+use crate::train::{train, TrainConfig};
+
+/// What the demo runs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DemoConfig {
+    /// The robot.
+    pub env: EnvName,
+    /// Training demonstrations (episodes).
+    pub episodes: usize,
+    /// Held-out test episodes, recorded once with and once without noise.
+    pub test_episodes: usize,
+    /// The confounding noise of the demonstrations and of the TCN evaluation.
+    pub noise: NoiseConfig,
+    /// Gradient steps of every fit.
+    pub steps: usize,
+    /// Evaluation episodes per learner and noise setting.
+    pub eval_episodes: usize,
+    /// Seed of everything.
+    pub seed: u64,
+    /// Where the recordings and policies go.
+    pub out_dir: PathBuf,
+}
+
+impl DemoConfig {
+    /// The shipped defaults: half-cheetah, 20 demonstrations at sigma 1 (where the
+    /// expert still runs under the noise), 20k steps per fit; about five minutes on two
+    /// cores.
+    pub fn standard(out_dir: PathBuf) -> DemoConfig {
+        DemoConfig {
+            env: EnvName::HalfCheetah,
+            episodes: 20,
+            test_episodes: 5,
+            noise: NoiseConfig {
+                sigma: 1.0,
+                horizon: 1,
+                dims: NoiseDims::Shared,
+            },
+            steps: 20_000,
+            eval_episodes: 20,
+            seed: 0,
+            out_dir,
+        }
+    }
+
+    /// A reduced run for CI: the whole pipeline on a few episodes and short fits.
+    pub fn quick(out_dir: PathBuf) -> DemoConfig {
+        DemoConfig {
+            episodes: 4,
+            test_episodes: 2,
+            steps: 300,
+            eval_episodes: 2,
+            ..DemoConfig::standard(out_dir)
+        }
+    }
+}
+
+/// One row of the comparison table.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DemoRow {
+    /// "expert", "bc", "doubil" or "residuil".
+    pub name: String,
+    /// Mean return under the TCN noise.
+    pub return_tcn: f64,
+    /// Mean reward terms per episode under TCN.
+    pub terms_tcn: Reward,
+    /// Mean return without noise.
+    pub return_noiseless: f64,
+    /// Mean reward terms per episode without noise.
+    pub terms_noiseless: Reward,
+    /// Action error against the expert on the noisy test states.
+    pub action_error_noisy: f64,
+    /// Action error on the noiseless test states.
+    pub action_error_noiseless: f64,
+    /// Training wall time in seconds (0 for the expert).
+    pub train_s: f64,
+}
+
+/// The demo's results.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DemoReport {
+    /// What ran.
+    pub config: DemoConfig,
+    /// Wall time of recording in seconds.
+    pub record_s: f64,
+    /// Wall time of evaluation in seconds.
+    pub eval_s: f64,
+    /// Total wall time in seconds.
+    pub total_s: f64,
+    /// Expert first, then the learners.
+    pub rows: Vec<DemoRow>,
+}
+
+fn record_file(
+    env: EnvName,
+    expert: &crate::expert::Expert,
+    noise: NoiseConfig,
+    episodes: usize,
+    seed: u64,
+    path: &Path,
+    interrupted: &AtomicBool,
+) -> Result<Recording> {
+    let mut e = env.make(None)?;
+    let info = RecordingInfo::new(e.spec(), noise, &expert.description, &expert.hash, seed);
+    let mut recorder = Recorder::create(path, info, true)?;
+    let config = RecordConfig {
+        episodes,
+        noise,
+        seed,
+    };
+    let written = record(
+        e.as_mut(),
+        expert.policy.as_ref(),
+        &config,
+        &mut recorder,
+        interrupted,
+        &|_, _| {},
+    )?;
+    recorder.finish()?;
+    if written < episodes {
+        return Err(crate::Error::Interrupted);
+    }
+    Recording::open(path)
+}
+
+/// Runs the demo; `status` hears of each stage as it starts.
+pub fn run(
+    config: &DemoConfig,
+    ctx: &mut FitContext<'_>,
+    status: &dyn Fn(&str),
+) -> Result<DemoReport> {
+    let start = Instant::now();
+    std::fs::create_dir_all(&config.out_dir).map_err(|e| crate::Error::io(&config.out_dir, e))?;
+    let expert = crate::expert::load(config.env, None)?;
+    status("recording demonstrations and test sets");
+    let t = Instant::now();
+    let dir = &config.out_dir;
+    let train_path = dir.join("train.mcap");
+    let data = record_file(
+        config.env,
+        &expert,
+        config.noise,
+        config.episodes,
+        config.seed,
+        &train_path,
+        ctx.interrupted,
+    )?;
+    let test_seed = crate::seeds::derive(config.seed, "demo-test", 0);
+    let noisy = record_file(
+        config.env,
+        &expert,
+        config.noise,
+        config.test_episodes,
+        test_seed,
+        &dir.join("test-noisy.mcap"),
+        ctx.interrupted,
+    )?;
+    let clean = record_file(
+        config.env,
+        &expert,
+        NoiseConfig::none(),
+        config.test_episodes,
+        test_seed,
+        &dir.join("test-noiseless.mcap"),
+        ctx.interrupted,
+    )?;
+    let record_s = t.elapsed().as_secs_f64();
+    let data_hash =
+        short_hash(&std::fs::read(&train_path).map_err(|e| crate::Error::io(&train_path, e))?);
+
+    let mut learned: Vec<(String, Box<dyn Policy>, f64)> = Vec::new();
+    for algo in [Algo::Bc, Algo::Doubil, Algo::Residuil] {
+        status(&format!("training {}", algo.as_str()));
+        let train_config = TrainConfig {
+            algo,
+            horizon: None,
+            fit: FitConfig {
+                steps: config.steps,
+                val_every: (config.steps / 10).max(1),
+                seed: config.seed,
+                ..FitConfig::default()
+            },
+            doubil: Default::default(),
+            residuil: Default::default(),
+            model: None,
+        };
+        let outcome = train(&data, &data_hash, &train_config, ctx)?;
+        crate::policy_file::save(
+            &dir.join(format!("{}.policy", algo.as_str())),
+            &outcome.policy,
+            &outcome.meta,
+        )?;
+        learned.push((
+            algo.as_str().to_string(),
+            Box::new(outcome.policy),
+            outcome.wall_s,
+        ));
+    }
+
+    status("evaluating");
+    let t = Instant::now();
+    let env = config.env.make(None)?;
+    let eval_seed = crate::seeds::derive(config.seed, "demo-eval", 0);
+    let mut rows = Vec::new();
+    let candidates = std::iter::once(("expert".to_string(), expert.policy, 0.0)).chain(learned);
+    for (name, policy, train_s) in candidates {
+        let mean = |noise: NoiseConfig| -> Result<(f64, Reward)> {
+            let eval = EvalConfig {
+                episodes: config.eval_episodes,
+                noise,
+                seed: eval_seed,
+            };
+            let episodes = evaluate(env.as_ref(), policy.as_ref(), &eval)?;
+            let n = episodes.len() as f64;
+            let mut terms = Reward::default();
+            for e in &episodes {
+                terms.accumulate(&e.reward);
+            }
+            let terms = Reward {
+                forward: terms.forward / n,
+                control: terms.control / n,
+                contact: terms.contact / n,
+                healthy: terms.healthy / n,
+            };
+            Ok((terms.total(), terms))
+        };
+        let (return_tcn, terms_tcn) = mean(config.noise)?;
+        let (return_noiseless, terms_noiseless) = mean(NoiseConfig::none())?;
+        rows.push(DemoRow {
+            name,
+            return_tcn,
+            terms_tcn,
+            return_noiseless,
+            terms_noiseless,
+            action_error_noisy: action_error(policy.as_ref(), &noisy)?,
+            action_error_noiseless: action_error(policy.as_ref(), &clean)?,
+            train_s,
+        });
+    }
+    Ok(DemoReport {
+        config: config.clone(),
+        record_s,
+        eval_s: t.elapsed().as_secs_f64(),
+        total_s: start.elapsed().as_secs_f64(),
+        rows,
+    })
+}
+
+impl std::fmt::Display for DemoReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let c = &self.config;
+        writeln!(
+            f,
+            "{}: {} demonstrations under TCN (sigma {}, H {}), {} steps per fit, {} evaluation episodes per cell",
+            c.env, c.episodes, c.noise.sigma, c.noise.horizon, c.steps, c.eval_episodes
+        )?;
+        writeln!(
+            f,
+            "{:<9} {:>12} {:>12} {:>12} {:>12} {:>12} {:>12} {:>9}",
+            "",
+            "return tcn",
+            "forward tcn",
+            "return clean",
+            "fwd clean",
+            "err noisy",
+            "err clean",
+            "train s"
+        )?;
+        for r in &self.rows {
+            writeln!(
+                f,
+                "{:<9} {:>12.1} {:>12.1} {:>12.1} {:>12.1} {:>12.4} {:>12.4} {:>9.1}",
+                r.name,
+                r.return_tcn,
+                r.terms_tcn.forward,
+                r.return_noiseless,
+                r.terms_noiseless.forward,
+                r.action_error_noisy,
+                r.action_error_noiseless,
+                r.train_s
+            )?;
+        }
+        write!(
+            f,
+            "recording {:.1} s, evaluation {:.1} s, total {:.1} s (results in {})",
+            self.record_s,
+            self.eval_s,
+            self.total_s,
+            c.out_dir.display()
+        )
+    }
+}

@@ -1,0 +1,380 @@
+//! The ill-posedness of instrumental-variable imitation on the LQG system (the paper's
+//! section "The Effect of TCN Persistence on Ill-Posedness", Fig. 7, appendix "LQG
+//! Experiments").
+//!
+//! The expert `a_t = K* s_t + u_t + u_{t-1} + ... + u_{t-H}`, `u ~ N(0, sigma^2)` i.i.d.,
+//! drives the sliding brick of [`crate::env::lqg`]. The instrument for `s_t` is `s_{t-H}`,
+//! and the measure of ill-posedness is bounded by the eigenvalue ratio
+//!
+//! ```text
+//! kappa(H) <= sqrt( lambda_max(E[s_t s_t^T]) / lambda_min(E[E[s_t|s_{t-H}] E[s_t|s_{t-H}]^T]) )
+//! ```
+//!
+//! with `E[s_t | s_{t-H}] = M s_{t-H}`, `M = (A + B K*)^H`, taken analytically from the
+//! sampled `s_{t-H}` as the paper does. (This is the noise-free prediction: the draws
+//! `u_{t-2H} .. u_{t-H-1}` that act on both `s_{t-H}` and, through the actions between,
+//! `s_t` are not conditioned on; the paper's bound, and so this module, leaves them out.)
+//!
+//! Two routes compute it:
+//! - [`kappa`]: Monte Carlo over rollouts of the [`Lqg`] environment under the [`Tcn`]
+//!   process, as in the paper, with a jackknife standard error over batches of rollouts;
+//! - [`kappa_stationary`]: the exact value under the stationary distribution, from the
+//!   discrete Lyapunov equation of the augmented state `(s_t, u_{t-1}, ..., u_{t-H})`.
+
+use nalgebra::{DMatrix, DVector, Matrix2, Vector2};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::env::lqg::{Lqg, LqgConfig};
+use crate::env::Env;
+use crate::error::{Error, Result};
+use crate::noise::{NoiseConfig, NoiseDims, Tcn};
+use crate::seeds::derive;
+
+/// The Monte Carlo experiment behind [`kappa`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct KappaConfig {
+    /// The LQG system: dynamics, cost weights (which fix K*) and the spread of the initial
+    /// state; its `max_steps` is not used (see `steps`).
+    pub lqg: LqgConfig,
+    /// Standard deviation of each confounder draw u (1, the paper's standard normal).
+    pub sigma: f64,
+    /// Rollouts per horizon (the paper: 1000).
+    pub rollouts: usize,
+    /// Steps per rollout (the paper: 200).
+    pub steps: usize,
+    /// Leading steps of each rollout whose states are left out of both moments, so that
+    /// the pooled states are close to the stationary distribution: a pair
+    /// `(s_t, s_{t-H})` is pooled when `t - H >= burn_in`.
+    pub burn_in: usize,
+    /// Number of batches of rollouts for the delete-one-batch jackknife standard error.
+    pub batches: usize,
+    /// Seed of the rollouts; rollout i uses the same seeds at every horizon.
+    pub seed: u64,
+}
+
+impl Default for KappaConfig {
+    fn default() -> Self {
+        KappaConfig {
+            lqg: LqgConfig::default(),
+            sigma: 1.0,
+            rollouts: 1000,
+            steps: 200,
+            burn_in: 50,
+            batches: 20,
+            seed: 0,
+        }
+    }
+}
+
+impl KappaConfig {
+    /// Checks the parameters for the given largest horizon.
+    pub fn validate(&self, max_horizon: usize) -> Result<()> {
+        validate_lqg(&self.lqg)?;
+        if !(self.sigma.is_finite() && self.sigma > 0.0) {
+            return Err(Error::Invalid(format!(
+                "kappa: sigma must be finite and > 0, got {}",
+                self.sigma
+            )));
+        }
+        if self.batches < 2 {
+            return Err(Error::Invalid(format!(
+                "kappa: need at least 2 batches for a standard error, got {}",
+                self.batches
+            )));
+        }
+        if self.rollouts < self.batches {
+            return Err(Error::Invalid(format!(
+                "kappa: {} rollouts cannot fill {} batches",
+                self.rollouts, self.batches
+            )));
+        }
+        if self.steps <= self.burn_in + max_horizon {
+            return Err(Error::Invalid(format!(
+                "kappa: {} steps leave no sample after a burn-in of {} at horizon {max_horizon} \
+                 (need steps > burn-in + H)",
+                self.steps, self.burn_in
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// The bound at one horizon, from [`kappa`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct KappaRow {
+    /// The confounding horizon H (the instrument is `s_{t-H}`).
+    pub horizon: usize,
+    /// The bound `sqrt(lambda_max / lambda_min)`.
+    pub kappa_bound: f64,
+    /// Largest eigenvalue of the pooled `E[s_t s_t^T]`.
+    pub lambda_max: f64,
+    /// Smallest eigenvalue of the pooled `E[M s_{t-H} s_{t-H}^T M^T]`, `M = (A + B K*)^H`.
+    pub lambda_min: f64,
+    /// Number of pooled `(s_t, s_{t-H})` pairs, over all rollouts.
+    pub samples: usize,
+    /// Delete-one-batch jackknife standard error of `kappa_bound`.
+    pub standard_error: f64,
+}
+
+/// Sums of the two second moments over some pooled pairs.
+#[derive(Clone, Copy)]
+struct Moments {
+    /// Sum of `s_t s_t^T`.
+    ss: Matrix2<f64>,
+    /// Sum of `s_{t-H} s_{t-H}^T`.
+    zz: Matrix2<f64>,
+    count: usize,
+}
+
+impl Moments {
+    fn zero() -> Self {
+        Moments {
+            ss: Matrix2::zeros(),
+            zz: Matrix2::zeros(),
+            count: 0,
+        }
+    }
+
+    fn add(self, other: &Moments) -> Moments {
+        Moments {
+            ss: self.ss + other.ss,
+            zz: self.zz + other.zz,
+            count: self.count + other.count,
+        }
+    }
+
+    fn sub(self, other: &Moments) -> Moments {
+        Moments {
+            ss: self.ss - other.ss,
+            zz: self.zz - other.zz,
+            count: self.count - other.count,
+        }
+    }
+
+    /// `(kappa, lambda_max, lambda_min)` of the pooled means.
+    fn bound(&self, m: &Matrix2<f64>) -> (f64, f64, f64) {
+        let n = self.count as f64;
+        eigen_ratio(&(self.ss / n), &(m * (self.zz / n) * m.transpose()))
+    }
+}
+
+/// `(sqrt(lambda_max(ss) / lambda_min(zz)), lambda_max(ss), lambda_min(zz))` for
+/// symmetric 2 x 2 matrices.
+fn eigen_ratio(ss: &Matrix2<f64>, zz: &Matrix2<f64>) -> (f64, f64, f64) {
+    let lambda_max = ss.symmetric_eigenvalues().max();
+    let lambda_min = zz.symmetric_eigenvalues().min();
+    ((lambda_max / lambda_min).sqrt(), lambda_max, lambda_min)
+}
+
+fn validate_lqg(lqg: &LqgConfig) -> Result<()> {
+    let positive = |v: f64| v.is_finite() && v > 0.0;
+    if !(positive(lqg.dt) && positive(lqg.q) && positive(lqg.r)) {
+        return Err(Error::Invalid(format!(
+            "kappa: the LQG system needs dt, q and r finite and > 0, got dt {}, q {}, r {}",
+            lqg.dt, lqg.q, lqg.r
+        )));
+    }
+    if !(lqg.init_std.is_finite() && lqg.init_std >= 0.0) {
+        return Err(Error::Invalid(format!(
+            "kappa: the initial state spread must be finite and >= 0, got {}",
+            lqg.init_std
+        )));
+    }
+    Ok(())
+}
+
+/// One rollout's moment sums at `horizon`: reset the [`Lqg`] env (initial state
+/// `N(0, init_std^2 I)`), act `a_t = K* s_t + n_t` with `n_t` from the [`Tcn`] process
+/// (stationary from the first step), and pool the pairs with `t - H >= burn_in`.
+fn rollout(config: &KappaConfig, horizon: usize, index: u64) -> Result<Moments> {
+    let gain = config.lqg.optimal_gain();
+    let mut env = Lqg::new(config.lqg.clone());
+    let mut tcn = Tcn::new(
+        NoiseConfig {
+            sigma: config.sigma,
+            horizon,
+            dims: NoiseDims::Shared,
+        },
+        1,
+    );
+    tcn.reset(derive(config.seed, "kappa-noise", index));
+    let obs = env.reset(derive(config.seed, "kappa-reset", index))?;
+    let mut s = Vector2::new(obs[0], obs[1]);
+    let mut states = Vec::with_capacity(config.steps);
+    for _ in 0..config.steps {
+        states.push(s);
+        let action = (gain * s)[0] + tcn.sample()[0];
+        let obs = env.step(&[action])?.obs;
+        s = Vector2::new(obs[0], obs[1]);
+    }
+    let mut moments = Moments::zero();
+    for t in config.burn_in + horizon..config.steps {
+        let (st, z) = (states[t], states[t - horizon]);
+        moments.ss += st * st.transpose();
+        moments.zz += z * z.transpose();
+        moments.count += 1;
+    }
+    Ok(moments)
+}
+
+/// The Monte Carlo bound at each horizon (rows in the order given): `config.rollouts`
+/// rollouts of `config.steps` steps, run in parallel with rayon and summed in rollout
+/// order, so the result does not depend on the number of threads.
+pub fn kappa(config: &KappaConfig, horizons: &[usize]) -> Result<Vec<KappaRow>> {
+    let Some(&max_horizon) = horizons.iter().max() else {
+        return Err(Error::Invalid("kappa: no horizon given".into()));
+    };
+    config.validate(max_horizon)?;
+    let closed_loop = config.lqg.closed_loop();
+    horizons
+        .iter()
+        .map(|&horizon| {
+            let per_rollout = (0..config.rollouts as u64)
+                .into_par_iter()
+                .map(|i| rollout(config, horizon, i))
+                .collect::<Result<Vec<_>>>()?;
+            // Rollout i goes to batch i * batches / rollouts: contiguous, sizes within one.
+            let mut batches = vec![Moments::zero(); config.batches];
+            for (i, m) in per_rollout.iter().enumerate() {
+                let b = i * config.batches / config.rollouts;
+                batches[b] = batches[b].add(m);
+            }
+            let total = batches.iter().fold(Moments::zero(), |acc, b| acc.add(b));
+            let m = closed_loop.pow(horizon as u32);
+            let (kappa_bound, lambda_max, lambda_min) = total.bound(&m);
+            let leave_one_out: Vec<f64> = batches
+                .iter()
+                .map(|b| total.sub(b).bound(&m).0)
+                .collect();
+            Ok(KappaRow {
+                horizon,
+                kappa_bound,
+                lambda_max,
+                lambda_min,
+                samples: total.count,
+                standard_error: jackknife_se(&leave_one_out),
+            })
+        })
+        .collect()
+}
+
+/// The delete-one jackknife standard error from the leave-one-out estimates.
+fn jackknife_se(leave_one_out: &[f64]) -> f64 {
+    let n = leave_one_out.len() as f64;
+    let mean = leave_one_out.iter().sum::<f64>() / n;
+    let sum_sq: f64 = leave_one_out.iter().map(|v| (v - mean).powi(2)).sum();
+    ((n - 1.0) / n * sum_sq).sqrt()
+}
+
+/// Largest number of Lyapunov iterations before [`kappa_stationary`] gives up.
+const LYAPUNOV_MAX_ITERATIONS: usize = 1_000_000;
+
+/// The exact bound under the stationary distribution of the confounded closed loop, from
+/// `config.lqg` and `config.sigma` (the Monte Carlo settings are not used; sigma cancels in
+/// the ratio).
+///
+/// The augmented state `x_t = (s_t, u_{t-1}, ..., u_{t-H})` evolves as
+/// `x_{t+1} = F x_t + G u_t` with `s_{t+1} = (A + B K*) s_t + B (u_t + ... + u_{t-H})`;
+/// its stationary covariance solves the discrete Lyapunov equation
+/// `Sigma = F Sigma F^T + sigma^2 G G^T`, found by iterating from zero to a fixed point.
+/// Its state block is `E[s s^T] = Sigma_s`, and `E[M s s^T M^T] = M Sigma_s M^T`.
+///
+/// Errors when the LQG constants are invalid or the closed loop is not stable.
+pub fn kappa_stationary(config: &KappaConfig, horizon: usize) -> Result<f64> {
+    validate_lqg(&config.lqg)?;
+    if !(config.sigma.is_finite() && config.sigma > 0.0) {
+        return Err(Error::Invalid(format!(
+            "kappa: sigma must be finite and > 0, got {}",
+            config.sigma
+        )));
+    }
+    let closed_loop = config.lqg.closed_loop();
+    let radius = closed_loop
+        .complex_eigenvalues()
+        .iter()
+        .map(|e| e.norm())
+        .fold(0.0, f64::max);
+    if !(radius < 1.0) {
+        return Err(Error::Invalid(format!(
+            "kappa: the closed loop A + B K* is not stable (spectral radius {radius})"
+        )));
+    }
+    let b = config.lqg.b();
+    let n = 2 + horizon;
+    let mut f = DMatrix::<f64>::zeros(n, n);
+    f.view_mut((0, 0), (2, 2)).copy_from(&closed_loop);
+    for j in 0..horizon {
+        // s_{t+1} gets B u_{t-1-j} from slot 2 + j; slot 2 + j shifts to slot 3 + j.
+        f.view_mut((0, 2 + j), (2, 1)).copy_from(&b);
+        if j + 1 < horizon {
+            f[(3 + j, 2 + j)] = 1.0;
+        }
+    }
+    let mut g = DVector::<f64>::zeros(n);
+    g.rows_mut(0, 2).copy_from(&b);
+    if horizon > 0 {
+        g[2] = 1.0;
+    }
+    let noise = &g * g.transpose() * (config.sigma * config.sigma);
+    let mut sigma = DMatrix::<f64>::zeros(n, n);
+    let mut converged = false;
+    for _ in 0..LYAPUNOV_MAX_ITERATIONS {
+        let next = &f * &sigma * f.transpose() + &noise;
+        let change = (&next - &sigma).abs().max();
+        sigma = next;
+        if change <= 1e-15 * sigma.abs().max() {
+            converged = true;
+            break;
+        }
+    }
+    if !converged {
+        return Err(Error::Invalid(format!(
+            "kappa: the Lyapunov iteration did not converge in {LYAPUNOV_MAX_ITERATIONS} \
+             steps (spectral radius {radius})"
+        )));
+    }
+    let sigma_s: Matrix2<f64> = sigma.fixed_view::<2, 2>(0, 0).into_owned();
+    let m = closed_loop.pow(horizon as u32);
+    Ok(eigen_ratio(&sigma_s, &(m * sigma_s * m.transpose())).0)
+}
+
+/// Parses a list of horizons: comma-separated items, each a number `5` or an inclusive
+/// range `1..10`, e.g. `1..10` or `1,2,5` or `1..3,8`. Returns them sorted ascending;
+/// errors on an empty item, a reversed range, a non-number or a horizon listed twice.
+pub fn parse_horizons(text: &str) -> Result<Vec<usize>> {
+    let invalid = |problem: String| Error::Invalid(format!("horizons {text:?}: {problem}"));
+    let number = |s: &str| {
+        let s = s.trim();
+        s.parse::<usize>().map_err(|_| {
+            invalid(format!(
+                "{s:?} is not a non-negative whole number (write e.g. 1..10 or 1,2,5)"
+            ))
+        })
+    };
+    let mut horizons = Vec::new();
+    for item in text.split(',') {
+        if item.trim().is_empty() {
+            return Err(invalid(
+                "empty item (write e.g. 1..10 or 1,2,5)".to_string(),
+            ));
+        }
+        match item.split_once("..") {
+            Some((start, end)) => {
+                let (start, end) = (number(start)?, number(end)?);
+                if end < start {
+                    return Err(invalid(format!(
+                        "range {start}..{end} ends before it starts"
+                    )));
+                }
+                horizons.extend(start..=end);
+            }
+            None => horizons.push(number(item)?),
+        }
+    }
+    horizons.sort_unstable();
+    if let Some(w) = horizons.windows(2).find(|w| w[0] == w[1]) {
+        return Err(invalid(format!("horizon {} is listed twice", w[0])));
+    }
+    Ok(horizons)
+}

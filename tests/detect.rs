@@ -1,0 +1,107 @@
+//! `detect` on the LQG system, where the truth is known: it must flag confounded data and
+//! stay quiet on unconfounded data (no noise; independent noise without carry-over).
+
+use std::sync::atomic::AtomicBool;
+
+use causil::algos::residuil::ResiduilConfig;
+use causil::algos::{Algo, FitConfig, FitContext};
+use causil::data::{Recorder, Recording, RecordingInfo};
+use causil::detect::{detect, DetectConfig, DetectReport};
+use causil::env::EnvName;
+use causil::noise::{NoiseConfig, NoiseDims};
+use causil::record::{record, RecordConfig};
+use causil::train::TrainConfig;
+
+fn recording(noise: NoiseConfig, seed: u64, dir: &std::path::Path) -> Recording {
+    let mut env = EnvName::Lqg.make(None).unwrap();
+    let expert = causil::expert::load(EnvName::Lqg, None).unwrap();
+    let path = dir.join(format!("lqg-{seed}-{}-{}.mcap", noise.sigma, noise.horizon));
+    let info = RecordingInfo::new(env.spec(), noise, "lqg-optimal", &expert.hash, seed);
+    let mut recorder = Recorder::create(&path, info, true).unwrap();
+    let config = RecordConfig {
+        episodes: 40,
+        noise,
+        seed,
+    };
+    let never = AtomicBool::new(false);
+    record(
+        env.as_mut(),
+        expert.policy.as_ref(),
+        &config,
+        &mut recorder,
+        &never,
+        &|_, _| {},
+    )
+    .unwrap();
+    recorder.finish().unwrap();
+    Recording::open(&path).unwrap()
+}
+
+fn run(noise: NoiseConfig, seed: u64) -> DetectReport {
+    let dir = tempfile::tempdir().unwrap();
+    let data = recording(noise, seed, dir.path());
+    let config = DetectConfig {
+        iv: Algo::Residuil,
+        splits: 3,
+        held_out: 0.2,
+        alpha: 0.05,
+        min_agreement: 0.25,
+        train: TrainConfig {
+            algo: Algo::Bc,
+            horizon: None,
+            fit: FitConfig {
+                steps: 2000,
+                batch: 256,
+                lr: 1e-2,
+                linear: true,
+                patience: 0,
+                val_every: 500,
+                seed,
+                ..FitConfig::default()
+            },
+            doubil: Default::default(),
+            residuil: ResiduilConfig {
+                game_lr: 1e-3,
+                bc_reg: 0.0,
+                adversary_hidden: vec![],
+                ..Default::default()
+            },
+            model: None,
+        },
+    };
+    detect(&data, &config, &mut FitContext::quiet()).unwrap()
+}
+
+fn noise(sigma: f64, horizon: usize) -> NoiseConfig {
+    NoiseConfig {
+        sigma,
+        horizon,
+        dims: NoiseDims::Shared,
+    }
+}
+
+#[test]
+fn flags_confounded_data() {
+    for seed in 0..3 {
+        let report = run(noise(1.0, 1), seed);
+        assert!(report.detected, "seed {seed}: {report:?}");
+        assert!(
+            report.p_value < 0.05 && report.agreement > 0.5,
+            "seed {seed}: {report:?}"
+        );
+        assert!(!report.regions.is_empty());
+    }
+}
+
+#[test]
+fn stays_quiet_without_confounding() {
+    for seed in 0..3 {
+        let clean = run(noise(0.0, 1), seed);
+        assert!(!clean.detected, "sigma 0, seed {seed}: {clean:?}");
+        let independent = run(noise(1.0, 0), seed);
+        assert!(
+            !independent.detected,
+            "independent noise, seed {seed}: {independent:?}"
+        );
+    }
+}

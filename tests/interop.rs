@@ -1,0 +1,75 @@
+//! A recording is readable without causil: the Python `mcap` package reads it.
+
+use std::path::Path;
+use std::process::Command;
+use std::sync::atomic::AtomicBool;
+
+use causil::data::{Recorder, Recording, RecordingInfo};
+use causil::env::lqg::{LqgConfig, LqgExpert};
+use causil::env::EnvName;
+use causil::noise::{NoiseConfig, NoiseDims};
+use causil::record::{record, RecordConfig};
+
+#[test]
+fn python_mcap_reads_a_recording() {
+    let python = Command::new("python3").args(["-c", "import mcap"]).output();
+    assert!(
+        matches!(&python, Ok(out) if out.status.success()),
+        "the Python mcap package is not available ({python:?}): run `pip install mcap`"
+    );
+
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("lqg.mcap");
+    let mut env = EnvName::Lqg.make(None).unwrap();
+    let expert = LqgExpert::new(&LqgConfig::default());
+    let config = RecordConfig {
+        episodes: 3,
+        noise: NoiseConfig {
+            sigma: 0.3,
+            horizon: 1,
+            dims: NoiseDims::Shared,
+        },
+        seed: 4,
+    };
+    let info = RecordingInfo::new(env.spec(), config.noise, "lqg-optimal", "0", config.seed);
+    let mut recorder = Recorder::create(&path, info, false).unwrap();
+    let never = AtomicBool::new(false);
+    record(
+        &mut *env,
+        &expert,
+        &config,
+        &mut recorder,
+        &never,
+        &|_, _| {},
+    )
+    .unwrap();
+    recorder.finish().unwrap();
+    let recording = Recording::open(&path).unwrap();
+
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/interop/read_mcap.py");
+    let out = Command::new("python3")
+        .arg(&script)
+        .arg(&path)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "read_mcap.py failed: {stderr}");
+    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let steps = recording.steps();
+    assert_eq!(summary["env"], "lqg");
+    assert_eq!(summary["format_version"], 1);
+    assert_eq!(
+        (summary["obs_dim"].clone(), summary["act_dim"].clone()),
+        (2.into(), 1.into())
+    );
+    assert_eq!(summary["episodes"], 3);
+    assert_eq!(summary["steps"], steps);
+    assert_eq!(summary["messages"]["/step"], steps);
+    assert_eq!(summary["messages"]["/state"], steps);
+    assert_eq!(summary["messages"]["/episode"], 3);
+    // Python's JSON reads the same returns, to the bit.
+    let returns: Vec<f64> = recording.episodes.iter().map(|e| e.summary.ret()).collect();
+    let python_returns: Vec<f64> = serde_json::from_value(summary["returns"].clone()).unwrap();
+    let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    assert_eq!(bits(&python_returns), bits(&returns));
+}
