@@ -114,3 +114,276 @@ pub fn sim(name: EnvName, steps: usize) -> Result<SimBench> {
         mj_steps_per_s: bare_steps_per_s * spec.frame_skip as f64,
     })
 }
+
+/// A 2x256 MLP policy with random weights (the size of the experts and learners).
+fn mlp_policy(obs_dim: usize, act_dim: usize) -> Result<crate::net_policy::NetPolicy> {
+    let net = crate::nets::NetConfig::default();
+    let layers = crate::algos::random_layers(&net.widths(obs_dim, act_dim), 7);
+    crate::net_policy::NetPolicy::new(
+        crate::nets::Normalizer::identity(obs_dim),
+        &layers,
+        net.output,
+        None,
+    )
+}
+
+/// Recording throughput against the bare env loop.
+#[derive(Debug, Clone, Serialize)]
+pub struct RecordBench {
+    /// Which robot.
+    pub env: EnvName,
+    /// Bare env loop: env steps per second with fixed actions.
+    pub env_steps_per_s: f64,
+    /// `record` with a 2x256 MLP policy, TCN noise, state capture and MCAP writing.
+    pub record_steps_per_s: f64,
+    /// record / env (goal: at least 0.7).
+    pub ratio: f64,
+    /// File size per 1000 recorded steps (one full episode) in bytes, zstd-compressed MCAP.
+    pub bytes_per_1000_steps: f64,
+}
+
+/// Measures recording `episodes` episodes of `name` against the same number of bare steps.
+pub fn record(name: EnvName, episodes: usize) -> Result<RecordBench> {
+    use crate::data::{Recorder, RecordingInfo};
+    use crate::noise::NoiseConfig;
+    let dir = std::env::temp_dir().join(format!("causil-bench-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).map_err(|e| crate::Error::io(&dir, e))?;
+    let mut env = name.make(None)?;
+    let spec = env.spec().clone();
+    let policy = mlp_policy(spec.obs_dim, spec.act_dim)?;
+    let noise = NoiseConfig {
+        sigma: name.default_sigma(),
+        horizon: 1,
+        dims: crate::noise::NoiseDims::Shared,
+    };
+    let path = dir.join("bench.mcap");
+    let never = std::sync::atomic::AtomicBool::new(false);
+    let mut bytes = 0u64;
+    let mut steps_recorded = 0;
+    let mut record_round = || -> Result<(usize, Duration)> {
+        let start = Instant::now();
+        let info = RecordingInfo::new(&spec, noise, "random 2x256 MLP", "none", 0);
+        let mut recorder = Recorder::create(&path, info, true)?;
+        let config = crate::record::RecordConfig {
+            episodes,
+            noise,
+            seed: 0,
+        };
+        let steps = std::cell::Cell::new(0);
+        crate::record::record(
+            env.as_mut(),
+            &policy,
+            &config,
+            &mut recorder,
+            &never,
+            &|_, s| steps.set(steps.get() + s.steps),
+        )?;
+        let written = recorder.finish()?;
+        bytes = std::fs::metadata(&written)
+            .map_err(|e| crate::Error::io(&written, e))?
+            .len();
+        steps_recorded = steps.get();
+        Ok((steps.get(), start.elapsed()))
+    };
+    let mut bare = name.make(None)?;
+    let actions = action_table(spec.max_steps, spec.act_dim);
+    let bare_round = || -> Result<(usize, Duration)> {
+        let start = Instant::now();
+        let mut n = 0;
+        for _ in 0..episodes {
+            bare.reset(0)?;
+            for a in &actions {
+                n += 1;
+                let step = bare.step(a)?;
+                if step.terminated {
+                    break;
+                }
+            }
+        }
+        Ok((n, start.elapsed()))
+    };
+    let (record_steps_per_s, env_steps_per_s) = interleaved(&mut record_round, bare_round)?;
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(RecordBench {
+        env: name,
+        env_steps_per_s,
+        record_steps_per_s,
+        ratio: record_steps_per_s / env_steps_per_s,
+        bytes_per_1000_steps: 1000.0 * bytes as f64 / steps_recorded.max(1) as f64,
+    })
+}
+
+/// Training throughput of the learners and resimulation throughput, on one dataset.
+#[derive(Debug, Clone, Serialize)]
+pub struct TrainBench {
+    /// Demonstrations used.
+    pub episodes: usize,
+    /// Who acted in them.
+    pub expert: String,
+    /// Gradient steps per learner.
+    pub steps: usize,
+    /// Milliseconds per step: BC.
+    pub bc_ms: f64,
+    /// DoubIL stage 1 (BC on the same data).
+    pub doubil_stage1_ms: f64,
+    /// DoubIL stage 2 (K forward passes of the double-sample loss).
+    pub doubil_stage2_ms: f64,
+    /// ResiduIL (two players, OAdam).
+    pub residuil_ms: f64,
+    /// The paper's PyTorch loops from Python on the same libtorch and machine: BC
+    /// 1.2-1.5 ms (1.35 taken), ResiduIL 3.9 ms, DoubIL stage 2 (K = 4) 2.8 ms, divided
+    /// by ours.
+    pub speedup_bc: f64,
+    /// See `speedup_bc`.
+    pub speedup_residuil: f64,
+    /// See `speedup_bc`.
+    pub speedup_doubil_stage2: f64,
+    /// Wall time of DoubIL's resimulation on all cores in seconds.
+    pub resim_s: f64,
+    /// Fresh states per second on all cores.
+    pub resim_states_per_s: f64,
+    /// Fresh states per second on one core.
+    pub resim_states_per_s_one_core: f64,
+    /// Bare env loop on one core, env steps per second.
+    pub env_steps_per_s_one_core: f64,
+    /// Resimulation per core over the bare loop (goal: at least 0.8; H = 1, so one env
+    /// step per fresh state, plus a restore and a policy call).
+    pub resim_ratio: f64,
+    /// Wall time of each stage in seconds: record, bc, doubil (both stages and
+    /// resimulation), residuil.
+    pub stage_s: Vec<(String, f64)>,
+}
+
+/// Runs the training benchmark on half-cheetah with `episodes` demonstrations of the
+/// shipped expert (a random 2x256 MLP if there is none yet) at the default noise.
+pub fn train(episodes: usize, steps: usize) -> Result<TrainBench> {
+    use crate::algos::doubil::{self, Anchors};
+    use crate::algos::{FitConfig, FitContext};
+    use crate::data::{Recorder, Recording, RecordingInfo};
+    use crate::train::TrainConfig;
+    let name = EnvName::HalfCheetah;
+    crate::nets::init_torch(1)?;
+    let mut stage_s = Vec::new();
+    let t = Instant::now();
+    let mut env = name.make(None)?;
+    let spec = env.spec().clone();
+    let (policy, expert): (Box<dyn crate::policy::Policy>, String) =
+        match crate::expert::load(name, None) {
+            Ok(e) => (e.policy, e.description),
+            Err(_) => (
+                Box::new(mlp_policy(spec.obs_dim, spec.act_dim)?),
+                "random 2x256 MLP".into(),
+            ),
+        };
+    let noise = crate::noise::NoiseConfig {
+        sigma: name.default_sigma(),
+        horizon: 1,
+        dims: crate::noise::NoiseDims::Shared,
+    };
+    let dir = std::env::temp_dir().join(format!("causil-bench-train-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).map_err(|e| crate::Error::io(&dir, e))?;
+    let path = dir.join("demos.mcap");
+    let mut recorder = Recorder::create(
+        &path,
+        RecordingInfo::new(&spec, noise, &expert, "-", 0),
+        true,
+    )?;
+    let never = std::sync::atomic::AtomicBool::new(false);
+    let config = crate::record::RecordConfig {
+        episodes,
+        noise,
+        seed: 0,
+    };
+    crate::record::record(
+        env.as_mut(),
+        policy.as_ref(),
+        &config,
+        &mut recorder,
+        &never,
+        &|_, _| {},
+    )?;
+    recorder.finish()?;
+    let recording = Recording::open(&path)?;
+    let _ = std::fs::remove_dir_all(&dir);
+    stage_s.push(("record".to_string(), t.elapsed().as_secs_f64()));
+
+    let fit = FitConfig {
+        steps,
+        val_every: steps,
+        patience: 0,
+        ..FitConfig::default()
+    };
+    let run = |algo| -> Result<crate::train::Outcome> {
+        let config = TrainConfig {
+            algo,
+            horizon: None,
+            fit: fit.clone(),
+            doubil: Default::default(),
+            residuil: Default::default(),
+            model: None,
+        };
+        crate::train::train(&recording, "bench", &config, &mut FitContext::quiet())
+    };
+    let bc = run(crate::algos::Algo::Bc)?;
+    stage_s.push(("bc".to_string(), bc.wall_s));
+    let doubil = run(crate::algos::Algo::Doubil)?;
+    stage_s.push(("doubil".to_string(), doubil.wall_s));
+    let residuil = run(crate::algos::Algo::Residuil)?;
+    stage_s.push(("residuil".to_string(), residuil.wall_s));
+
+    // Resimulation on one core against the bare env loop on one core.
+    let dataset = crate::data::Dataset::new(&recording, 1)?;
+    let n = dataset.len().min(10_000);
+    let anchors = Anchors {
+        z_obs: &dataset.z[..n * spec.obs_dim],
+        z_states: &dataset.z_state[..n],
+    };
+    let fresh = doubil::FreshNoise {
+        horizon: 1,
+        dims: noise.dims,
+        scale: vec![1.0; spec.act_dim],
+    };
+    let one = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .map_err(|e| crate::Error::Invalid(e.to_string()))?;
+    let samples = 4;
+    let mut bare = name.make(None)?;
+    let actions = action_table(spec.max_steps, spec.act_dim);
+    let (resim_one, bare_one) = interleaved(
+        || {
+            let start = Instant::now();
+            one.install(|| {
+                doubil::resimulate(env.as_ref(), policy.as_ref(), &anchors, &fresh, samples, 0)
+            })?;
+            Ok((n * samples, start.elapsed()))
+        },
+        || {
+            let start = Instant::now();
+            bare.reset(0)?;
+            for i in 0..n * samples {
+                bare.step(&actions[i % spec.max_steps])?;
+            }
+            Ok((n * samples, start.elapsed()))
+        },
+    )?;
+    let ms = |o: &crate::train::Outcome, i: usize| o.stages[i].ms_per_step;
+    Ok(TrainBench {
+        episodes,
+        expert,
+        steps,
+        bc_ms: ms(&bc, 0),
+        doubil_stage1_ms: ms(&doubil, 0),
+        doubil_stage2_ms: ms(&doubil, 1),
+        residuil_ms: ms(&residuil, 0),
+        speedup_bc: 1.35 / ms(&bc, 0),
+        speedup_residuil: 3.9 / ms(&residuil, 0),
+        speedup_doubil_stage2: 2.8 / ms(&doubil, 1),
+        resim_s: doubil.resim_s,
+        resim_states_per_s: doubil.fresh_states as f64 / doubil.resim_s,
+        resim_states_per_s_one_core: resim_one,
+        env_steps_per_s_one_core: bare_one,
+        resim_ratio: resim_one / bare_one,
+        stage_s,
+    })
+}

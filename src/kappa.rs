@@ -243,10 +243,8 @@ pub fn kappa(config: &KappaConfig, horizons: &[usize]) -> Result<Vec<KappaRow>> 
             let total = batches.iter().fold(Moments::zero(), |acc, b| acc.add(b));
             let m = closed_loop.pow(horizon as u32);
             let (kappa_bound, lambda_max, lambda_min) = total.bound(&m);
-            let leave_one_out: Vec<f64> = batches
-                .iter()
-                .map(|b| total.sub(b).bound(&m).0)
-                .collect();
+            let leave_one_out: Vec<f64> =
+                batches.iter().map(|b| total.sub(b).bound(&m).0).collect();
             Ok(KappaRow {
                 horizon,
                 kappa_bound,

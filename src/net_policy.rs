@@ -162,7 +162,8 @@ impl Policy for NetPolicy {
 
     /// `obs` is `n x obs_dim` row-major, which is `obs_dim x n` column-major: one
     /// observation per column, so every layer is one matrix product (`out x in` times
-    /// `in x n`), and the `act_dim x n` result is the `n x act_dim` row-major answer.
+    /// `in x n`; column by column for batches of up to 8), and the
+    /// `act_dim x n` result is the `n x act_dim` row-major answer.
     ///
     /// # Panics
     /// If `obs.len() != n * obs_dim` (a broken contract, not bad data).
@@ -187,9 +188,17 @@ impl Policy for NetPolicy {
         );
         let last = self.layers.len() - 1;
         for (i, layer) in self.layers.iter().enumerate() {
-            // h = b (broadcast over columns), then h += W x.
-            let mut h = DMatrix::from_fn(layer.bias.len(), n, |r, _| layer.bias[r]);
-            h.gemm(1.0, &layer.weight, &x, 1.0);
+            let mut h = DMatrix::zeros(layer.bias.len(), n);
+            if n <= SMALL_BATCH {
+                for (mut y, x) in h.column_iter_mut().zip(x.column_iter()) {
+                    affine(&layer.weight, &layer.bias, x.as_slice(), y.as_mut_slice());
+                }
+            } else {
+                // h = b (broadcast over columns), then h += W x.
+                h.column_iter_mut()
+                    .for_each(|mut col| col.copy_from(&layer.bias));
+                h.gemm(1.0, &layer.weight, &x, 1.0);
+            }
             if i < last {
                 h.apply(|v| *v = v.max(0.0));
             }
@@ -209,6 +218,36 @@ impl Policy for NetPolicy {
                     s.offset[j] + s.scale[j] * f64::from(y)
                 })
                 .collect(),
+        }
+    }
+}
+
+/// Up to this many observations, each goes through [`affine`]; more go through one matrix
+/// product (matrixmultiply's packed, runtime-dispatched SIMD kernels, which pay off once
+/// the cost of packing the weights is shared by enough columns).
+const SMALL_BATCH: usize = 8;
+
+/// `y = W x + b` for one column: `w` is `W` column-major (`out x in`, one column per input),
+/// `x` has `in` numbers, `b` and `y` have `out`. Four columns of `W` per pass over `y`, so
+/// the loop over `y` vectorises and `y` is loaded and stored a quarter as often as with
+/// one axpy per column.
+fn affine(w: &DMatrix<f32>, b: &DVector<f32>, x: &[f32], y: &mut [f32]) {
+    let out = y.len();
+    y.copy_from_slice(b.as_slice());
+    let w = w.as_slice();
+    let split = 4 * out * (x.len() / 4);
+    // Blocks of four columns, contiguous in `w`.
+    for (block, x4) in w[..split].chunks_exact(4 * out).zip(x.chunks_exact(4)) {
+        let (c01, c23) = block.split_at(2 * out);
+        let ((c0, c1), (c2, c3)) = (c01.split_at(out), c23.split_at(out));
+        let (x0, x1, x2, x3) = (x4[0], x4[1], x4[2], x4[3]);
+        for ((((y, a), b), c), d) in y.iter_mut().zip(c0).zip(c1).zip(c2).zip(c3) {
+            *y += x0 * a + x1 * b + x2 * c + x3 * d;
+        }
+    }
+    for (col, &xj) in w[split..].chunks_exact(out).zip(&x[x.len() / 4 * 4..]) {
+        for (y, a) in y.iter_mut().zip(col) {
+            *y += xj * a;
         }
     }
 }

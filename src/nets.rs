@@ -1,6 +1,6 @@
 //! The training side of the networks (tch): multilayer perceptrons, observation
 //! normalisation, action scaling, and the export of trained weights to plain `f32` layers,
-//! which [`crate::policy::NetPolicy`] runs without torch and [`crate::policy_file`] saves.
+//! which [`crate::net_policy::NetPolicy`] runs without torch and [`crate::policy_file`] saves.
 
 use serde::{Deserialize, Serialize};
 use tch::{nn, Kind, Tensor};
@@ -164,7 +164,7 @@ impl Mlp {
         })
     }
 
-    /// The forward pass: `x` is `batch x in_dim`, the result `batch x out_dim` (f32).
+    /// The forward pass: `x` is `batch x in_dim` f32, the result `batch x out_dim` f32.
     pub fn forward(&self, x: &Tensor) -> Tensor {
         let last = self.layers.len() - 1;
         let mut h = x.shallow_clone();
@@ -258,7 +258,7 @@ fn to_f32_vec(t: &Tensor) -> Vec<f32> {
 }
 
 /// Standardisation of observations, `(x - mean) / std` per dimension, applied before the
-/// network (in training and in [`crate::policy::NetPolicy`] alike).
+/// network (in training and in [`crate::net_policy::NetPolicy`] alike).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Normalizer {
     /// Per-dimension mean of the training observations.
@@ -435,10 +435,12 @@ fn f32_tensor(values: &[f64]) -> Tensor {
     Tensor::of_slice(&values)
 }
 
-/// Prepares the calling thread for training: flushes subnormal floats to zero (see
-/// [`crate::sim::cpu::flush_denormals`]; without it weight decay drives weights into
-/// subnormals and steps get 2-3x slower) and sets libtorch's intra-op thread count.
-/// Call it on every thread that trains, before its first torch operation.
+/// Prepares the calling thread for training: flushes subnormal floats to zero on x86-64
+/// (see [`crate::sim::cpu::flush_denormals`]; without it weight decay drives weights into
+/// subnormals and steps get 2-3x slower; tch 0.10 has no binding for libtorch's own
+/// `set_flush_denormal`) and sets libtorch's intra-op thread count (process-wide).
+/// Call it on every thread that trains, before its first torch operation, so that the
+/// intra-op threads libtorch starts from it inherit the setting.
 pub fn init_torch(threads: usize) -> Result<()> {
     if threads == 0 || threads > i32::MAX as usize {
         return Err(Error::Invalid(format!(

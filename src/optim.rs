@@ -84,22 +84,30 @@ impl OAdamConfig {
     }
 }
 
-/// The state of one parameter.
+/// The state of one parameter: views into the core's flat moment buffers.
 struct Slot {
     /// The parameter (shares storage with the VarStore's variable).
     theta: Tensor,
-    /// First moment estimate `m`.
+    /// First moment estimate `m` (a view of the flat buffer).
     m: Tensor,
-    /// Second moment estimate `v`.
+    /// Second moment estimate `v` (a view of the flat buffer).
     v: Tensor,
-    /// The previous Adam step `s_{t-1}` (OAdam only).
+    /// The previous Adam step `s_{t-1}` (OAdam only; a view of the flat buffer).
     prev_step: Option<Tensor>,
+    /// Where this parameter starts in the flat buffers.
+    offset: i64,
 }
 
-/// The moment-tracking core shared by [`Adam`] and [`OAdam`].
+/// The moment-tracking core shared by [`Adam`] and [`OAdam`]. The moments of all
+/// parameters live in flat buffers (total numel), so that an update is a handful of tensor
+/// operations over all parameters at once instead of a handful per parameter.
 struct Moments {
     config: OAdamConfig,
     slots: Vec<Slot>,
+    /// `m`, `v` and (OAdam) `s_{t-1}` of all parameters, concatenated (total numel).
+    flat_m: Tensor,
+    flat_v: Tensor,
+    flat_prev: Option<Tensor>,
     /// Steps taken (`t`).
     t: i32,
 }
@@ -107,19 +115,34 @@ struct Moments {
 impl Moments {
     fn new(vars: &nn::VarStore, config: OAdamConfig, optimistic: bool) -> Result<Moments> {
         config.check()?;
-        let slots = vars
-            .trainable_variables()
+        let thetas = vars.trainable_variables();
+        let total: i64 = thetas.iter().map(|t| t.numel() as i64).sum();
+        let zeros = || Tensor::zeros(&[total], (tch::Kind::Float, tch::Device::Cpu));
+        let (flat_m, flat_v) = (zeros(), zeros());
+        let flat_prev = optimistic.then(zeros);
+        let mut offset = 0;
+        let slots = thetas
             .into_iter()
-            .map(|theta| Slot {
-                m: theta.zeros_like(),
-                v: theta.zeros_like(),
-                prev_step: optimistic.then(|| theta.zeros_like()),
-                theta,
+            .map(|theta| {
+                let n = theta.numel() as i64;
+                let view = |flat: &Tensor| flat.narrow(0, offset, n).view(theta.size().as_slice());
+                let slot = Slot {
+                    m: view(&flat_m),
+                    v: view(&flat_v),
+                    prev_step: flat_prev.as_ref().map(view),
+                    offset,
+                    theta,
+                };
+                offset += n;
+                slot
             })
             .collect();
         Ok(Moments {
             config,
             slots,
+            flat_m,
+            flat_v,
+            flat_prev,
             t: 0,
         })
     }
@@ -131,8 +154,8 @@ impl Moments {
     }
 
     /// One update from the gradients left by `backward()`; a parameter without a gradient
-    /// (not in the loss's graph) is left alone. In-place tensor operations, so a step
-    /// allocates only the denominator and the step of each parameter.
+    /// (not in the loss's graph) is left alone. When every parameter has a gradient (the
+    /// usual case), the moments are updated in one pass over the flat buffers.
     fn step(&mut self) {
         self.t += 1;
         let OAdamConfig {
@@ -144,8 +167,29 @@ impl Moments {
         let bias1 = 1.0 - b1.powi(self.t);
         let bias2 = 1.0 - b2.powi(self.t);
         tch::no_grad(|| {
-            for slot in &mut self.slots {
-                let grad = slot.theta.grad();
+            let grads: Vec<Tensor> = self.slots.iter().map(|s| s.theta.grad()).collect();
+            if grads.iter().all(|g| g.defined()) && !self.slots.is_empty() {
+                let flat = |ts: Vec<Tensor>| Tensor::cat(&ts, 0);
+                let mut g = flat(grads.iter().map(|g| g.view(-1)).collect());
+                if weight_decay > 0.0 {
+                    let theta = flat(self.slots.iter().map(|s| s.theta.view(-1)).collect());
+                    g += theta * weight_decay;
+                }
+                let update = adam_update(
+                    &mut self.flat_m,
+                    &mut self.flat_v,
+                    self.flat_prev.as_mut(),
+                    &g,
+                    (b1, b2, eps, bias1, bias2, lr),
+                );
+                for slot in &mut self.slots {
+                    let n = slot.theta.numel() as i64;
+                    let part = update.narrow(0, slot.offset, n);
+                    let _ = slot.theta.g_sub_(&part.view(slot.theta.size().as_slice()));
+                }
+                return;
+            }
+            for (slot, grad) in self.slots.iter_mut().zip(grads) {
                 if !grad.defined() {
                     continue;
                 }
@@ -154,25 +198,14 @@ impl Moments {
                 } else {
                     grad
                 };
-                // m = b1 m + (1 - b1) g; v = b2 v + (1 - b2) g^2.
-                let _ = slot.m.lerp_(&g, 1.0 - b1);
-                let _ = slot.v.g_mul_scalar_(b2);
-                let _ = slot.v.addcmul_(&g, &(&g * (1.0 - b2)));
-                // s = m_hat / (sqrt(v_hat) + eps).
-                let mut denom = slot.v.sqrt();
-                let _ = denom.g_div_scalar_(bias2.sqrt());
-                let _ = denom.g_add_scalar_(eps);
-                let mut step = &slot.m / &denom;
-                let _ = step.g_div_scalar_(bias1);
-                match &mut slot.prev_step {
-                    None => {
-                        let _ = slot.theta.g_sub_(&(&step * lr));
-                    }
-                    Some(prev) => {
-                        let _ = slot.theta.g_sub_(&((&step * 2.0 - &*prev) * lr));
-                        *prev = step;
-                    }
-                }
+                let update = adam_update(
+                    &mut slot.m,
+                    &mut slot.v,
+                    slot.prev_step.as_mut(),
+                    &g,
+                    (b1, b2, eps, bias1, bias2, lr),
+                );
+                let _ = slot.theta.g_sub_(&update);
             }
         });
     }
@@ -181,10 +214,11 @@ impl Moments {
     fn save(&self, path: &Path) -> Result<()> {
         let mut named: Vec<(String, Tensor)> = vec![("t".into(), Tensor::of_slice(&[self.t]))];
         for (i, slot) in self.slots.iter().enumerate() {
-            named.push((format!("m.{i}"), slot.m.shallow_clone()));
-            named.push((format!("v.{i}"), slot.v.shallow_clone()));
+            // Copies, so that each file entry holds its own numbers, not the flat buffer.
+            named.push((format!("m.{i}"), slot.m.copy()));
+            named.push((format!("v.{i}"), slot.v.copy()));
             if let Some(prev) = &slot.prev_step {
-                named.push((format!("prev.{i}"), prev.shallow_clone()));
+                named.push((format!("prev.{i}"), prev.copy()));
             }
         }
         Tensor::save_multi(&named, path).map_err(|e| Error::file(path, e.to_string()))
@@ -249,7 +283,41 @@ impl Moments {
     }
 
     fn is_optimistic(&self) -> bool {
-        self.slots.iter().any(|s| s.prev_step.is_some())
+        self.flat_prev.is_some()
+    }
+}
+
+/// Updates the moments `m`, `v` (and OAdam's previous step `prev`) in place with the
+/// gradient `g` (all of one shape) and returns the parameter decrement: `lr s_t` (Adam) or
+/// `lr (2 s_t - s_{t-1})` (OAdam). `k` is `(b1, b2, eps, 1 - b1^t, 1 - b2^t, lr)`.
+fn adam_update(
+    m: &mut Tensor,
+    v: &mut Tensor,
+    prev: Option<&mut Tensor>,
+    g: &Tensor,
+    k: (f64, f64, f64, f64, f64, f64),
+) -> Tensor {
+    let (b1, b2, eps, bias1, bias2, lr) = k;
+    // m = b1 m + (1 - b1) g; v = b2 v + (1 - b2) g^2.
+    let _ = m.lerp_(g, 1.0 - b1);
+    let _ = v.g_mul_scalar_(b2);
+    let _ = v.addcmul_(g, &(g * (1.0 - b2)));
+    // s = m_hat / (sqrt(v_hat) + eps).
+    let mut denom = v.sqrt();
+    let _ = denom.g_div_scalar_(bias2.sqrt());
+    let _ = denom.g_add_scalar_(eps);
+    let mut step = &*m / &denom;
+    let _ = step.g_div_scalar_(bias1);
+    match prev {
+        None => {
+            let _ = step.g_mul_scalar_(lr);
+            step
+        }
+        Some(prev) => {
+            let update = (&step * 2.0 - &*prev) * lr;
+            prev.copy_(&step);
+            update
+        }
     }
 }
 
@@ -353,6 +421,28 @@ mod tests {
         for (g, want) in got.iter().zip([0.1f32, -0.1, 0.1]) {
             assert!((g - want).abs() < 1e-6, "{got:?}");
         }
+    }
+
+    #[test]
+    fn a_parameter_without_gradient_is_left_alone() {
+        // Two parameters, the loss sees only `x`: `y` keeps its value, `x` takes Adam's
+        // first step (the per-parameter path, as not every gradient is defined).
+        let vs = nn::VarStore::new(Device::Cpu);
+        let x = vs.root().var("x", &[2], nn::Init::Const(0.0));
+        let y = vs.root().var("y", &[2], nn::Init::Const(3.0));
+        let mut opt = Adam::new(&vs, OAdamConfig::adam(0.1)).unwrap();
+        opt.zero_grad();
+        (&x - Tensor::of_slice(&[1.0f32, -1.0]))
+            .square()
+            .sum(Kind::Float)
+            .backward();
+        opt.step();
+        assert_eq!(Vec::<f32>::from(&y), vec![3.0, 3.0]);
+        let got = Vec::<f32>::from(&x);
+        assert!(
+            (got[0] - 0.1).abs() < 1e-6 && (got[1] + 0.1).abs() < 1e-6,
+            "{got:?}"
+        );
     }
 
     #[test]

@@ -10,7 +10,9 @@ use std::path::Path;
 use std::sync::OnceLock;
 
 use plotters::coord::Shift;
+use plotters::element::DashedPathElement;
 use plotters::prelude::*;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 use crate::error::{Error, Result};
 
@@ -45,14 +47,44 @@ pub struct LinePlot {
     pub x_label: String,
     /// Label of the y axis.
     pub y_label: String,
-    /// The lines, each with its own colour and marker.
+    /// The lines, each with its own colour and marker; the first is drawn on top.
     pub series: Vec<Series>,
     /// Horizontal dashed lines `(legend name, y)`, e.g. the expert's return.
     pub reference_lines: Vec<(String, f64)>,
 }
 
+/// The image formats [`LinePlot::render`] writes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ImageFormat {
+    /// A PNG bitmap.
+    Png,
+    /// An SVG drawing.
+    Svg,
+}
+
+impl ImageFormat {
+    /// The format named by the file's extension (`.png` or `.svg`, case-insensitive), so a
+    /// command can reject a bad name before any work.
+    pub fn from_path(path: &Path) -> Result<ImageFormat> {
+        let extension = path
+            .extension()
+            .and_then(|e| e.to_str())
+            .map(str::to_ascii_lowercase);
+        match extension.as_deref() {
+            Some("png") => Ok(ImageFormat::Png),
+            Some("svg") => Ok(ImageFormat::Svg),
+            _ => Err(Error::file(path, "a plot file must end in .png or .svg")),
+        }
+    }
+}
+
 /// Image size in pixels.
 const SIZE: (u32, u32) = (1000, 600);
+/// Margin around the chart, in pixels.
+const CHART_MARGIN: u32 = 16;
+/// Legend text size, and where its text starts (after the line sample).
+const LEGEND_FONT: u32 = 18;
+const LEGEND_TEXT_X: i32 = 60;
 /// Font family name the loaded font is registered under.
 const FAMILY: &str = "sans-serif";
 /// Okabe-Ito colours (distinguishable with colour-blindness), one per series.
@@ -76,29 +108,19 @@ impl LinePlot {
     /// Errors on another extension, a non-finite value, a negative standard error, a plot
     /// without points, a missing font or a file that cannot be written.
     pub fn render(&self, path: &Path) -> Result<()> {
-        let extension = path
-            .extension()
-            .and_then(|e| e.to_str())
-            .map(str::to_ascii_lowercase);
-        let svg = match extension.as_deref() {
-            Some("png") => false,
-            Some("svg") => true,
-            _ => {
-                return Err(Error::file(
-                    path,
-                    "a plot file must end in .png or .svg",
-                ))
-            }
-        };
+        let format = ImageFormat::from_path(path)?;
         self.check()?;
         load_font()?;
         let failed = |e: String| Error::file(path, format!("cannot draw the plot: {e}"));
-        if svg {
-            let root = SVGBackend::new(path, SIZE).into_drawing_area();
-            self.draw(&root).map_err(failed)
-        } else {
-            let root = BitMapBackend::new(path, SIZE).into_drawing_area();
-            self.draw(&root).map_err(failed)
+        match format {
+            ImageFormat::Png => {
+                let root = BitMapBackend::new(path, SIZE).into_drawing_area();
+                self.draw(&root).map_err(failed)
+            }
+            ImageFormat::Svg => {
+                let root = SVGBackend::new(path, SIZE).into_drawing_area();
+                self.draw(&root).map_err(failed)
+            }
         }
     }
 
@@ -145,21 +167,28 @@ impl LinePlot {
     ) -> std::result::Result<(), String> {
         let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
         root.fill(&WHITE).map_err(e)?;
+        let body = root
+            .margin(12, 0, 0, 0)
+            .titled(&self.title, (FAMILY, 26))
+            .map_err(e)?;
         // The legend sits in its own column right of the chart, so it never covers data.
-        let names = self
+        let legend_font: TextStyle = (FAMILY, LEGEND_FONT).into();
+        let mut text_width = 0;
+        for name in self
             .series
             .iter()
             .map(|s| &s.name)
-            .chain(self.reference_lines.iter().map(|r| &r.0));
-        let longest = names.map(|n| n.chars().count()).max().unwrap_or(0) as u32;
-        let legend_width = (70 + longest * 10).clamp(140, SIZE.0 * 2 / 5);
-        let (chart_area, legend_area) = root.split_horizontally(SIZE.0 - legend_width);
+            .chain(self.reference_lines.iter().map(|r| &r.0))
+        {
+            text_width = text_width.max(root.estimate_text_size(name, &legend_font).map_err(e)?.0);
+        }
+        let legend_width = (LEGEND_TEXT_X as u32 + text_width + 16).min(SIZE.0 * 9 / 20);
+        let (chart_area, legend_area) = body.split_horizontally(SIZE.0 - legend_width);
 
         let (x_range, y_range) = self.ranges();
         let (x0, x1) = (x_range.start, x_range.end);
         let mut chart = ChartBuilder::on(&chart_area)
-            .caption(&self.title, (FAMILY, 28))
-            .margin(16)
+            .margin(CHART_MARGIN)
             .x_label_area_size(60)
             .y_label_area_size(80)
             .build_cartesian_2d(x_range, y_range)
@@ -172,7 +201,8 @@ impl LinePlot {
             .label_style((FAMILY, 18))
             .x_label_formatter(&tick_label)
             .y_label_formatter(&tick_label)
-            .light_line_style(RGBColor(235, 235, 235))
+            .bold_line_style(RGBColor(225, 225, 225))
+            .light_line_style(TRANSPARENT)
             .draw()
             .map_err(e)?;
 
@@ -183,7 +213,8 @@ impl LinePlot {
                 .map_err(e)?;
             legend_entry(&legend_area, i + self.series.len(), name, style, None).map_err(e)?;
         }
-        for (i, series) in self.series.iter().enumerate() {
+        // Last series first, so the first one is drawn on top.
+        for (i, series) in self.series.iter().enumerate().rev() {
             let colour = COLOURS[i % COLOURS.len()];
             let mut points = series.points.clone();
             points.sort_by(|a, b| a.0.total_cmp(&b.0));
@@ -194,20 +225,30 @@ impl LinePlot {
                 ))
                 .map_err(e)?;
             chart
-                .draw_series(
-                    points
-                        .iter()
-                        .filter(|p| p.2 > 0.0)
-                        .map(|p| ErrorBar::new_vertical(p.0, p.1 - p.2, p.1, p.1 + p.2, colour.stroke_width(2), 12)),
-                )
+                .draw_series(points.iter().filter(|p| p.2 > 0.0).map(|p| {
+                    ErrorBar::new_vertical(
+                        p.0,
+                        p.1 - p.2,
+                        p.1,
+                        p.1 + p.2,
+                        colour.stroke_width(2),
+                        12,
+                    )
+                }))
                 .map_err(e)?;
             let plotting = chart.plotting_area();
             for p in &points {
                 let at = plotting.map_coordinate(&(p.0, p.1));
                 marker(root, i, at, colour).map_err(e)?;
             }
-            legend_entry(&legend_area, i, &series.name, colour.stroke_width(2), Some((i, colour)))
-                .map_err(e)?;
+            legend_entry(
+                &legend_area,
+                i,
+                &series.name,
+                colour.stroke_width(2),
+                Some((i, colour)),
+            )
+            .map_err(e)?;
         }
         root.present().map_err(e)
     }
@@ -243,23 +284,43 @@ fn tick_label(v: &f64) -> String {
     }
 }
 
-/// Draws marker shape `index` (circle, triangle, square, cross) at pixel `at`.
+/// Draws the marker of series `index` at pixel `at`: circle, hollow triangle, square,
+/// cross, hollow circle, triangle, then again (hollow and filled alternate, so two series
+/// on the same point both show).
 fn marker<DB: DrawingBackend>(
     area: &DrawingArea<DB, Shift>,
     index: usize,
     at: (i32, i32),
     colour: RGBColor,
 ) -> std::result::Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
-    let style = colour.filled();
-    match index % 4 {
-        0 => area.draw(&Circle::new(at, 5, style)),
-        1 => area.draw(&TriangleMarker::new(at, 7, style)),
+    let filled = colour.filled();
+    let hollow = colour.stroke_width(2);
+    match index % 6 {
+        0 => area.draw(&Circle::new(at, 6, filled)),
+        1 => area.draw(&PathElement::new(triangle(at, 10), hollow)),
         2 => area.draw(&Rectangle::new(
             [(at.0 - 5, at.1 - 5), (at.0 + 5, at.1 + 5)],
-            style,
+            filled,
         )),
-        _ => area.draw(&Cross::new(at, 6, colour.stroke_width(3))),
+        3 => area.draw(&Cross::new(at, 6, colour.stroke_width(3))),
+        4 => area.draw(&Circle::new(at, 8, hollow)),
+        _ => area.draw(&Polygon::new(triangle(at, 7), filled)),
     }
+}
+
+/// The corners of an upward triangle of circumradius `size` around `at`, the first repeated
+/// at the end so that a path closes it.
+fn triangle(at: (i32, i32), size: i32) -> Vec<(i32, i32)> {
+    [-90.0_f64, 30.0, 150.0, -90.0]
+        .iter()
+        .map(|deg| {
+            let rad = deg.to_radians();
+            (
+                at.0 + (rad.cos() * size as f64).round() as i32,
+                at.1 + (rad.sin() * size as f64).round() as i32,
+            )
+        })
+        .collect()
 }
 
 /// Legend row `row`: a line sample (dashed for reference lines, with the series' marker
@@ -271,9 +332,9 @@ fn legend_entry<DB: DrawingBackend>(
     style: ShapeStyle,
     series_marker: Option<(usize, RGBColor)>,
 ) -> std::result::Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
-    // Top-aligned with the plotting area (below the caption).
-    let y = 70 + 30 * row as i32;
-    let (x0, x1) = (8, 48);
+    // Top-aligned with the plotting area.
+    let y = CHART_MARGIN as i32 + 12 + 30 * row as i32;
+    let (x0, x1) = (8, LEGEND_TEXT_X - 10);
     match series_marker {
         Some((index, colour)) => {
             area.draw(&PathElement::new([(x0, y), (x1, y)], style))?;
@@ -283,8 +344,8 @@ fn legend_entry<DB: DrawingBackend>(
     }
     area.draw(&Text::new(
         name.to_string(),
-        (x1 + 10, y),
-        (FAMILY, 18)
+        (LEGEND_TEXT_X, y),
+        (FAMILY, LEGEND_FONT)
             .into_font()
             .color(&BLACK)
             .pos(Pos::new(HPos::Left, VPos::Center)),
@@ -315,10 +376,132 @@ fn load_font() -> Result<()> {
                 .map_err(|e| format!("cannot read the plot font {}: {e}", path.display()))?;
             // plotters keeps fonts for the whole process: leak the one file, once.
             let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
-            plotters::style::register_font(FAMILY, FontStyle::Normal, bytes).map_err(|_| {
-                format!("{} is not a TrueType or OpenType font", path.display())
-            })
+            plotters::style::register_font(FAMILY, FontStyle::Normal, bytes)
+                .map_err(|_| format!("{} is not a TrueType or OpenType font", path.display()))
         })
         .clone()
         .map_err(Error::Invalid)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A plot shaped like the paper's Fig. 6: returns against data size, one line per
+    /// learner, and the expert's return as a reference.
+    fn learners() -> LinePlot {
+        let line = |name: &str, base: f64, slope: f64| Series {
+            name: name.into(),
+            points: [10.0, 20.0, 30.0, 40.0, 50.0]
+                .iter()
+                .map(|&n| (n, base + slope * n, 150.0 + 2.0 * n))
+                .collect(),
+        };
+        LinePlot {
+            title: "half-cheetah under TCN".into(),
+            x_label: "training trajectories".into(),
+            y_label: "return".into(),
+            series: vec![
+                line("BC", -5200.0, 10.0),
+                line("DoubIL", -4600.0, 30.0),
+                line("ResiduIL", -4500.0, 28.0),
+            ],
+            reference_lines: vec![("expert".into(), -2500.0)],
+        }
+    }
+
+    fn decode(path: &Path) -> (u32, u32, Vec<[u8; 3]>) {
+        let decoder = png::Decoder::new(std::fs::File::open(path).unwrap());
+        let mut reader = decoder.read_info().unwrap();
+        let mut buf = vec![0; reader.output_buffer_size()];
+        let info = reader.next_frame(&mut buf).unwrap();
+        assert_eq!(info.color_type, png::ColorType::Rgb);
+        let pixels = buf[..info.buffer_size()]
+            .chunks_exact(3)
+            .map(|c| [c[0], c[1], c[2]])
+            .collect();
+        (info.width, info.height, pixels)
+    }
+
+    #[test]
+    fn png_shows_every_series_and_reference_line() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("learners.PNG");
+        let plot = learners();
+        plot.render(&path).unwrap();
+        let (width, height, pixels) = decode(&path);
+        assert_eq!((width, height), SIZE);
+        let count = |c: RGBColor| pixels.iter().filter(|p| **p == [c.0, c.1, c.2]).count();
+        for (i, s) in plot.series.iter().enumerate() {
+            let n = count(COLOURS[i]);
+            // A 2-px line across most of the chart, markers, bars and a legend sample.
+            assert!(n > 500, "series {} has {n} pixels of its colour", s.name);
+        }
+        assert!(count(REFERENCE_COLOURS[0]) > 200, "reference line missing");
+        // Text was drawn: dark pixels outside the lines' colours.
+        assert!(pixels.iter().filter(|p| p.iter().all(|&v| v < 40)).count() > 1000);
+    }
+
+    #[test]
+    fn svg_carries_the_labels_and_legend() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("learners.svg");
+        let plot = learners();
+        plot.render(&path).unwrap();
+        let svg = std::fs::read_to_string(&path).unwrap();
+        assert!(svg.starts_with("<svg"), "{}", &svg[..40.min(svg.len())]);
+        for text in [
+            "half-cheetah under TCN",
+            "training trajectories",
+            "return",
+            "BC",
+            "DoubIL",
+            "ResiduIL",
+            "expert",
+        ] {
+            // plotters writes each text on its own line inside <text>.
+            assert!(svg.contains(&format!("\n{text}\n")), "no text {text:?}");
+        }
+    }
+
+    #[test]
+    fn bad_names_and_values_are_refused_before_drawing() {
+        let dir = tempfile::tempdir().unwrap();
+        let err = learners().render(&dir.path().join("plot.jpg")).unwrap_err();
+        assert!(err.to_string().contains(".png or .svg"), "{err}");
+        let mut nan = learners();
+        nan.series[1].points[2].1 = f64::NAN;
+        let err = nan.render(&dir.path().join("nan.png")).unwrap_err();
+        assert!(err.to_string().contains("DoubIL"), "{err}");
+        let mut negative = learners();
+        negative.series[0].points[0].2 = -1.0;
+        assert!(negative.render(&dir.path().join("neg.png")).is_err());
+        let mut empty = learners();
+        empty.series.iter_mut().for_each(|s| s.points.clear());
+        let err = empty.render(&dir.path().join("empty.png")).unwrap_err();
+        assert!(err.to_string().contains("no points"), "{err}");
+        assert!(std::fs::read_dir(dir.path()).unwrap().next().is_none());
+    }
+
+    #[test]
+    fn tick_labels_are_short() {
+        assert_eq!(tick_label(&10.0), "10");
+        assert_eq!(tick_label(&2.5), "2.5");
+        assert_eq!(tick_label(&0.30000000000000004), "0.3");
+        assert_eq!(tick_label(&-0.0), "0");
+        assert_eq!(tick_label(&-4500.0), "-4500");
+        assert_eq!(tick_label(&250000.0), "2.5e5");
+        assert_eq!(tick_label(&0.0001), "1.0e-4");
+    }
+
+    #[test]
+    fn ranges_cover_error_bars_and_reference_lines() {
+        let plot = learners();
+        let (x, y) = plot.ranges();
+        assert!(x.start < 10.0 && x.end > 50.0);
+        // Lowest bar: -5100 - 170 at n = 10; highest: -4600 + 1500 + 250 at n = 50.
+        assert!(y.start < -5270.0 && y.end > -2850.0, "{y:?}");
+        let flat = padded([3.0, 3.0].into_iter(), 0.05);
+        assert!(flat.start < 3.0 && flat.end > 3.0);
+    }
 }

@@ -17,7 +17,7 @@
 
 use std::collections::BTreeMap;
 use std::fs;
-use std::io::Write;
+use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 
@@ -34,6 +34,10 @@ pub const FORMAT_VERSION: u32 = 1;
 
 /// The largest header accepted, in bytes (the limit of the reference safetensors reader).
 const MAX_HEADER_LEN: u64 = 100_000_000;
+
+/// The largest file accepted, in bytes (a 2 x 256 policy takes about 300 kB; this is
+/// room for networks a thousand times larger, and keeps a wrong file from filling memory).
+const MAX_FILE_LEN: u64 = 1 << 30;
 
 /// The key of causil's metadata inside the header's `__metadata__`.
 const META_KEY: &str = "causil";
@@ -267,7 +271,17 @@ fn encode(policy: &NetPolicy, meta: &PolicyMeta) -> std::result::Result<Vec<u8>,
 /// contiguous and do not overlap, and that every number is finite. Every problem is an
 /// [`Error::File`] naming the file.
 pub fn load(path: &Path) -> Result<(NetPolicy, PolicyMeta)> {
-    let bytes = fs::read(path).map_err(|e| Error::io(path, e))?;
+    let mut file = fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    let len = file.metadata().map_err(|e| Error::io(path, e))?.len();
+    if len > MAX_FILE_LEN {
+        return Err(Error::file(
+            path,
+            format!("{len} bytes is more than a policy file holds (limit {MAX_FILE_LEN})"),
+        ));
+    }
+    let mut bytes = Vec::with_capacity(len as usize);
+    file.read_to_end(&mut bytes)
+        .map_err(|e| Error::io(path, e))?;
     decode(&bytes).map_err(|problem| Error::file(path, problem))
 }
 

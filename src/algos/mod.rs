@@ -281,25 +281,34 @@ impl Minibatches {
     }
 }
 
-/// Initialises an MLP's weights from a seeded stream, uniform in `±1/sqrt(fan_in)` (torch's
-/// default), so the same seed gives the same network.
-pub(crate) fn seeded_init(mlp: &mut Mlp, seed: u64) -> Result<()> {
+/// Layers of the given widths (`[in, hidden.., out]`) with weights and biases uniform in
+/// `±1/sqrt(fan_in)` (torch's default initialisation), from a seeded stream.
+pub fn random_layers(widths: &[usize], seed: u64) -> Vec<Layer> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let layers: Vec<Layer> = mlp
-        .export()
-        .iter()
-        .map(|l| {
-            let bound = 1.0 / (l.in_dim as f32).sqrt();
+    widths
+        .windows(2)
+        .map(|w| {
+            let (in_dim, out_dim) = (w[0], w[1]);
+            let bound = 1.0 / (in_dim as f32).sqrt();
             let mut draw = |n: usize| (0..n).map(|_| rng.gen_range(-bound..bound)).collect();
             Layer {
-                in_dim: l.in_dim,
-                out_dim: l.out_dim,
-                weight: draw(l.in_dim * l.out_dim),
-                bias: draw(l.out_dim),
+                in_dim,
+                out_dim,
+                weight: draw(in_dim * out_dim),
+                bias: draw(out_dim),
             }
         })
-        .collect();
-    mlp.import(&layers)
+        .collect()
+}
+
+/// Initialises an MLP with [`random_layers`], so the same seed gives the same network
+/// whatever else uses torch's global generator.
+pub(crate) fn seeded_init(mlp: &mut Mlp, seed: u64) -> Result<()> {
+    let config = mlp.config();
+    mlp.import(&random_layers(
+        &config.widths(mlp.in_dim(), mlp.out_dim()),
+        seed,
+    ))
 }
 
 /// One validation: the value early stopping minimises, and the BC error on held-out rows

@@ -70,6 +70,37 @@ pub struct RolloutArgs {
 pub enum BenchCommand {
     /// Env steps per second against the bare mj_step loop on the same model.
     Sim(SimBenchArgs),
+    /// Recording throughput (2x256 MLP policy, noise, MCAP) against the bare env loop.
+    Record(RecordBenchArgs),
+    /// Learner steps per second and resimulation throughput on 50 half-cheetah
+    /// demonstrations, against the paper's PyTorch timings and the bare env loop.
+    Train(TrainBenchArgs),
+}
+
+#[derive(Args)]
+pub struct RecordBenchArgs {
+    /// Robots to measure.
+    #[arg(long, value_enum, num_args = 1.., default_values_t = [EnvName::HalfCheetah, EnvName::Ant])]
+    env: Vec<EnvName>,
+    /// Episodes per measurement round.
+    #[arg(long, default_value_t = 4)]
+    episodes: usize,
+    /// Print JSON instead of text.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+pub struct TrainBenchArgs {
+    /// Demonstrations.
+    #[arg(long, default_value_t = 50)]
+    episodes: usize,
+    /// Gradient steps per learner (long enough to see subnormal slow-downs: 20000).
+    #[arg(long, default_value_t = 20_000)]
+    steps: usize,
+    /// Print JSON instead of text.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Args)]
@@ -262,6 +293,58 @@ pub fn bench(cmd: BenchCommand) -> anyhow::Result<()> {
             }
             if args.json {
                 print_json(&results)?;
+            }
+            Ok(())
+        }
+        BenchCommand::Record(args) => {
+            let mut results = Vec::new();
+            for env in args.env {
+                let r = crate::bench::record(env, args.episodes)?;
+                if !args.json {
+                    println!(
+                        "{:<13} record {:>8.0} steps/s   bare env loop {:>8.0} steps/s   ratio {:.3}   {:.0} kB per 1000 steps",
+                        r.env.as_str(),
+                        r.record_steps_per_s,
+                        r.env_steps_per_s,
+                        r.ratio,
+                        r.bytes_per_1000_steps / 1e3
+                    );
+                }
+                results.push(r);
+            }
+            if args.json {
+                print_json(&results)?;
+            }
+            Ok(())
+        }
+        BenchCommand::Train(args) => {
+            let r = crate::bench::train(args.episodes, args.steps)?;
+            if args.json {
+                return print_json(&r);
+            }
+            println!(
+                "half-cheetah, {} demonstrations of {}, {} steps per learner",
+                r.episodes, r.expert, r.steps
+            );
+            println!(
+                "  bc               {:.3} ms/step ({:.2}x the paper's PyTorch 1.35 ms)",
+                r.bc_ms, r.speedup_bc
+            );
+            println!("  doubil stage 1   {:.3} ms/step", r.doubil_stage1_ms);
+            println!(
+                "  doubil stage 2   {:.3} ms/step ({:.2}x the paper's 2.8 ms)",
+                r.doubil_stage2_ms, r.speedup_doubil_stage2
+            );
+            println!(
+                "  residuil         {:.3} ms/step ({:.2}x the paper's 3.9 ms)",
+                r.residuil_ms, r.speedup_residuil
+            );
+            println!(
+                "  resimulation     {:.0} fresh states/s on all cores ({:.1} s); one core {:.0}/s vs bare env loop {:.0}/s: ratio {:.3}",
+                r.resim_states_per_s, r.resim_s, r.resim_states_per_s_one_core, r.env_steps_per_s_one_core, r.resim_ratio
+            );
+            for (stage, s) in &r.stage_s {
+                println!("  wall {stage:<10} {s:.1} s");
             }
             Ok(())
         }

@@ -9,7 +9,7 @@ use serde::Serialize;
 
 use super::output::print_json;
 use crate::kappa::{kappa, kappa_stationary, parse_horizons, KappaConfig, KappaRow};
-use crate::plot::{LinePlot, Series};
+use crate::plot::{ImageFormat, LinePlot, Series};
 
 /// Computes the bound `kappa(H) <= sqrt(lambda_max(E[s s^T]) / lambda_min(E[E[s_t|s_{t-H}]
 /// E[s_t|s_{t-H}]^T]))` on the LQG system with `a_t = K* s_t + u_t + ... + u_{t-H}`, by
@@ -48,7 +48,9 @@ pub struct KappaArgs {
 struct Horizons(Vec<usize>);
 
 fn horizons(text: &str) -> Result<Horizons, String> {
-    parse_horizons(text).map(Horizons).map_err(|e| e.to_string())
+    parse_horizons(text)
+        .map(Horizons)
+        .map_err(|e| e.to_string())
 }
 
 #[derive(Serialize)]
@@ -74,6 +76,9 @@ pub fn run(args: KappaArgs) -> anyhow::Result<()> {
         seed: args.seed,
         ..KappaConfig::default()
     };
+    if let Some(path) = &args.plot {
+        ImageFormat::from_path(path)?;
+    }
     let horizons = &args.horizon.0;
     let rows = kappa(&config, horizons)?
         .into_iter()
@@ -118,12 +123,12 @@ pub fn run(args: KappaArgs) -> anyhow::Result<()> {
 fn plot(config: &KappaConfig, rows: &[Row]) -> LinePlot {
     let horizon = |r: &Row| r.monte_carlo.horizon as f64;
     LinePlot {
-        title: "Ill-posedness of the LQG problem against confounding length".into(),
-        x_label: "confounding horizon H (instrument s_{t-H})".into(),
-        y_label: "kappa upper bound".into(),
+        title: "Ill-posedness of the LQG problem against the length of confounding".into(),
+        x_label: "confounding horizon H (instrument: the state H steps back)".into(),
+        y_label: "upper bound on κ(H)".into(),
         series: vec![
             Series {
-                name: format!("Monte Carlo ({} rollouts, +- s.e.)", config.rollouts),
+                name: format!("Monte Carlo, {} rollouts (± s.e.)", config.rollouts),
                 points: rows
                     .iter()
                     .map(|r| {
@@ -133,8 +138,11 @@ fn plot(config: &KappaConfig, rows: &[Row]) -> LinePlot {
                     .collect(),
             },
             Series {
-                name: "stationary (Lyapunov)".into(),
-                points: rows.iter().map(|r| (horizon(r), r.stationary, 0.0)).collect(),
+                name: "exact stationary (Lyapunov)".into(),
+                points: rows
+                    .iter()
+                    .map(|r| (horizon(r), r.stationary, 0.0))
+                    .collect(),
             },
         ],
         reference_lines: vec![],

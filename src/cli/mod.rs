@@ -4,6 +4,8 @@
 mod demo_cmd;
 mod env_cmd;
 mod eval_cmd;
+mod expert_cmd;
+mod kappa_cmd;
 mod output;
 mod record_cmd;
 mod train_cmd;
@@ -45,6 +47,11 @@ enum Command {
     Eval(eval_cmd::EvalArgs),
     /// The whole method on shipped defaults: record, train all three learners, evaluate.
     Demo(demo_cmd::DemoArgs),
+    /// LQG ill-posedness bound kappa against the confounding horizon H (paper Fig. 7).
+    Kappa(kappa_cmd::KappaArgs),
+    /// Train the robots' experts (soft actor-critic) and measure SAC's throughput.
+    #[command(subcommand)]
+    Expert(expert_cmd::ExpertCommand),
     /// Throughput benchmarks, each against a baseline measured in the same run.
     #[command(subcommand)]
     Bench(env_cmd::BenchCommand),
@@ -107,8 +114,10 @@ pub fn main() -> ExitCode {
         Command::Inspect(args) => record_cmd::run_inspect(args),
         Command::Train(args) => train_cmd::run(*args),
         Command::Eval(args) => eval_cmd::run(args),
+        Command::Kappa(args) => kappa_cmd::run(args),
         Command::Demo(args) => demo_cmd::run_demo(args),
         Command::Bench(cmd) => env_cmd::bench(cmd),
+        Command::Expert(cmd) => expert_cmd::run(cmd),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

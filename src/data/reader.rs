@@ -36,7 +36,8 @@ pub struct Recording {
 impl Recording {
     /// Reads and validates a recording. Every problem (not MCAP, truncated, corrupt, foreign,
     /// another format version, missing topics, malformed or inconsistent messages) is an
-    /// [`Error::File`] naming the file; arbitrary bytes never panic or hang.
+    /// [`Error::File`] naming the file (a file that cannot be read at all: [`Error::Io`]);
+    /// arbitrary bytes never panic or hang.
     pub fn open(path: impl AsRef<Path>) -> Result<Recording> {
         let path = path.as_ref();
         let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;

@@ -181,7 +181,7 @@ pub struct Step {
 }
 
 /// An environment that can be reset, stepped, and captured and restored exactly.
-pub trait Env: Send {
+pub trait Env: Send + Sync {
     /// Sizes, timing and model of this environment.
     fn spec(&self) -> &EnvSpec;
     /// Starts an episode from a seeded random initial state; returns the observation.

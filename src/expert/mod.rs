@@ -1,6 +1,8 @@
 //! Experts: the shipped trained policies of the robots, the LQG system's optimal
 //! controller, and any policy file a user passes.
 
+pub mod sac;
+
 use std::path::{Path, PathBuf};
 
 use crate::env::lqg::{LqgConfig, LqgExpert};

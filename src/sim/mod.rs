@@ -361,6 +361,9 @@ pub struct Data {
 // SAFETY: mjData is plain memory owned by this value alone; moving it to another thread is
 // fine, and the shared model is Sync.
 unsafe impl Send for Data {}
+// SAFETY: every `&self` method only reads the data; all mutation (stepping, writing
+// state) takes `&mut self`, so shared references never race with a write.
+unsafe impl Sync for Data {}
 
 impl Drop for Data {
     fn drop(&mut self) {

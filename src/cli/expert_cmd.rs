@@ -1,0 +1,286 @@
+//! `causil expert train|bench`: soft actor-critic experts for the robots.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use clap::{Args, Subcommand};
+use serde::Serialize;
+
+use super::interrupt_flag;
+use super::output::{print_json, progress};
+use crate::env::EnvName;
+use crate::expert::sac::{self, Finish, Sac, SacConfig, Timings};
+
+/// The Stable-Baselines3 SAC reference: env + update steps per second on half-cheetah from
+/// Python on a 2-core machine like ours (one torch thread).
+const SB3_STEPS_PER_S: f64 = 84.0;
+
+#[derive(Subcommand)]
+pub enum ExpertCommand {
+    /// Trains an expert with soft actor-critic on the noiseless robot (resumable).
+    Train(Box<TrainArgs>),
+    /// SAC throughput: env and gradient steps per second, and where the time goes.
+    Bench(BenchArgs),
+}
+
+#[derive(Args)]
+pub struct TrainArgs {
+    /// The robot (half-cheetah or ant).
+    #[arg(long, value_enum)]
+    env: EnvName,
+    /// A user MJCF file for the same robot instead of the shipped model.
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Output policy file: the best evaluated deterministic policy, written at the end.
+    #[arg(short, long)]
+    output: PathBuf,
+    /// Overwrite the output if it exists (implied by --resume).
+    #[arg(long)]
+    force: bool,
+    /// Continue the run in --run-dir from its last checkpoint, with its stored settings
+    /// (only --steps and --target-return are taken from this command line).
+    #[arg(long)]
+    resume: bool,
+    /// Run directory: checkpoints, log.jsonl, best.policy (default runs/sac-<env>-seed<seed>).
+    #[arg(long)]
+    run_dir: Option<PathBuf>,
+    /// Threads for libtorch (1: run two trainings on two cores instead).
+    #[arg(long, default_value_t = 1)]
+    threads: usize,
+    #[command(flatten)]
+    sac: SacConfig,
+    /// Print a JSON report.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+pub struct BenchArgs {
+    /// The robot.
+    #[arg(long, value_enum, default_value = "half-cheetah")]
+    env: EnvName,
+    /// Random warm-up steps before learning (fills the buffer; not timed).
+    #[arg(long, default_value_t = 1000)]
+    warmup: usize,
+    /// Timed env steps, each with one gradient step.
+    #[arg(long, default_value_t = 2000)]
+    steps: usize,
+    /// Calls per acting method in the acting comparison.
+    #[arg(long, default_value_t = 2000)]
+    act_calls: usize,
+    /// Threads for libtorch.
+    #[arg(long, default_value_t = 1)]
+    threads: usize,
+    /// Print JSON instead of text.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Serialize)]
+struct TrainReport {
+    output: String,
+    run_dir: String,
+    finish: Finish,
+    steps: usize,
+    best_eval_return: Option<f64>,
+    best_eval_step: Option<usize>,
+    wall_s: f64,
+    timings: Timings,
+}
+
+/// Per env step, in milliseconds.
+#[derive(Serialize)]
+struct SplitMs {
+    env: f64,
+    act: f64,
+    sample: f64,
+    alpha: f64,
+    critic: f64,
+    actor: f64,
+    polyak: f64,
+    other: f64,
+}
+
+#[derive(Serialize)]
+struct BenchReport {
+    env: EnvName,
+    steps: usize,
+    /// Env steps (each with one gradient step) per second, wall clock.
+    env_steps_per_s: f64,
+    /// Gradient steps per second of update time.
+    grad_steps_per_s: f64,
+    /// env_steps_per_s over the SB3 reference.
+    ratio_vs_sb3: f64,
+    sb3_steps_per_s: f64,
+    split_ms: SplitMs,
+    acting_us: sac::ActingTimes,
+}
+
+pub fn run(cmd: ExpertCommand) -> anyhow::Result<()> {
+    match cmd {
+        ExpertCommand::Train(args) => train(*args),
+        ExpertCommand::Bench(args) => bench(args),
+    }
+}
+
+fn check_robot(env: EnvName) -> anyhow::Result<()> {
+    if env == EnvName::Lqg {
+        anyhow::bail!(
+            "SAC experts are for the robots (half-cheetah, ant); the lqg system's expert is its optimal controller"
+        );
+    }
+    Ok(())
+}
+
+fn train(args: TrainArgs) -> anyhow::Result<()> {
+    check_robot(args.env)?;
+    if args.output.exists() && !args.force && !args.resume {
+        anyhow::bail!(
+            "{} exists: pass --force to overwrite it",
+            args.output.display()
+        );
+    }
+    args.sac.validate()?;
+    crate::nets::init_torch(args.threads)?;
+    let run_dir = args
+        .run_dir
+        .clone()
+        .unwrap_or_else(|| sac::default_run_dir(args.env, args.sac.seed));
+    let env = args.env.make(args.model.as_deref())?;
+    let bar = progress(args.sac.steps as u64, &format!("sac {}", args.env));
+    let outcome = sac::train(
+        env,
+        args.sac.clone(),
+        &run_dir,
+        args.resume,
+        interrupt_flag(),
+        &|p| {
+            bar.set_position(p.step as u64);
+            let ret = p.recent_return.map_or("-".into(), |r| format!("{r:.0}"));
+            let eval = p
+                .last_eval
+                .map_or("-".into(), |(r, s)| format!("{r:.0} @{}k", s / 1000));
+            let alpha = p.alpha.map_or("-".into(), |a| format!("{a:.3}"));
+            bar.set_message(format!("return {ret} eval {eval} alpha {alpha}"));
+        },
+    )?;
+    bar.finish_and_clear();
+    if outcome.finish == Finish::Interrupted {
+        eprintln!(
+            "interrupted at step {}: checkpointed in {}; continue with the same command and --resume",
+            outcome.steps,
+            run_dir.display()
+        );
+        return Err(crate::Error::Interrupted.into());
+    }
+    crate::policy_file::save(&args.output, &outcome.policy, &outcome.meta)?;
+    let report = TrainReport {
+        output: args.output.display().to_string(),
+        run_dir: run_dir.display().to_string(),
+        finish: outcome.finish,
+        steps: outcome.steps,
+        best_eval_return: outcome.best_eval.map(|b| b.0),
+        best_eval_step: outcome.best_eval.map(|b| b.1),
+        wall_s: outcome.wall_s,
+        timings: outcome.timings,
+    };
+    if args.json {
+        print_json(&report)?;
+    } else {
+        let best = outcome.best_eval.map_or("no evaluation".into(), |(r, s)| {
+            format!("best evaluation {r:.1} at step {s}")
+        });
+        println!(
+            "{:?} after {} steps ({:.0} s): {best}; wrote {} (run {})",
+            outcome.finish,
+            outcome.steps,
+            outcome.wall_s,
+            args.output.display(),
+            run_dir.display()
+        );
+    }
+    Ok(())
+}
+
+fn bench(args: BenchArgs) -> anyhow::Result<()> {
+    check_robot(args.env)?;
+    crate::nets::init_torch(args.threads)?;
+    let config = SacConfig {
+        warmup: args.warmup,
+        steps: args.warmup + args.steps,
+        ..SacConfig::default()
+    };
+    config.validate()?;
+    let mut learner = Sac::new(args.env.make(None)?, config)?;
+    let bar = progress((args.warmup + args.steps) as u64, "bench sac");
+    while learner.steps() < args.warmup {
+        learner.step()?;
+    }
+    let before = learner.timings();
+    let start = Instant::now();
+    for i in 0..args.steps {
+        if interrupt_flag().load(std::sync::atomic::Ordering::SeqCst) {
+            return Err(crate::Error::Interrupted.into());
+        }
+        learner.step()?;
+        if i % 100 == 0 {
+            bar.set_position(learner.steps() as u64);
+        }
+    }
+    let wall = start.elapsed().as_secs_f64();
+    bar.finish_and_clear();
+    let after = learner.timings();
+    let acting = learner.bench_acting(args.act_calls)?;
+    let per = |a: f64, b: f64| 1e3 * (a - b) / args.steps as f64;
+    let split = SplitMs {
+        env: per(after.env_s, before.env_s),
+        act: per(after.act_s, before.act_s),
+        sample: per(after.sample_s, before.sample_s),
+        alpha: per(after.alpha_s, before.alpha_s),
+        critic: per(after.critic_s, before.critic_s),
+        actor: per(after.actor_s, before.actor_s),
+        polyak: per(after.polyak_s, before.polyak_s),
+        other: 0.0,
+    };
+    let accounted = split.env
+        + split.act
+        + split.sample
+        + split.alpha
+        + split.critic
+        + split.actor
+        + split.polyak;
+    let split = SplitMs {
+        other: 1e3 * wall / args.steps as f64 - accounted,
+        ..split
+    };
+    let update_s = after.update_s() - before.update_s();
+    let env_steps_per_s = args.steps as f64 / wall;
+    let report = BenchReport {
+        env: args.env,
+        steps: args.steps,
+        env_steps_per_s,
+        grad_steps_per_s: args.steps as f64 / update_s,
+        ratio_vs_sb3: env_steps_per_s / SB3_STEPS_PER_S,
+        sb3_steps_per_s: SB3_STEPS_PER_S,
+        split_ms: split,
+        acting_us: acting,
+    };
+    if args.json {
+        return print_json(&report);
+    }
+    let s = &report.split_ms;
+    println!(
+        "{}: {:.1} env+update steps/s ({:.2}x the SB3 reference's {SB3_STEPS_PER_S}), {:.1} gradient steps/s of update time",
+        args.env, report.env_steps_per_s, report.ratio_vs_sb3, report.grad_steps_per_s
+    );
+    println!(
+        "per step (ms): env {:.3}  act {:.3}  sample {:.3}  alpha {:.3}  critic {:.3}  actor {:.3}  polyak {:.3}  other {:.3}",
+        s.env, s.act, s.sample, s.alpha, s.critic, s.actor, s.polyak, s.other
+    );
+    let a = &report.acting_us;
+    println!(
+        "acting, one observation (us): torch no-grad forward {:.1}, NetPolicy forward {:.1}, NetPolicy export+forward {:.1}",
+        a.torch_no_grad, a.net_policy, a.net_policy_with_export
+    );
+    Ok(())
+}

@@ -1,0 +1,1456 @@
+//! Soft actor-critic (Haarnoja et al. 2018, with the automatic temperature of "SAC:
+//! Algorithms and Applications"), which trains the shipped experts on the noiseless robots.
+//!
+//! Per env step, after `warmup` uniform random steps, one gradient step on a minibatch of
+//! `B` transitions `(s, y, r, s', d)` drawn uniformly from the replay buffer (`y` is the
+//! action in the actor's tanh space, `(-1, 1)^A`; the env executes it scaled to its box):
+//!
+//! ```text
+//! actor      pi(s) = (mu, log_std) (B x 2A),  u = mu + exp(log_std) eps,  y = tanh(u)
+//!            log pi(y|s) = sum_j [ -eps_j^2/2 - log_std_j - ln(2 pi)/2 - ln(1 - tanh(u_j)^2) ]
+//! alpha      L = -mean( log_alpha (log pi(y|s) - A) )         (target entropy -A)
+//! critics    q_hat = r + gamma (1 - d) [ min_k Qbar_k(s', y') - alpha log pi(y'|s') ],  y' ~ pi(s')
+//!            L = (mse(Q_1(s, y), q_hat) + mse(Q_2(s, y), q_hat)) / 2
+//! actor      L = mean( alpha log pi(y|s) - min_k Q_k(s, y) ),   y ~ pi(s), reparameterised
+//! targets    Qbar_k <- (1 - tau) Qbar_k + tau Q_k
+//! ```
+//!
+//! Every random number (warm-up actions, exploration noise, minibatch indices, the noise
+//! `eps` of the reparameterisation, the initial weights) comes from one seeded
+//! [`ChaCha8Rng`] whose position is checkpointed, so torch's global generator decides
+//! nothing. A run is resumable from its run directory ([`train`], [`Sac::load`]); the
+//! shipped policy is the deterministic `tanh(mu)`, scaled to the action box.
+
+use std::collections::BTreeMap;
+use std::fs;
+use std::io::{BufWriter, Read, Write};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+use serde::{Deserialize, Serialize};
+use tch::{nn, Device, Kind, Tensor};
+
+use crate::env::{Env, EnvName, EnvSpec, Reward};
+use crate::error::{Error, Result};
+use crate::eval::{evaluate, EvalConfig};
+use crate::net_policy::NetPolicy;
+use crate::nets::{ActionScale, Layer, Mlp, NetConfig, Normalizer, Output};
+use crate::noise::NoiseConfig;
+use crate::optim::{Adam, OAdamConfig};
+use crate::policy::Policy;
+use crate::policy_file::PolicyMeta;
+use crate::rollout::{episode_seeds, EpisodeSummary};
+use crate::seeds;
+use crate::sim::SimState;
+
+/// Bounds of the actor's log standard deviation (as Stable-Baselines3).
+const LOG_STD_MIN: f64 = -20.0;
+/// Upper bound of the actor's log standard deviation.
+const LOG_STD_MAX: f64 = 2.0;
+
+/// Settings of a SAC run. The defaults are the usual ones for the MuJoCo locomotion tasks
+/// (Stable-Baselines3's zoo: lr 3e-4, batch 256, gamma 0.99, tau 0.005, 10k random steps,
+/// one gradient step per env step, a buffer of 1M, 256x256 networks).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, clap::Args)]
+#[serde(deny_unknown_fields)]
+pub struct SacConfig {
+    /// Env steps to train for (the step budget).
+    #[arg(long, default_value_t = 1_000_000)]
+    pub steps: usize,
+    /// Seed of the weights, env resets, exploration, minibatches and evaluations.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Hidden layer widths of the actor and of each critic.
+    #[arg(long, value_delimiter = ',', default_value = "256,256")]
+    pub hidden: Vec<usize>,
+    /// Adam learning rate of the actor, the critics and the temperature.
+    #[arg(long, default_value_t = 3e-4)]
+    pub lr: f64,
+    /// Minibatch size of each gradient step.
+    #[arg(long, default_value_t = 256)]
+    pub batch: usize,
+    /// Discount factor gamma.
+    #[arg(long, default_value_t = 0.99)]
+    pub gamma: f64,
+    /// Polyak rate tau of the target critics (1: copy).
+    #[arg(long, default_value_t = 0.005)]
+    pub tau: f64,
+    /// Env steps with uniform random actions before learning starts (at least `batch`).
+    #[arg(long, default_value_t = 10_000)]
+    pub warmup: usize,
+    /// Gradient steps per env step once learning has started.
+    #[arg(long, default_value_t = 1)]
+    pub updates_per_step: usize,
+    /// Capacity of the replay buffer in transitions (oldest overwritten first).
+    #[arg(long, default_value_t = 1_000_000)]
+    pub buffer: usize,
+    /// Initial entropy temperature alpha (then tuned towards entropy -act_dim).
+    #[arg(long, default_value_t = 1.0)]
+    pub init_alpha: f64,
+    /// Evaluate the deterministic policy every this many env steps (0: only at the end).
+    #[arg(long, default_value_t = 20_000)]
+    pub eval_every: usize,
+    /// Noiseless episodes per evaluation.
+    #[arg(long, default_value_t = 10)]
+    pub eval_episodes: usize,
+    /// Stop once an evaluation's mean return reaches this (default: train to the budget).
+    #[arg(long)]
+    pub target_return: Option<f64>,
+    /// Write a checkpoint into the run directory every this many minutes (and at the end
+    /// and on Ctrl-C).
+    #[arg(long, default_value_t = 5.0)]
+    pub checkpoint_minutes: f64,
+    /// Log training statistics every this many env steps.
+    #[arg(long, default_value_t = 1000)]
+    pub log_every: usize,
+}
+
+impl Default for SacConfig {
+    fn default() -> Self {
+        SacConfig {
+            steps: 1_000_000,
+            seed: 0,
+            hidden: vec![256, 256],
+            lr: 3e-4,
+            batch: 256,
+            gamma: 0.99,
+            tau: 0.005,
+            warmup: 10_000,
+            updates_per_step: 1,
+            buffer: 1_000_000,
+            init_alpha: 1.0,
+            eval_every: 20_000,
+            eval_episodes: 10,
+            target_return: None,
+            checkpoint_minutes: 5.0,
+            log_every: 1000,
+        }
+    }
+}
+
+impl SacConfig {
+    /// Checks the settings before any work.
+    pub fn validate(&self) -> Result<()> {
+        let finite_pos = |v: f64| v.is_finite() && v > 0.0;
+        let problem = if self.hidden.iter().any(|&w| w == 0) {
+            format!("hidden widths must be at least 1, got {:?}", self.hidden)
+        } else if !finite_pos(self.lr) {
+            format!("the learning rate must be finite and > 0, got {}", self.lr)
+        } else if self.batch == 0 {
+            "the batch must hold at least 1 transition".into()
+        } else if !(0.0..=1.0).contains(&self.gamma) {
+            format!("gamma must lie in [0, 1], got {}", self.gamma)
+        } else if !(self.tau > 0.0 && self.tau <= 1.0) {
+            format!("tau must lie in (0, 1], got {}", self.tau)
+        } else if self.warmup < self.batch {
+            format!(
+                "the warm-up ({}) must fill at least one batch ({})",
+                self.warmup, self.batch
+            )
+        } else if self.buffer < self.batch {
+            format!(
+                "the buffer ({}) must hold at least one batch ({})",
+                self.buffer, self.batch
+            )
+        } else if self.updates_per_step == 0 {
+            "at least one gradient step per env step".into()
+        } else if !finite_pos(self.init_alpha) {
+            format!("the initial alpha must be > 0, got {}", self.init_alpha)
+        } else if self.eval_episodes == 0 {
+            "an evaluation needs at least one episode".into()
+        } else if self.target_return.is_some_and(|t| !t.is_finite()) {
+            "the target return must be finite".into()
+        } else if !finite_pos(self.checkpoint_minutes) {
+            format!(
+                "the checkpoint interval must be > 0 minutes, got {}",
+                self.checkpoint_minutes
+            )
+        } else if self.log_every == 0 {
+            "log at least every 1 step (--log-every >= 1)".into()
+        } else {
+            return Ok(());
+        };
+        Err(Error::Invalid(format!("sac: {problem}")))
+    }
+
+    fn net(&self, output: Output) -> NetConfig {
+        NetConfig {
+            hidden: self.hidden.clone(),
+            output,
+        }
+    }
+}
+
+/// A uniform replay buffer of transitions, a ring of `capacity` rows stored as `f32`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Replay {
+    obs_dim: usize,
+    act_dim: usize,
+    capacity: usize,
+    /// Rows filled.
+    len: usize,
+    /// The row the next transition goes to.
+    pos: usize,
+    /// Observations `s` (capacity x obs_dim).
+    obs: Vec<f32>,
+    /// Actions `y` in tanh space (capacity x act_dim).
+    act: Vec<f32>,
+    /// Rewards `r` (capacity).
+    reward: Vec<f32>,
+    /// Next observations `s'` (capacity x obs_dim).
+    next_obs: Vec<f32>,
+    /// 1 where `s'` is terminal (not merely truncated), else 0 (capacity).
+    done: Vec<f32>,
+}
+
+/// The JSON header of a saved replay buffer.
+#[derive(Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ReplayHeader {
+    format: String,
+    version: u32,
+    obs_dim: usize,
+    act_dim: usize,
+    capacity: usize,
+    len: usize,
+    pos: usize,
+}
+
+/// The `format` field of a saved replay buffer.
+const REPLAY_FORMAT: &str = "causil-sac-replay";
+
+impl Replay {
+    /// An empty buffer for `capacity` transitions (memory grows as it fills).
+    pub fn new(obs_dim: usize, act_dim: usize, capacity: usize) -> Replay {
+        Replay {
+            obs_dim,
+            act_dim,
+            capacity,
+            len: 0,
+            pos: 0,
+            obs: Vec::new(),
+            act: Vec::new(),
+            reward: Vec::new(),
+            next_obs: Vec::new(),
+            done: Vec::new(),
+        }
+    }
+
+    /// Transitions held.
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    /// Whether the buffer is empty.
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    /// Adds a transition (`obs`, `next_obs`: obs_dim; `act`: act_dim), overwriting the
+    /// oldest once full.
+    pub fn push(&mut self, obs: &[f64], act: &[f32], reward: f64, next_obs: &[f64], done: bool) {
+        let (o, a, i) = (self.obs_dim, self.act_dim, self.pos);
+        let f32s = |v: &[f64]| v.iter().map(|&x| x as f32).collect::<Vec<f32>>();
+        if self.len < self.capacity && i == self.len {
+            self.obs.extend(f32s(obs));
+            self.act.extend_from_slice(act);
+            self.reward.push(reward as f32);
+            self.next_obs.extend(f32s(next_obs));
+            self.done.push(f32::from(u8::from(done)));
+            self.len += 1;
+        } else {
+            self.obs[i * o..(i + 1) * o].copy_from_slice(&f32s(obs));
+            self.act[i * a..(i + 1) * a].copy_from_slice(act);
+            self.reward[i] = reward as f32;
+            self.next_obs[i * o..(i + 1) * o].copy_from_slice(&f32s(next_obs));
+            self.done[i] = f32::from(u8::from(done));
+        }
+        self.pos = (self.pos + 1) % self.capacity;
+    }
+
+    /// Copies the rows `idx` into `batch` (cleared first).
+    fn gather(&self, idx: &[usize], batch: &mut HostBatch) {
+        let (o, a) = (self.obs_dim, self.act_dim);
+        batch.clear();
+        for &i in idx {
+            batch.obs.extend_from_slice(&self.obs[i * o..(i + 1) * o]);
+            batch.act.extend_from_slice(&self.act[i * a..(i + 1) * a]);
+            batch.reward.push(self.reward[i]);
+            batch
+                .next_obs
+                .extend_from_slice(&self.next_obs[i * o..(i + 1) * o]);
+            batch.done.push(self.done[i]);
+        }
+    }
+
+    /// Writes the buffer: an 8-byte little-endian header length, the JSON header, then the
+    /// filled rows of obs, act, reward, next_obs and done as little-endian `f32`.
+    pub fn save(&self, path: &Path) -> Result<()> {
+        let header = serde_json::to_vec(&ReplayHeader {
+            format: REPLAY_FORMAT.into(),
+            version: 1,
+            obs_dim: self.obs_dim,
+            act_dim: self.act_dim,
+            capacity: self.capacity,
+            len: self.len,
+            pos: self.pos,
+        })
+        .map_err(|e| Error::file(path, e.to_string()))?;
+        let write = || -> std::io::Result<()> {
+            let mut w = BufWriter::new(fs::File::create(path)?);
+            w.write_all(&(header.len() as u64).to_le_bytes())?;
+            w.write_all(&header)?;
+            for part in [
+                &self.obs,
+                &self.act,
+                &self.reward,
+                &self.next_obs,
+                &self.done,
+            ] {
+                for v in part.iter() {
+                    w.write_all(&v.to_le_bytes())?;
+                }
+            }
+            w.into_inner()?.sync_all()
+        };
+        write().map_err(|e| Error::io(path, e))
+    }
+
+    /// Reads a buffer written by [`Replay::save`], checking its header against the sizes
+    /// expected.
+    pub fn load(path: &Path, obs_dim: usize, act_dim: usize, capacity: usize) -> Result<Replay> {
+        let bytes = fs::read(path).map_err(|e| Error::io(path, e))?;
+        let bad = |p: String| Error::file(path, p);
+        let head_len = bytes
+            .get(..8)
+            .map(|b| u64::from_le_bytes(b.try_into().expect("8 bytes")) as usize)
+            .ok_or_else(|| bad("truncated header".into()))?;
+        let header: ReplayHeader = bytes
+            .get(8..8 + head_len)
+            .ok_or_else(|| bad("truncated header".into()))
+            .and_then(|h| serde_json::from_slice(h).map_err(|e| bad(e.to_string())))?;
+        if header.format != REPLAY_FORMAT || header.version != 1 {
+            return Err(bad(format!(
+                "not a replay buffer of this build ({} v{})",
+                header.format, header.version
+            )));
+        }
+        if (header.obs_dim, header.act_dim, header.capacity) != (obs_dim, act_dim, capacity) {
+            return Err(bad(format!(
+                "holds {} -> {} transitions in a buffer of {}, expected {obs_dim} -> {act_dim} in {capacity}",
+                header.obs_dim, header.act_dim, header.capacity
+            )));
+        }
+        if header.len > capacity
+            || header.pos >= capacity.max(1)
+            || (header.len < capacity && header.pos != header.len)
+        {
+            return Err(bad(format!(
+                "inconsistent fill: len {} pos {} capacity {capacity}",
+                header.len, header.pos
+            )));
+        }
+        let n = header.len;
+        let sizes = [n * obs_dim, n * act_dim, n, n * obs_dim, n];
+        let body = &bytes[8 + head_len..];
+        if body.len() != 4 * sizes.iter().sum::<usize>() {
+            return Err(bad(format!(
+                "{} data bytes, but {n} transitions take {}",
+                body.len(),
+                4 * sizes.iter().sum::<usize>()
+            )));
+        }
+        let mut parts = Vec::with_capacity(5);
+        let mut reader = body;
+        for size in sizes {
+            let mut buf = vec![0u8; 4 * size];
+            reader
+                .read_exact(&mut buf)
+                .map_err(|e| Error::io(path, e))?;
+            let values: Vec<f32> = buf
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes")))
+                .collect();
+            if values.iter().any(|v| !v.is_finite()) {
+                return Err(bad("a stored number is not finite".into()));
+            }
+            parts.push(values);
+        }
+        let mut parts = parts.into_iter();
+        let mut next = || parts.next().expect("five parts");
+        Ok(Replay {
+            obs_dim,
+            act_dim,
+            capacity,
+            len: n,
+            pos: header.pos,
+            obs: next(),
+            act: next(),
+            reward: next(),
+            next_obs: next(),
+            done: next(),
+        })
+    }
+}
+
+/// A minibatch on the host, reused between steps (row-major, `B` rows).
+#[derive(Default)]
+struct HostBatch {
+    obs: Vec<f32>,
+    act: Vec<f32>,
+    reward: Vec<f32>,
+    next_obs: Vec<f32>,
+    done: Vec<f32>,
+    /// Reparameterisation noise for `pi(s)` and `pi(s')` (2 x B x A).
+    eps: Vec<f32>,
+}
+
+impl HostBatch {
+    fn clear(&mut self) {
+        self.obs.clear();
+        self.act.clear();
+        self.reward.clear();
+        self.next_obs.clear();
+        self.done.clear();
+        self.eps.clear();
+    }
+}
+
+/// Where the time of a run went, in seconds.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Timings {
+    /// Stepping the env (and resetting it at episode ends).
+    pub env_s: f64,
+    /// Choosing the action to explore with (actor inference, noise).
+    pub act_s: f64,
+    /// Drawing minibatches from the replay buffer and building their tensors.
+    pub sample_s: f64,
+    /// Temperature loss and step.
+    pub alpha_s: f64,
+    /// Critic target, loss, backward and Adam step.
+    pub critic_s: f64,
+    /// Actor forward, loss through the critics, backward and Adam step.
+    pub actor_s: f64,
+    /// Polyak update of the target critics.
+    pub polyak_s: f64,
+}
+
+impl Timings {
+    /// Time spent in gradient steps (sample, alpha, critic, actor, polyak).
+    pub fn update_s(&self) -> f64 {
+        self.sample_s + self.alpha_s + self.critic_s + self.actor_s + self.polyak_s
+    }
+}
+
+/// Microseconds per call of the ways to sample the actor for one observation.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ActingTimes {
+    /// A no-grad torch forward (what training uses).
+    pub torch_no_grad: f64,
+    /// A [`NetPolicy`] forward with weights exported beforehand.
+    pub net_policy: f64,
+    /// Exporting the weights to a fresh [`NetPolicy`], then its forward.
+    pub net_policy_with_export: f64,
+}
+
+/// The statistics of one gradient step.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct UpdateStats {
+    /// Critic loss (the mean of the two critics' squared errors).
+    pub critic_loss: f64,
+    /// Actor loss.
+    pub actor_loss: f64,
+    /// Temperature loss.
+    pub alpha_loss: f64,
+    /// The temperature used in this step.
+    pub alpha: f64,
+    /// Mean `-log pi(y|s)` over the batch (the entropy estimate).
+    pub entropy: f64,
+    /// Mean `Q_1(s, y)` over the batch.
+    pub q: f64,
+}
+
+/// The episode in progress.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct Episode {
+    /// Episode index within the run (seeds its reset).
+    index: u64,
+    /// Steps taken in it.
+    t: usize,
+    /// The current observation (obs_dim).
+    obs: Vec<f64>,
+    /// The reward so far, by term.
+    reward: Reward,
+}
+
+/// The position of a [`ChaCha8Rng`]: seed, stream and word position.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct RngState {
+    seed: [u8; 32],
+    stream: u64,
+    /// The word position (a u128, as decimal text).
+    word_pos: String,
+}
+
+impl RngState {
+    fn of(rng: &ChaCha8Rng) -> RngState {
+        RngState {
+            seed: rng.get_seed(),
+            stream: rng.get_stream(),
+            word_pos: rng.get_word_pos().to_string(),
+        }
+    }
+
+    fn restore(&self) -> std::result::Result<ChaCha8Rng, String> {
+        let pos: u128 = self
+            .word_pos
+            .parse()
+            .map_err(|_| format!("bad RNG word position {:?}", self.word_pos))?;
+        let mut rng = ChaCha8Rng::from_seed(self.seed);
+        rng.set_stream(self.stream);
+        rng.set_word_pos(pos);
+        Ok(rng)
+    }
+}
+
+/// What a checkpoint's `state.json` holds besides the tensor files.
+#[derive(Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct CheckpointState {
+    format: String,
+    env: EnvName,
+    model_hash: String,
+    config: SacConfig,
+    step: usize,
+    updates: usize,
+    episode: Episode,
+    /// The simulator state of the episode, to continue it exactly.
+    sim: SimState,
+    rng: RngState,
+    run: RunRecord,
+}
+
+/// What [`train`] keeps about a run across resumes.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct RunRecord {
+    /// Bytes of the JSON-lines log written up to the checkpoint (a resumed run truncates
+    /// the log here, so no line is repeated).
+    pub log_bytes: u64,
+    /// Mean return and step of the best evaluation so far.
+    pub best_eval: Option<(f64, usize)>,
+    /// Episodes finished.
+    pub episodes: u64,
+}
+
+/// The `format` field of a checkpoint's state.
+const CHECKPOINT_FORMAT: &str = "causil-sac-checkpoint-v1";
+/// The file in a run directory that names its latest checkpoint.
+const LATEST: &str = "latest.json";
+
+/// A SAC learner: its networks, optimisers, replay buffer, env and RNG.
+pub struct Sac {
+    config: SacConfig,
+    env: Box<dyn Env>,
+    spec: EnvSpec,
+    scale: ActionScale,
+    actor_vs: nn::VarStore,
+    /// `s (B x obs_dim) -> (mu, log_std) (B x 2A)`.
+    actor: Mlp,
+    critic_vs: nn::VarStore,
+    /// `(s, y) (B x (obs_dim + A)) -> Q (B x 1)`, twice.
+    critics: [Mlp; 2],
+    target_vs: nn::VarStore,
+    targets: [Mlp; 2],
+    /// `(target, critic)` variable pairs for the Polyak update, by name.
+    polyak_pairs: Vec<(Tensor, Tensor)>,
+    alpha_vs: nn::VarStore,
+    /// `ln alpha` (1).
+    log_alpha: Tensor,
+    actor_opt: Adam,
+    critic_opt: Adam,
+    alpha_opt: Adam,
+    replay: Replay,
+    rng: ChaCha8Rng,
+    step: usize,
+    updates: usize,
+    episode: Episode,
+    batch: HostBatch,
+    idx: Vec<usize>,
+    timings: Timings,
+}
+
+impl Sac {
+    /// A fresh learner on `env` (its first episode reset), weights drawn from the seed.
+    pub fn new(env: Box<dyn Env>, config: SacConfig) -> Result<Sac> {
+        config.validate()?;
+        let seed = config.seed;
+        let mut sac = Sac::build(env, config)?;
+        crate::algos::seeded_init(&mut sac.actor, seeds::derive(seed, "sac-actor", 0))?;
+        for (k, q) in sac.critics.iter_mut().enumerate() {
+            crate::algos::seeded_init(q, seeds::derive(seed, "sac-critic", k as u64))?;
+        }
+        sac.target_vs.copy(&sac.critic_vs)?;
+        Ok(sac)
+    }
+
+    /// Networks, optimisers and buffer, with torch's default weights; the env reset for
+    /// episode 0.
+    fn build(mut env: Box<dyn Env>, config: SacConfig) -> Result<Sac> {
+        let spec = env.spec().clone();
+        let (o, a) = (spec.obs_dim, spec.act_dim);
+        let scale = ActionScale::from_box(&spec.act_low, &spec.act_high)?;
+        let actor_vs = nn::VarStore::new(Device::Cpu);
+        let actor = Mlp::new(&actor_vs.root(), o, 2 * a, &config.net(Output::Identity))?;
+        let critic_net = config.net(Output::Identity);
+        let critic_vs = nn::VarStore::new(Device::Cpu);
+        let critics = [
+            Mlp::new(&(critic_vs.root() / "q1"), o + a, 1, &critic_net)?,
+            Mlp::new(&(critic_vs.root() / "q2"), o + a, 1, &critic_net)?,
+        ];
+        let mut target_vs = nn::VarStore::new(Device::Cpu);
+        let targets = [
+            Mlp::new(&(target_vs.root() / "q1"), o + a, 1, &critic_net)?,
+            Mlp::new(&(target_vs.root() / "q2"), o + a, 1, &critic_net)?,
+        ];
+        target_vs.freeze();
+        let sources = critic_vs.variables();
+        let mut polyak_pairs: Vec<(String, Tensor, Tensor)> = target_vs
+            .variables()
+            .into_iter()
+            .map(|(name, t)| {
+                let s = sources[&name].shallow_clone();
+                (name, t, s)
+            })
+            .collect();
+        polyak_pairs.sort_by(|x, y| x.0.cmp(&y.0));
+        let alpha_vs = nn::VarStore::new(Device::Cpu);
+        let log_alpha =
+            alpha_vs
+                .root()
+                .var("log_alpha", &[1], nn::Init::Const(config.init_alpha.ln()));
+        let adam = OAdamConfig::adam(config.lr);
+        let obs = env.reset(episode_seeds(config.seed, 0).0)?;
+        Ok(Sac {
+            actor_opt: Adam::new(&actor_vs, adam)?,
+            critic_opt: Adam::new(&critic_vs, adam)?,
+            alpha_opt: Adam::new(&alpha_vs, adam)?,
+            replay: Replay::new(o, a, config.buffer),
+            rng: ChaCha8Rng::seed_from_u64(seeds::derive(config.seed, "sac", 0)),
+            step: 0,
+            updates: 0,
+            episode: Episode {
+                index: 0,
+                t: 0,
+                obs,
+                reward: Reward::default(),
+            },
+            batch: HostBatch::default(),
+            idx: Vec::with_capacity(config.batch),
+            timings: Timings::default(),
+            polyak_pairs: polyak_pairs.into_iter().map(|(_, t, s)| (t, s)).collect(),
+            config,
+            env,
+            spec,
+            scale,
+            actor_vs,
+            actor,
+            critic_vs,
+            critics,
+            target_vs,
+            targets,
+            alpha_vs,
+            log_alpha,
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &SacConfig {
+        &self.config
+    }
+
+    /// Env steps taken.
+    pub fn steps(&self) -> usize {
+        self.step
+    }
+
+    /// Gradient steps taken.
+    pub fn updates(&self) -> usize {
+        self.updates
+    }
+
+    /// The replay buffer.
+    pub fn replay(&self) -> &Replay {
+        &self.replay
+    }
+
+    /// Where the time went so far.
+    pub fn timings(&self) -> Timings {
+        self.timings
+    }
+
+    /// The word position of the learner's RNG (how many 32-bit words it has drawn).
+    pub fn rng_position(&self) -> u128 {
+        self.rng.get_word_pos()
+    }
+
+    /// The env this learner trains on.
+    pub fn env(&self) -> &dyn Env {
+        self.env.as_ref()
+    }
+
+    /// Every variable (actor, critics, target critics, temperature) by a qualified name,
+    /// as f32 numbers in row-major order.
+    pub fn parameters(&self) -> BTreeMap<String, Vec<f32>> {
+        let stores = [
+            ("actor", &self.actor_vs),
+            ("critic", &self.critic_vs),
+            ("target", &self.target_vs),
+            ("alpha", &self.alpha_vs),
+        ];
+        stores
+            .iter()
+            .flat_map(|(prefix, vs)| {
+                vs.variables().into_iter().map(move |(name, t)| {
+                    (
+                        format!("{prefix}.{name}"),
+                        Vec::<f32>::from(&t.detach().contiguous()),
+                    )
+                })
+            })
+            .collect()
+    }
+
+    /// The deterministic policy `a = scale(tanh(mu(s)))`: the actor's mean rows only.
+    pub fn policy(&self) -> Result<NetPolicy> {
+        let a = self.spec.act_dim;
+        let mut layers = self.actor.export();
+        let last: &mut Layer = layers.last_mut().expect("the actor has layers");
+        last.weight.truncate(a * last.in_dim);
+        last.bias.truncate(a);
+        last.out_dim = a;
+        NetPolicy::new(
+            Normalizer::identity(self.spec.obs_dim),
+            &layers,
+            Output::Tanh,
+            Some(self.scale.clone()),
+        )
+    }
+
+    /// The metadata of [`Sac::policy`]'s file: algo "sac", config this run's.
+    pub fn policy_meta(&self) -> Result<PolicyMeta> {
+        let config =
+            serde_json::to_value(&self.config).map_err(|e| Error::Invalid(e.to_string()))?;
+        Ok(PolicyMeta::new(
+            &self.spec,
+            self.config.net(Output::Tanh),
+            "sac",
+            config,
+        ))
+    }
+
+    /// Evaluates the deterministic policy over `episodes` noiseless episodes seeded by
+    /// `seed` (in forks of the env; the training episode is untouched).
+    pub fn evaluate(&self, episodes: usize, seed: u64) -> Result<Vec<EpisodeSummary>> {
+        let policy = self.policy()?;
+        evaluate(
+            self.env.as_ref(),
+            &policy,
+            &EvalConfig {
+                episodes,
+                noise: NoiseConfig::none(),
+                seed,
+            },
+        )
+    }
+
+    /// The action to explore with, in tanh space (act_dim): uniform during the warm-up,
+    /// then a sample of the actor.
+    fn explore(&mut self) -> Vec<f32> {
+        let a = self.spec.act_dim;
+        if self.step < self.config.warmup {
+            return (0..a).map(|_| self.rng.gen_range(-1.0f32..1.0)).collect();
+        }
+        let out = self.actor_out(&self.episode.obs);
+        self.squash_sample(&out)
+    }
+
+    /// The actor's output `(mu, log_std)` (2A) for one observation, by a no-grad torch
+    /// forward (faster than exporting the weights to a [`NetPolicy`] after every update:
+    /// see [`Sac::bench_acting`]).
+    fn actor_out(&self, obs: &[f64]) -> Vec<f32> {
+        let obs: Vec<f32> = obs.iter().map(|&x| x as f32).collect();
+        let out = tch::no_grad(|| {
+            self.actor
+                .forward(&Tensor::of_slice(&obs).view([1, obs.len() as i64]))
+        });
+        Vec::<f32>::from(&out)
+    }
+
+    /// `tanh(mu + exp(log_std) eps)` (A) from the actor's output `out` (2A), `eps` from the
+    /// learner's RNG.
+    fn squash_sample(&mut self, out: &[f32]) -> Vec<f32> {
+        let a = self.spec.act_dim;
+        (0..a)
+            .map(|j| {
+                let eps: f32 = self.rng.sample(StandardNormal);
+                let log_std = f64::from(out[a + j]).clamp(LOG_STD_MIN, LOG_STD_MAX) as f32;
+                (out[j] + log_std.exp() * eps).tanh()
+            })
+            .collect()
+    }
+
+    /// Times the ways to sample the actor for one observation, `calls` times each: the
+    /// no-grad torch forward used in training, a [`NetPolicy`] of the actor with weights
+    /// exported once, and one whose weights are exported before every call (what keeping
+    /// a NetPolicy in step with an actor updated every step costs). Advances the RNG.
+    pub fn bench_acting(&mut self, calls: usize) -> Result<ActingTimes> {
+        let calls = calls.max(1);
+        let obs = self.episode.obs.clone();
+        let per_call = |t: Instant| 1e6 * t.elapsed().as_secs_f64() / calls as f64;
+        let start = Instant::now();
+        for _ in 0..calls {
+            let out = self.actor_out(&obs);
+            self.squash_sample(&out);
+        }
+        let torch_no_grad = per_call(start);
+        let identity = Normalizer::identity(self.spec.obs_dim);
+        let net = NetPolicy::from_mlp(&self.actor, identity.clone(), None)?;
+        let start = Instant::now();
+        for _ in 0..calls {
+            let out: Vec<f32> = net.act(&obs).iter().map(|&v| v as f32).collect();
+            self.squash_sample(&out);
+        }
+        let net_policy = per_call(start);
+        let start = Instant::now();
+        for _ in 0..calls {
+            let net = NetPolicy::from_mlp(&self.actor, identity.clone(), None)?;
+            let out: Vec<f32> = net.act(&obs).iter().map(|&v| v as f32).collect();
+            self.squash_sample(&out);
+        }
+        Ok(ActingTimes {
+            torch_no_grad,
+            net_policy,
+            net_policy_with_export: per_call(start),
+        })
+    }
+
+    /// One env step (then, after the warm-up, `updates_per_step` gradient steps). Returns
+    /// the episode that this step finished, if any, and the statistics of the last
+    /// gradient step, if any.
+    pub fn step(&mut self) -> Result<(Option<EpisodeSummary>, Option<UpdateStats>)> {
+        let t0 = Instant::now();
+        let y = self.explore();
+        let t1 = Instant::now();
+        let action: Vec<f64> = y
+            .iter()
+            .zip(self.scale.offset.iter().zip(&self.scale.scale))
+            .map(|(&y, (o, s))| o + s * f64::from(y))
+            .collect();
+        let step = self.env.step(&action)?;
+        let reward = step.reward.total();
+        if !reward.is_finite() {
+            return Err(Error::Diverged(format!(
+                "the env returned a non-finite reward at step {}",
+                self.step
+            )));
+        }
+        self.replay
+            .push(&self.episode.obs, &y, reward, &step.obs, step.terminated);
+        self.step += 1;
+        let ep = &mut self.episode;
+        ep.t += 1;
+        ep.reward.accumulate(&step.reward);
+        ep.obs = step.obs;
+        let mut finished = None;
+        if step.terminated || step.truncated {
+            finished = Some(EpisodeSummary {
+                steps: ep.t,
+                reward: ep.reward,
+                terminated: step.terminated,
+            });
+            ep.index += 1;
+            ep.t = 0;
+            ep.reward = Reward::default();
+            ep.obs = self
+                .env
+                .reset(episode_seeds(self.config.seed, ep.index).0)?;
+        }
+        let t2 = Instant::now();
+        self.timings.act_s += (t1 - t0).as_secs_f64();
+        self.timings.env_s += (t2 - t1).as_secs_f64();
+        let mut stats = None;
+        if self.step >= self.config.warmup {
+            for _ in 0..self.config.updates_per_step {
+                stats = Some(self.update()?);
+            }
+        }
+        Ok((finished, stats))
+    }
+
+    /// `(y, log pi(y|s))` for observations `obs` (B x obs_dim) and noise `eps` (B x A):
+    /// `y` is B x A, the log-probability B x 1.
+    fn sample_pi(&self, obs: &Tensor, eps: &Tensor) -> (Tensor, Tensor) {
+        let a = self.spec.act_dim as i64;
+        let out = self.actor.forward(obs);
+        let mu = out.narrow(1, 0, a);
+        let log_std = out.narrow(1, a, a).clamp(LOG_STD_MIN, LOG_STD_MAX);
+        let u = &mu + log_std.exp() * eps;
+        let y = u.tanh();
+        // ln(1 - tanh(u)^2) = 2 (ln 2 - u - softplus(-2u)), stable for large |u|.
+        let log_det = (std::f64::consts::LN_2 - &u - (&u * -2.0).softplus()) * 2.0;
+        let log_gauss = eps.square() * -0.5 - &log_std - 0.5 * (2.0 * std::f64::consts::PI).ln();
+        let logp = (log_gauss - log_det).sum_dim_intlist(Some(&[1i64][..]), true, Kind::Float);
+        (y, logp)
+    }
+
+    /// `min(Q_1, Q_2)` of `nets` at `(s, y)`: B x 1.
+    fn min_q(nets: &[Mlp; 2], obs: &Tensor, y: &Tensor) -> Tensor {
+        let sa = Tensor::cat(&[obs, y], 1);
+        nets[0].forward(&sa).minimum(&nets[1].forward(&sa))
+    }
+
+    /// One gradient step on a fresh minibatch.
+    fn update(&mut self) -> Result<UpdateStats> {
+        let t0 = Instant::now();
+        let (o, a) = (self.spec.obs_dim as i64, self.spec.act_dim as i64);
+        let b = self.config.batch;
+        let n = self.replay.len();
+        self.idx.clear();
+        for _ in 0..b {
+            self.idx.push(self.rng.gen_range(0..n));
+        }
+        self.replay.gather(&self.idx, &mut self.batch);
+        for _ in 0..2 * b * a as usize {
+            self.batch.eps.push(self.rng.sample(StandardNormal));
+        }
+        let bt = b as i64;
+        let obs = Tensor::of_slice(&self.batch.obs).view([bt, o]);
+        let act = Tensor::of_slice(&self.batch.act).view([bt, a]);
+        let reward = Tensor::of_slice(&self.batch.reward).view([bt, 1]);
+        let next_obs = Tensor::of_slice(&self.batch.next_obs).view([bt, o]);
+        let not_done = 1.0 - Tensor::of_slice(&self.batch.done).view([bt, 1]);
+        let eps = Tensor::of_slice(&self.batch.eps).view([2, bt, a]);
+        let t1 = Instant::now();
+
+        // Temperature, with the actor's sample of this step.
+        let (y_pi, logp_pi) = self.sample_pi(&obs, &eps.get(0));
+        let logp_detached = logp_pi.detach();
+        let alpha = self.log_alpha.exp().detach();
+        let target_entropy = -(a as f64);
+        let alpha_loss = -(&self.log_alpha * (&logp_detached + target_entropy)).mean(Kind::Float);
+        self.alpha_opt.zero_grad();
+        alpha_loss.backward();
+        self.alpha_opt.step();
+        let t2 = Instant::now();
+
+        // Critics.
+        let q_hat = tch::no_grad(|| {
+            let (y_next, logp_next) = self.sample_pi(&next_obs, &eps.get(1));
+            let q_next = Self::min_q(&self.targets, &next_obs, &y_next) - &alpha * logp_next;
+            reward + not_done * q_next * self.config.gamma
+        });
+        let sa = Tensor::cat(&[&obs, &act], 1);
+        let q1 = self.critics[0].forward(&sa);
+        let q2 = self.critics[1].forward(&sa);
+        let critic_loss = (q1.mse_loss(&q_hat, tch::Reduction::Mean)
+            + q2.mse_loss(&q_hat, tch::Reduction::Mean))
+            * 0.5;
+        self.critic_opt.zero_grad();
+        critic_loss.backward();
+        self.critic_opt.step();
+        let t3 = Instant::now();
+
+        // Actor, through the updated critics (whose weights need no gradient here).
+        set_requires_grad(&self.critic_vs, false);
+        let q_pi = Self::min_q(&self.critics, &obs, &y_pi);
+        let actor_loss = (&alpha * &logp_pi - q_pi).mean(Kind::Float);
+        self.actor_opt.zero_grad();
+        actor_loss.backward();
+        self.actor_opt.step();
+        set_requires_grad(&self.critic_vs, true);
+        let t4 = Instant::now();
+
+        tch::no_grad(|| {
+            for (target, source) in &mut self.polyak_pairs {
+                let _ = target.lerp_(source, self.config.tau);
+            }
+        });
+        let t5 = Instant::now();
+        self.updates += 1;
+        let timings = &mut self.timings;
+        timings.sample_s += (t1 - t0).as_secs_f64();
+        timings.alpha_s += (t2 - t1).as_secs_f64();
+        timings.critic_s += (t3 - t2).as_secs_f64();
+        timings.actor_s += (t4 - t3).as_secs_f64();
+        timings.polyak_s += (t5 - t4).as_secs_f64();
+        let stats = UpdateStats {
+            critic_loss: critic_loss.double_value(&[]),
+            actor_loss: actor_loss.double_value(&[]),
+            alpha_loss: alpha_loss.double_value(&[]),
+            alpha: alpha.double_value(&[0]),
+            entropy: -logp_detached.mean(Kind::Float).double_value(&[]),
+            q: q1.detach().mean(Kind::Float).double_value(&[]),
+        };
+        if ![stats.critic_loss, stats.actor_loss, stats.alpha_loss]
+            .iter()
+            .all(|v| v.is_finite())
+        {
+            return Err(Error::Diverged(format!(
+                "non-finite loss at gradient step {}: {stats:?}",
+                self.updates
+            )));
+        }
+        Ok(stats)
+    }
+
+    /// Writes a checkpoint into `run_dir`, atomically: everything goes into a fresh
+    /// directory `ckpt-<step>`, flushed, then `latest.json` is replaced (temp + rename)
+    /// to name it, and older checkpoints are removed. `run` is stored with it.
+    pub fn save_checkpoint(&self, run_dir: &Path, run: &RunRecord) -> Result<()> {
+        fs::create_dir_all(run_dir).map_err(|e| Error::io(run_dir, e))?;
+        let name = format!("ckpt-{:010}", self.step);
+        let tmp = run_dir.join(format!(".{name}.tmp-{}", std::process::id()));
+        if tmp.exists() {
+            fs::remove_dir_all(&tmp).map_err(|e| Error::io(&tmp, e))?;
+        }
+        fs::create_dir(&tmp).map_err(|e| Error::io(&tmp, e))?;
+        let torch_err = |path: &Path, e: tch::TchError| Error::file(path, e.to_string());
+        for (file, vs) in [
+            ("actor.ot", &self.actor_vs),
+            ("critic.ot", &self.critic_vs),
+            ("target.ot", &self.target_vs),
+            ("alpha.ot", &self.alpha_vs),
+        ] {
+            let path = tmp.join(file);
+            vs.save(&path).map_err(|e| torch_err(&path, e))?;
+        }
+        for (file, opt) in [
+            ("actor.adam", &self.actor_opt),
+            ("critic.adam", &self.critic_opt),
+            ("alpha.adam", &self.alpha_opt),
+        ] {
+            opt.save(&tmp.join(file))?;
+        }
+        self.replay.save(&tmp.join("replay.bin"))?;
+        let state = CheckpointState {
+            format: CHECKPOINT_FORMAT.into(),
+            env: self.spec.name,
+            model_hash: self.spec.model_hash.clone(),
+            config: self.config.clone(),
+            step: self.step,
+            updates: self.updates,
+            episode: self.episode.clone(),
+            sim: self.env.state(),
+            rng: RngState::of(&self.rng),
+            run: run.clone(),
+        };
+        write_json_synced(&tmp.join("state.json"), &state)?;
+        let dir = run_dir.join(&name);
+        if dir.exists() {
+            fs::remove_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
+        }
+        fs::rename(&tmp, &dir).map_err(|e| Error::io(&dir, e))?;
+        let latest = run_dir.join(LATEST);
+        let latest_tmp = run_dir.join(format!(".{LATEST}.tmp-{}", std::process::id()));
+        write_json_synced(
+            &latest_tmp,
+            &serde_json::json!({ "checkpoint": name, "step": self.step }),
+        )?;
+        fs::rename(&latest_tmp, &latest).map_err(|e| Error::io(&latest, e))?;
+        // Older checkpoints are no longer named by latest.json.
+        for entry in fs::read_dir(run_dir).map_err(|e| Error::io(run_dir, e))? {
+            let entry = entry.map_err(|e| Error::io(run_dir, e))?;
+            let file = entry.file_name();
+            let file = file.to_string_lossy();
+            if file.starts_with("ckpt-") && file != name {
+                fs::remove_dir_all(entry.path()).map_err(|e| Error::io(entry.path(), e))?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Whether `run_dir` holds a checkpoint.
+    pub fn has_checkpoint(run_dir: &Path) -> bool {
+        run_dir.join(LATEST).is_file()
+    }
+
+    /// Restores the learner of `run_dir`'s latest checkpoint on `env` (the same env and
+    /// model), to continue at the same step. Returns it with the run's record.
+    pub fn load(env: Box<dyn Env>, run_dir: &Path) -> Result<(Sac, RunRecord)> {
+        let latest_path = run_dir.join(LATEST);
+        let latest: serde_json::Value = read_json(&latest_path)?;
+        let name = latest["checkpoint"]
+            .as_str()
+            .filter(|n| n.starts_with("ckpt-") && !n.contains('/'))
+            .ok_or_else(|| Error::file(&latest_path, "names no checkpoint"))?;
+        let dir = run_dir.join(name);
+        let state_path = dir.join("state.json");
+        let state: CheckpointState = read_json(&state_path)?;
+        let bad = |p: String| Error::file(&state_path, p);
+        if state.format != CHECKPOINT_FORMAT {
+            return Err(bad(format!(
+                "format {:?}, expected {CHECKPOINT_FORMAT:?}",
+                state.format
+            )));
+        }
+        let spec = env.spec();
+        if state.env != spec.name || state.model_hash != spec.model_hash {
+            return Err(bad(format!(
+                "a run on {} (model {}), but the env is {} (model {})",
+                state.env, state.model_hash, spec.name, spec.model_hash
+            )));
+        }
+        state.config.validate()?;
+        let mut sac = Sac::build(env, state.config)?;
+        let torch_err = |path: &Path, e: tch::TchError| Error::file(path, e.to_string());
+        for (file, vs) in [
+            ("actor.ot", &mut sac.actor_vs),
+            ("critic.ot", &mut sac.critic_vs),
+            ("target.ot", &mut sac.target_vs),
+            ("alpha.ot", &mut sac.alpha_vs),
+        ] {
+            let path = dir.join(file);
+            vs.load(&path).map_err(|e| torch_err(&path, e))?;
+        }
+        for (file, opt) in [
+            ("actor.adam", &mut sac.actor_opt),
+            ("critic.adam", &mut sac.critic_opt),
+            ("alpha.adam", &mut sac.alpha_opt),
+        ] {
+            opt.load(&dir.join(file))?;
+        }
+        let (o, a) = (sac.spec.obs_dim, sac.spec.act_dim);
+        sac.replay = Replay::load(&dir.join("replay.bin"), o, a, sac.config.buffer)?;
+        sac.rng = state.rng.restore().map_err(bad)?;
+        if state.episode.obs.len() != o {
+            return Err(bad(format!(
+                "the episode's observation has {} numbers, expected {o}",
+                state.episode.obs.len()
+            )));
+        }
+        sac.env
+            .reset(episode_seeds(sac.config.seed, state.episode.index).0)?;
+        sac.env.restore(&state.sim)?;
+        sac.episode = state.episode;
+        sac.step = state.step;
+        sac.updates = state.updates;
+        Ok((sac, state.run))
+    }
+}
+
+/// Sets `requires_grad` on every variable of a store.
+fn set_requires_grad(vs: &nn::VarStore, on: bool) {
+    for t in vs.trainable_variables() {
+        let _ = t.set_requires_grad(on);
+    }
+}
+
+/// Writes a value as JSON to `path`, flushed to disk.
+fn write_json_synced(path: &Path, value: &impl Serialize) -> Result<()> {
+    let bytes = serde_json::to_vec_pretty(value).map_err(|e| Error::file(path, e.to_string()))?;
+    let write = || -> std::io::Result<()> {
+        let mut file = fs::File::create(path)?;
+        file.write_all(&bytes)?;
+        file.sync_all()
+    };
+    write().map_err(|e| Error::io(path, e))
+}
+
+/// Reads a JSON file.
+fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
+    let bytes = fs::read(path).map_err(|e| Error::io(path, e))?;
+    serde_json::from_slice(&bytes).map_err(|e| Error::file(path, e.to_string()))
+}
+
+/// What [`train`] reports as it goes, for a progress display.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Progress {
+    /// Env steps taken.
+    pub step: usize,
+    /// The step budget.
+    pub total: usize,
+    /// Mean return of the last (up to) 10 training episodes.
+    pub recent_return: Option<f64>,
+    /// The last evaluation's mean return and step.
+    pub last_eval: Option<(f64, usize)>,
+    /// The current temperature.
+    pub alpha: Option<f64>,
+}
+
+/// How a run ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Finish {
+    /// It used its step budget.
+    Budget,
+    /// An evaluation reached the target return.
+    Target,
+    /// Ctrl-C: checkpointed, to be resumed.
+    Interrupted,
+}
+
+/// The result of [`train`].
+pub struct Outcome {
+    /// The best evaluated deterministic policy (the latest on ties; the final one when
+    /// no evaluation ran). Also in `<run_dir>/best.policy`.
+    pub policy: NetPolicy,
+    /// Its metadata.
+    pub meta: PolicyMeta,
+    /// How the run ended.
+    pub finish: Finish,
+    /// Env steps taken in all (across resumes).
+    pub steps: usize,
+    /// The best evaluation's mean return and step.
+    pub best_eval: Option<(f64, usize)>,
+    /// Where this process's time went.
+    pub timings: Timings,
+    /// Seconds this process trained.
+    pub wall_s: f64,
+}
+
+/// The seed of the evaluation episodes of a run seeded with `seed` (the same episodes at
+/// every evaluation, so that evaluations compare).
+pub fn eval_seed(seed: u64) -> u64 {
+    seeds::derive(seed, "sac-eval", 0)
+}
+
+/// Trains SAC on `env`, checkpointing into `run_dir` (every `checkpoint_minutes`, at the
+/// end and on Ctrl-C) and logging JSON lines to `<run_dir>/log.jsonl`: one line per
+/// episode (`"kind": "episode"`), every `log_every` steps the mean losses, alpha and
+/// steps/s (`"train"`), and every evaluation (`"eval"`). With `resume`, continues the run
+/// of `run_dir` at its checkpoint's step with its stored configuration, except the step
+/// budget and target return, which `config`'s replace (to extend a run); without it,
+/// `run_dir` must hold no checkpoint.
+pub fn train(
+    env: Box<dyn Env>,
+    config: SacConfig,
+    run_dir: &Path,
+    resume: bool,
+    interrupted: &AtomicBool,
+    progress: &dyn Fn(&Progress),
+) -> Result<Outcome> {
+    config.validate()?;
+    let log_path = run_dir.join("log.jsonl");
+    let best_path = run_dir.join("best.policy");
+    let (mut sac, mut run) = if resume {
+        if !Sac::has_checkpoint(run_dir) {
+            return Err(Error::file(run_dir, "no checkpoint to resume from"));
+        }
+        let (mut sac, run) = Sac::load(env, run_dir)?;
+        sac.config.steps = config.steps;
+        sac.config.target_return = config.target_return;
+        (sac, run)
+    } else {
+        if Sac::has_checkpoint(run_dir) {
+            return Err(Error::file(
+                run_dir,
+                "holds a checkpoint: resume it (--resume) or choose another run directory",
+            ));
+        }
+        fs::create_dir_all(run_dir).map_err(|e| Error::io(run_dir, e))?;
+        (Sac::new(env, config)?, RunRecord::default())
+    };
+    let mut log = open_log(&log_path, run.log_bytes)?;
+    let config = sac.config.clone();
+    let started = Instant::now();
+    let mut last_checkpoint = Instant::now();
+    let mut recent: std::collections::VecDeque<f64> = Default::default();
+    let mut window = StatsWindow::default();
+    let mut last_eval = run.best_eval;
+    let mut best_policy = if best_path.is_file() {
+        Some(crate::policy_file::load(&best_path)?.0)
+    } else {
+        None
+    };
+    let mut finish = Finish::Budget;
+    let mut step_clock = (Instant::now(), sac.steps());
+    while sac.steps() < config.steps {
+        if interrupted.load(Ordering::SeqCst) {
+            finish = Finish::Interrupted;
+            break;
+        }
+        let (episode, stats) = sac.step()?;
+        let step = sac.steps();
+        if let Some(ep) = episode {
+            run.episodes += 1;
+            recent.push_back(ep.ret());
+            if recent.len() > 10 {
+                recent.pop_front();
+            }
+            log_line(
+                &mut log,
+                &log_path,
+                &serde_json::json!({
+                    "kind": "episode", "step": step, "episode": run.episodes,
+                    "return": ep.ret(), "length": ep.steps, "terminated": ep.terminated,
+                    "reward": ep.reward,
+                }),
+            )?;
+        }
+        if let Some(s) = stats {
+            window.add(&s);
+        }
+        if step % config.log_every == 0 {
+            let (t, s0) = step_clock;
+            let steps_per_s = (step - s0) as f64 / t.elapsed().as_secs_f64();
+            step_clock = (Instant::now(), step);
+            if let Some(mean) = window.mean() {
+                log_line(
+                    &mut log,
+                    &log_path,
+                    &serde_json::json!({
+                        "kind": "train", "step": step, "updates": sac.updates(),
+                        "steps_per_s": steps_per_s, "stats": mean,
+                    }),
+                )?;
+            }
+            progress(&Progress {
+                step,
+                total: config.steps,
+                recent_return: (!recent.is_empty())
+                    .then(|| recent.iter().sum::<f64>() / recent.len() as f64),
+                last_eval,
+                alpha: window.last_alpha,
+            });
+            window = StatsWindow {
+                last_alpha: window.last_alpha,
+                ..Default::default()
+            };
+        }
+        let eval_due = config.eval_every > 0 && step % config.eval_every == 0;
+        if eval_due || step == config.steps {
+            let mean = evaluate_and_log(&sac, &mut log, &log_path)?;
+            last_eval = Some((mean, step));
+            if run.best_eval.map_or(true, |(best, _)| mean >= best) {
+                run.best_eval = Some((mean, step));
+                let policy = sac.policy()?;
+                crate::policy_file::save(&best_path, &policy, &sac.policy_meta()?)?;
+                best_policy = Some(policy);
+            }
+            if config.target_return.is_some_and(|target| mean >= target) {
+                finish = Finish::Target;
+                break;
+            }
+        }
+        if last_checkpoint.elapsed().as_secs_f64() >= 60.0 * config.checkpoint_minutes {
+            checkpoint(&sac, run_dir, &mut run, &mut log, &log_path)?;
+            last_checkpoint = Instant::now();
+        }
+    }
+    checkpoint(&sac, run_dir, &mut run, &mut log, &log_path)?;
+    let policy = match best_policy {
+        Some(p) => p,
+        None => sac.policy()?,
+    };
+    Ok(Outcome {
+        policy,
+        meta: sac.policy_meta()?,
+        finish,
+        steps: sac.steps(),
+        best_eval: run.best_eval,
+        timings: sac.timings(),
+        wall_s: started.elapsed().as_secs_f64(),
+    })
+}
+
+/// Evaluates `sac`'s deterministic policy on the run's evaluation episodes, logs the
+/// result and returns the mean return.
+fn evaluate_and_log(sac: &Sac, log: &mut BufWriter<fs::File>, log_path: &Path) -> Result<f64> {
+    let config = sac.config();
+    let summaries = sac.evaluate(config.eval_episodes, eval_seed(config.seed))?;
+    let returns: Vec<f64> = summaries.iter().map(|s| s.ret()).collect();
+    let mean = returns.iter().sum::<f64>() / returns.len() as f64;
+    let mut reward = Reward::default();
+    summaries.iter().for_each(|s| reward.accumulate(&s.reward));
+    log_line(
+        log,
+        log_path,
+        &serde_json::json!({
+            "kind": "eval", "step": sac.steps(), "mean_return": mean, "returns": returns,
+            "mean_length": summaries.iter().map(|s| s.steps as f64).sum::<f64>() / returns.len() as f64,
+            "reward_sum": reward,
+        }),
+    )?;
+    Ok(mean)
+}
+
+/// Flushes the log and writes a checkpoint recording the log's length.
+fn checkpoint(
+    sac: &Sac,
+    run_dir: &Path,
+    run: &mut RunRecord,
+    log: &mut BufWriter<fs::File>,
+    log_path: &Path,
+) -> Result<()> {
+    log.flush().map_err(|e| Error::io(log_path, e))?;
+    run.log_bytes = log
+        .get_ref()
+        .metadata()
+        .map_err(|e| Error::io(log_path, e))?
+        .len();
+    sac.save_checkpoint(run_dir, run)
+}
+
+/// Opens the log for appending after truncating it to `bytes` (what the checkpoint saw).
+fn open_log(path: &Path, bytes: u64) -> Result<BufWriter<fs::File>> {
+    let file = fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(path)
+        .map_err(|e| Error::io(path, e))?;
+    file.set_len(bytes).map_err(|e| Error::io(path, e))?;
+    Ok(BufWriter::new(file))
+}
+
+/// Writes one JSON line and flushes it, so the run can be followed as it goes.
+fn log_line(log: &mut BufWriter<fs::File>, path: &Path, value: &serde_json::Value) -> Result<()> {
+    let line = serde_json::to_string(value).map_err(|e| Error::file(path, e.to_string()))?;
+    writeln!(log, "{line}")
+        .and_then(|()| log.flush())
+        .map_err(|e| Error::io(path, e))
+}
+
+/// Means of the gradient-step statistics since the last log line.
+#[derive(Default)]
+struct StatsWindow {
+    sum: UpdateStats,
+    n: usize,
+    last_alpha: Option<f64>,
+}
+
+impl StatsWindow {
+    fn add(&mut self, s: &UpdateStats) {
+        let sum = &mut self.sum;
+        sum.critic_loss += s.critic_loss;
+        sum.actor_loss += s.actor_loss;
+        sum.alpha_loss += s.alpha_loss;
+        sum.alpha += s.alpha;
+        sum.entropy += s.entropy;
+        sum.q += s.q;
+        self.n += 1;
+        self.last_alpha = Some(s.alpha);
+    }
+
+    fn mean(&self) -> Option<UpdateStats> {
+        (self.n > 0).then(|| {
+            let n = self.n as f64;
+            UpdateStats {
+                critic_loss: self.sum.critic_loss / n,
+                actor_loss: self.sum.actor_loss / n,
+                alpha_loss: self.sum.alpha_loss / n,
+                alpha: self.sum.alpha / n,
+                entropy: self.sum.entropy / n,
+                q: self.sum.q / n,
+            }
+        })
+    }
+}
+
+/// The default run directory of a SAC run: `runs/sac-<env>-seed<seed>`.
+pub fn default_run_dir(env: EnvName, seed: u64) -> PathBuf {
+    PathBuf::from(format!("runs/sac-{env}-seed{seed}"))
+}

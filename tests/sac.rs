@@ -1,0 +1,343 @@
+//! Soft actor-critic: it solves a small control problem, a checkpointed and resumed run
+//! continues exactly like a straight one, and the shipped experts load, are deterministic
+//! and beat a random policy.
+
+use std::sync::atomic::AtomicBool;
+
+use causil::env::{Env, EnvName, EnvSpec, Reward, Step};
+use causil::eval::{evaluate, EvalConfig};
+use causil::expert::sac::{self, Finish, Sac, SacConfig};
+use causil::noise::NoiseConfig;
+use causil::policy::{Policy, RandomPolicy};
+use causil::sim::SimState;
+use rand::{Rng, SeedableRng};
+
+/// A 1-D point that moves by `0.25 a` per step (`a` in [-1, 1]) and pays its squared
+/// distance from the origin after each step: `x' = x + 0.25 a`, `r = -x'^2`, 20 steps,
+/// `x_0 ~ U(-2, 2)`. The zero action returns `-20 E[x_0^2] = -26.7` on average; heading to
+/// the origin at full speed about -2.5.
+#[derive(Clone)]
+struct PointMass {
+    spec: EnvSpec,
+    x: f64,
+    t: usize,
+}
+
+const DT: f64 = 0.1;
+
+impl PointMass {
+    fn new() -> PointMass {
+        PointMass {
+            spec: EnvSpec {
+                name: EnvName::Lqg,
+                obs_dim: 1,
+                act_dim: 1,
+                dt: DT,
+                frame_skip: 1,
+                act_low: vec![-1.0],
+                act_high: vec![1.0],
+                max_steps: 20,
+                model_hash: "test-point-mass".into(),
+            },
+            x: 0.0,
+            t: 0,
+        }
+    }
+}
+
+impl Env for PointMass {
+    fn spec(&self) -> &EnvSpec {
+        &self.spec
+    }
+    fn reset(&mut self, seed: u64) -> causil::Result<Vec<f64>> {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        self.x = rng.gen_range(-2.0..2.0);
+        self.t = 0;
+        Ok(vec![self.x])
+    }
+    fn step(&mut self, action: &[f64]) -> causil::Result<Step> {
+        self.spec.check_action(action)?;
+        let a = action[0].clamp(-1.0, 1.0);
+        self.x += 0.25 * a;
+        self.t += 1;
+        Ok(Step {
+            obs: vec![self.x],
+            reward: Reward {
+                forward: -self.x * self.x,
+                ..Reward::default()
+            },
+            terminated: false,
+            truncated: self.t >= self.spec.max_steps,
+        })
+    }
+    fn observe(&self) -> Vec<f64> {
+        vec![self.x]
+    }
+    fn state(&self) -> SimState {
+        SimState {
+            time: self.t as f64 * DT,
+            qpos: vec![self.x],
+            qvel: vec![],
+            act: vec![],
+            ctrl: vec![],
+            qacc_warmstart: vec![],
+        }
+    }
+    fn restore(&mut self, state: &SimState) -> causil::Result<()> {
+        self.x = state.qpos[0];
+        self.t = (state.time / DT).round() as usize;
+        Ok(())
+    }
+    fn fork(&self) -> causil::Result<Box<dyn Env>> {
+        Ok(Box::new(self.clone()))
+    }
+}
+
+/// Small networks and a short warm-up: enough for the point mass.
+fn small_config(steps: usize, seed: u64) -> SacConfig {
+    SacConfig {
+        steps,
+        seed,
+        hidden: vec![64, 64],
+        batch: 64,
+        warmup: 500,
+        buffer: 100_000,
+        eval_every: 0,
+        eval_episodes: 20,
+        log_every: 250,
+        ..SacConfig::default()
+    }
+}
+
+fn mean_return(sac: &Sac, episodes: usize, seed: u64) -> f64 {
+    let summaries = sac.evaluate(episodes, seed).unwrap();
+    summaries.iter().map(|s| s.ret()).sum::<f64>() / episodes as f64
+}
+
+/// After 3000 steps (2500 gradient steps), the deterministic policy's mean return over 50
+/// episodes must exceed -6: the zero action scores -26.7, the optimum about -2.5. Seeds
+/// 0..4 scored between -2.6 and -2.9 when the threshold was set, so -6 leaves room for
+/// numerical drift while still failing any policy that does not head for the origin.
+#[test]
+fn sac_solves_the_point_mass() {
+    causil::nets::init_torch(1).unwrap();
+    let zero = {
+        let env = PointMass::new();
+        let zero = causil::policy::ZeroPolicy {
+            obs_dim: 1,
+            act_dim: 1,
+        };
+        let config = EvalConfig {
+            episodes: 50,
+            noise: NoiseConfig::none(),
+            seed: 77,
+        };
+        let s = evaluate(&env, &zero, &config).unwrap();
+        s.iter().map(|s| s.ret()).sum::<f64>() / 50.0
+    };
+    assert!(zero < -15.0, "zero policy {zero}");
+    let mut sac = Sac::new(Box::new(PointMass::new()), small_config(3000, 0)).unwrap();
+    let untrained = mean_return(&sac, 50, 77);
+    while sac.steps() < 3000 {
+        sac.step().unwrap();
+    }
+    assert_eq!(sac.updates(), 2500 + 1);
+    let trained = mean_return(&sac, 50, 77);
+    eprintln!("point mass: zero {zero:.2}, untrained {untrained:.2}, trained {trained:.2}");
+    assert!(
+        trained > -6.0,
+        "SAC did not solve the point mass: mean return {trained:.2} (zero action {zero:.2})"
+    );
+}
+
+/// N steps straight, against N/2 steps, a checkpoint, a fresh learner loaded from the run
+/// directory, and N/2 more: the same step count, replay buffer, RNG position and weights.
+/// The weights equal exactly right after loading; after the second half they are compared
+/// exactly too (single-threaded CPU torch is deterministic; a tolerance would hide a
+/// resume that drops optimiser state, which shifts weights by far more than rounding).
+#[test]
+fn resumed_run_continues_like_a_straight_one() {
+    causil::nets::init_torch(1).unwrap();
+    let n = 1200;
+    let config = SacConfig {
+        warmup: 400,
+        ..small_config(n, 5)
+    };
+    let mut straight = Sac::new(Box::new(PointMass::new()), config.clone()).unwrap();
+    while straight.steps() < n {
+        straight.step().unwrap();
+    }
+
+    let dir = tempfile::tempdir().unwrap();
+    let mut first = Sac::new(Box::new(PointMass::new()), config).unwrap();
+    while first.steps() < n / 2 {
+        first.step().unwrap();
+    }
+    let record = sac::RunRecord {
+        log_bytes: 0,
+        best_eval: Some((-3.0, 600)),
+        episodes: 30,
+    };
+    first.save_checkpoint(dir.path(), &record).unwrap();
+    let (mut resumed, loaded_record) = Sac::load(Box::new(PointMass::new()), dir.path()).unwrap();
+    assert_eq!(loaded_record, record);
+    assert_eq!(resumed.steps(), n / 2);
+    assert_eq!(resumed.updates(), first.updates());
+    assert_eq!(resumed.rng_position(), first.rng_position());
+    assert!(
+        resumed.replay() == first.replay(),
+        "replay buffer differs after loading"
+    );
+    assert_eq!(resumed.parameters(), first.parameters());
+    drop(first);
+
+    while resumed.steps() < n {
+        resumed.step().unwrap();
+    }
+    assert_eq!(resumed.steps(), straight.steps());
+    assert_eq!(resumed.updates(), straight.updates());
+    assert_eq!(resumed.rng_position(), straight.rng_position());
+    assert!(
+        resumed.replay() == straight.replay(),
+        "replay buffer differs from the straight run's"
+    );
+    let (a, b) = (resumed.parameters(), straight.parameters());
+    assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
+    for (name, values) in &a {
+        assert!(values == &b[name], "{name} differs from the straight run's");
+    }
+}
+
+/// The whole `train` loop on the point mass: it logs episodes, training statistics and
+/// evaluations, keeps the best policy, refuses to start over a checkpoint, and a resume
+/// with a larger budget continues from the checkpoint's step to the new budget.
+#[test]
+fn train_logs_checkpoints_and_resumes() {
+    causil::nets::init_torch(1).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let run_dir = dir.path().join("run");
+    let never = AtomicBool::new(false);
+    let config = SacConfig {
+        eval_every: 500,
+        ..small_config(1000, 3)
+    };
+    let out = sac::train(
+        Box::new(PointMass::new()),
+        config.clone(),
+        &run_dir,
+        false,
+        &never,
+        &|_| {},
+    )
+    .unwrap();
+    assert_eq!(out.finish, Finish::Budget);
+    assert_eq!(out.steps, 1000);
+    assert!(run_dir.join("best.policy").is_file());
+    let log = std::fs::read_to_string(run_dir.join("log.jsonl")).unwrap();
+    let kinds: Vec<String> = log
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap()["kind"].to_string())
+        .collect();
+    assert_eq!(kinds.iter().filter(|k| *k == "\"episode\"").count(), 50);
+    assert_eq!(kinds.iter().filter(|k| *k == "\"eval\"").count(), 2);
+    assert!(kinds.iter().any(|k| k == "\"train\""));
+    // Starting afresh over a checkpoint is refused.
+    assert!(sac::train(
+        Box::new(PointMass::new()),
+        config.clone(),
+        &run_dir,
+        false,
+        &never,
+        &|_| {}
+    )
+    .is_err());
+    // Resuming with a larger budget continues to it, and the log is not repeated.
+    let out = sac::train(
+        Box::new(PointMass::new()),
+        SacConfig {
+            steps: 1500,
+            ..config
+        },
+        &run_dir,
+        true,
+        &never,
+        &|_| {},
+    )
+    .unwrap();
+    assert_eq!(out.steps, 1500);
+    let log = std::fs::read_to_string(run_dir.join("log.jsonl")).unwrap();
+    let episodes: Vec<u64> = log
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+        .filter(|v| v["kind"] == "episode")
+        .map(|v| v["episode"].as_u64().unwrap())
+        .collect();
+    assert_eq!(episodes, (1..=75).collect::<Vec<u64>>());
+    // An interrupted run checkpoints at once and says so.
+    let stop = AtomicBool::new(true);
+    let out = sac::train(
+        Box::new(PointMass::new()),
+        SacConfig {
+            steps: 2000,
+            ..small_config(2000, 3)
+        },
+        &run_dir,
+        true,
+        &stop,
+        &|_| {},
+    )
+    .unwrap();
+    assert_eq!((out.finish, out.steps), (Finish::Interrupted, 1500));
+}
+
+/// Mean return of 10 noiseless episodes.
+fn mean_of(env: &dyn Env, policy: &dyn Policy, seed: u64) -> f64 {
+    let config = EvalConfig {
+        episodes: 10,
+        noise: NoiseConfig::none(),
+        seed,
+    };
+    let s = evaluate(env, policy, &config).unwrap();
+    s.iter().map(|s| s.ret()).sum::<f64>() / s.len() as f64
+}
+
+/// The shipped experts load, give the same returns twice for a seed, and reach their
+/// targets (mean of 10 noiseless episodes: half-cheetah >= 6000, ant >= 3000), far above
+/// a uniform random policy. Fails with instructions while the files do not exist yet.
+#[test]
+fn shipped_experts_load_are_deterministic_and_beat_random() {
+    let mut missing = Vec::new();
+    for (env_name, target) in [(EnvName::HalfCheetah, 6000.0), (EnvName::Ant, 3000.0)] {
+        let path = causil::expert::shipped_path(env_name);
+        if !path.is_file() {
+            missing.push(format!(
+                "{} (train it: causil expert train --env {env_name} --steps 300000 --seed 1 --run-dir runs/sac-{env_name} -o {})",
+                path.display(),
+                path.display()
+            ));
+            continue;
+        }
+        let expert = causil::expert::load(env_name, None).unwrap();
+        let env = env_name.make(None).unwrap();
+        let spec = env.spec().clone();
+        let first = mean_of(env.as_ref(), expert.policy.as_ref(), 1234);
+        let again = mean_of(env.as_ref(), expert.policy.as_ref(), 1234);
+        assert_eq!(first, again, "{env_name}: the expert is not deterministic");
+        let random = RandomPolicy::new(spec.obs_dim, spec.act_low, spec.act_high, 5);
+        let random = mean_of(env.as_ref(), &random, 1234);
+        eprintln!("{env_name}: expert {first:.0}, random {random:.0}");
+        assert!(
+            first >= target,
+            "{env_name}: the expert returns {first:.0}, below its target {target}"
+        );
+        assert!(
+            first > random + 1000.0,
+            "{env_name}: the expert ({first:.0}) does not clearly beat random ({random:.0})"
+        );
+    }
+    assert!(
+        missing.is_empty(),
+        "shipped experts missing: {}",
+        missing.join("; ")
+    );
+}

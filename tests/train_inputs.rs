@@ -1,0 +1,144 @@
+//! Bad inputs to training and evaluation are clear errors, not panics or nonsense.
+
+use std::sync::atomic::AtomicBool;
+
+use causil::algos::{Algo, FitConfig, FitContext};
+use causil::data::{Recorder, Recording, RecordingInfo};
+use causil::env::EnvName;
+use causil::noise::{NoiseConfig, NoiseDims};
+use causil::record::{record, RecordConfig};
+use causil::train::{train, TrainConfig};
+
+fn lqg_recording(dir: &std::path::Path, episodes: usize) -> Recording {
+    let mut env = EnvName::Lqg.make(None).unwrap();
+    let expert = causil::expert::load(EnvName::Lqg, None).unwrap();
+    let noise = NoiseConfig {
+        sigma: 1.0,
+        horizon: 1,
+        dims: NoiseDims::Shared,
+    };
+    let path = dir.join("lqg.mcap");
+    let info = RecordingInfo::new(env.spec(), noise, "lqg-optimal", &expert.hash, 0);
+    let mut recorder = Recorder::create(&path, info, true).unwrap();
+    let config = RecordConfig {
+        episodes,
+        noise,
+        seed: 0,
+    };
+    let never = AtomicBool::new(false);
+    record(
+        env.as_mut(),
+        expert.policy.as_ref(),
+        &config,
+        &mut recorder,
+        &never,
+        &|_, _| {},
+    )
+    .unwrap();
+    recorder.finish().unwrap();
+    Recording::open(&path).unwrap()
+}
+
+fn config(algo: Algo) -> TrainConfig {
+    TrainConfig {
+        algo,
+        horizon: None,
+        fit: FitConfig {
+            steps: 50,
+            val_every: 25,
+            linear: true,
+            ..FitConfig::default()
+        },
+        doubil: Default::default(),
+        residuil: Default::default(),
+        model: None,
+    }
+}
+
+fn error(recording: &Recording, config: &TrainConfig) -> String {
+    match train(recording, "test", config, &mut FitContext::quiet()) {
+        Ok(_) => panic!("training {:?} succeeded", config.algo),
+        Err(e) => e.to_string(),
+    }
+}
+
+#[test]
+fn an_empty_recording_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut data = lqg_recording(dir.path(), 3);
+    data.episodes.clear();
+    for algo in [Algo::Bc, Algo::Doubil, Algo::Residuil] {
+        let e = error(&data, &config(algo));
+        assert!(e.contains("no episodes") && e.contains("lqg.mcap"), "{e}");
+    }
+}
+
+#[test]
+fn a_single_episode_cannot_be_split_for_validation() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = lqg_recording(dir.path(), 1);
+    let e = error(&data, &config(Algo::Bc));
+    assert!(e.contains("record at least 2"), "{e}");
+}
+
+#[test]
+fn an_instrument_lag_longer_than_the_episodes_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = lqg_recording(dir.path(), 3);
+    let mut c = config(Algo::Residuil);
+    c.horizon = Some(200);
+    let e = error(&data, &c);
+    assert!(e.contains("H = 200") && e.contains("200 steps"), "{e}");
+    c.horizon = Some(0);
+    assert!(error(&data, &c).contains("at least 1"));
+}
+
+#[test]
+fn doubil_needs_the_simulator_states() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut data = lqg_recording(dir.path(), 3);
+    for step in data.episodes.iter_mut().flat_map(|e| e.steps.iter_mut()) {
+        step.state = None;
+    }
+    let e = error(&data, &config(Algo::Doubil));
+    assert!(e.contains("no simulator state"), "{e}");
+}
+
+#[test]
+fn doubil_refuses_a_recording_of_another_model() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut data = lqg_recording(dir.path(), 3);
+    data.info.model_hash = "0123456789abcdef".into();
+    let e = error(&data, &config(Algo::Doubil));
+    assert!(e.contains("0123456789abcdef"), "{e}");
+    // The offline learners do not need the simulator and still train.
+    train(
+        &data,
+        "test",
+        &config(Algo::Residuil),
+        &mut FitContext::quiet(),
+    )
+    .unwrap();
+}
+
+#[test]
+fn a_policy_for_another_env_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = lqg_recording(dir.path(), 3);
+    let outcome = train(&data, "test", &config(Algo::Bc), &mut FitContext::quiet()).unwrap();
+    let path = dir.path().join("lqg.policy");
+    causil::policy_file::save(&path, &outcome.policy, &outcome.meta).unwrap();
+    let e = causil::expert::load(EnvName::HalfCheetah, Some(&path))
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        e.contains("trained for lqg") && e.contains("half-cheetah"),
+        "{e}"
+    );
+    // And its metadata names what it was trained on.
+    let (_, meta) = causil::policy_file::load(&path).unwrap();
+    assert_eq!(meta.algo, "bc");
+    assert_eq!(meta.data_hash.as_deref(), Some("test"));
+    assert_eq!(meta.config["horizon"], 1);
+}
