@@ -239,7 +239,7 @@ pub fn detect(
 fn regions(obs: &[f64], obs_dim: usize, gap: &[f64]) -> Vec<Region> {
     let n = gap.len();
     let overall = gap.iter().sum::<f64>() / n as f64;
-    if !(overall > 0.0) {
+    if overall.is_nan() || overall <= 0.0 {
         return Vec::new();
     }
     let mut cells = Vec::new();

@@ -21,7 +21,7 @@
 //! - [`kappa_stationary`]: the exact value under the stationary distribution, from the
 //!   discrete Lyapunov equation of the augmented state `(s_t, u_{t-1}, ..., u_{t-H})`.
 
-use nalgebra::{DMatrix, DVector, Matrix2, Vector2};
+use nalgebra::{DMatrix, DVector, Matrix2, RowVector2, Vector2};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -185,10 +185,14 @@ fn validate_lqg(lqg: &LqgConfig) -> Result<()> {
 }
 
 /// One rollout's moment sums at `horizon`: reset the [`Lqg`] env (initial state
-/// `N(0, init_std^2 I)`), act `a_t = K* s_t + n_t` with `n_t` from the [`Tcn`] process
+/// `N(0, init_std^2 I)`), act `a_t = K* s_t + n_t` (`gain` is K*) with `n_t` from the [`Tcn`] process
 /// (stationary from the first step), and pool the pairs with `t - H >= burn_in`.
-fn rollout(config: &KappaConfig, horizon: usize, index: u64) -> Result<Moments> {
-    let gain = config.lqg.optimal_gain();
+fn rollout(
+    config: &KappaConfig,
+    gain: &RowVector2<f64>,
+    horizon: usize,
+    index: u64,
+) -> Result<Moments> {
     let mut env = Lqg::new(config.lqg.clone());
     let mut tcn = Tcn::new(
         NoiseConfig {
@@ -226,13 +230,14 @@ pub fn kappa(config: &KappaConfig, horizons: &[usize]) -> Result<Vec<KappaRow>> 
         return Err(Error::Invalid("kappa: no horizon given".into()));
     };
     config.validate(max_horizon)?;
+    let gain = config.lqg.optimal_gain();
     let closed_loop = config.lqg.closed_loop();
     horizons
         .iter()
         .map(|&horizon| {
             let per_rollout = (0..config.rollouts as u64)
                 .into_par_iter()
-                .map(|i| rollout(config, horizon, i))
+                .map(|i| rollout(config, &gain, horizon, i))
                 .collect::<Result<Vec<_>>>()?;
             // Rollout i goes to batch i * batches / rollouts: contiguous, sizes within one.
             let mut batches = vec![Moments::zero(); config.batches];
@@ -293,7 +298,7 @@ pub fn kappa_stationary(config: &KappaConfig, horizon: usize) -> Result<f64> {
         .iter()
         .map(|e| e.norm())
         .fold(0.0, f64::max);
-    if !(radius < 1.0) {
+    if radius.is_nan() || radius >= 1.0 {
         return Err(Error::Invalid(format!(
             "kappa: the closed loop A + B K* is not stable (spectral radius {radius})"
         )));

@@ -80,6 +80,14 @@ pub fn run_episode(
     Ok(summaries[0])
 }
 
+/// A lane's step in the making: the policy's action, the noise and the state before it.
+struct Pending {
+    lane: usize,
+    expert_action: Vec<f64>,
+    noise: Vec<f64>,
+    state: Option<SimState>,
+}
+
 /// One episode of a batched rollout: its env, its noise process and its seeds
 /// (env reset, noise).
 pub struct Lane<'a> {
@@ -138,17 +146,17 @@ pub fn run_episodes(
             )));
         }
         // Noise and state in lane order, then the env steps in parallel.
-        let mut work: Vec<(usize, Vec<f64>, Vec<f64>, Option<SimState>)> = running
+        let mut work: Vec<Pending> = running
             .iter()
             .zip(expert.chunks_exact(spec.act_dim))
             .map(|(&i, a)| {
                 let lane = &mut lanes[i];
-                (
-                    i,
-                    a.to_vec(),
-                    lane.noise.sample(),
-                    capture.then(|| lane.env.state()),
-                )
+                Pending {
+                    lane: i,
+                    expert_action: a.to_vec(),
+                    noise: lane.noise.sample(),
+                    state: capture.then(|| lane.env.state()),
+                }
             })
             .collect();
         let mut envs: Vec<&mut Lane<'_>> = lanes
@@ -160,15 +168,21 @@ pub fn run_episodes(
         let steps: Vec<Result<(Vec<f64>, crate::env::Step)>> = envs
             .par_iter_mut()
             .zip(work.par_iter())
-            .map(|(lane, (_, expert_action, n, _))| {
-                let action: Vec<f64> = expert_action.iter().zip(n).map(|(a, n)| a + n).collect();
+            .map(|(lane, p)| {
+                let action: Vec<f64> = p
+                    .expert_action
+                    .iter()
+                    .zip(&p.noise)
+                    .map(|(a, n)| a + n)
+                    .collect();
                 let step = lane.env.step(&action)?;
                 Ok((action, step))
             })
             .collect();
         let mut still = Vec::with_capacity(running.len());
-        for ((i, expert_action, n, state), step) in work.drain(..).zip(steps) {
+        for (p, step) in work.drain(..).zip(steps) {
             let (action, step) = step?;
+            let i = p.lane;
             let summary = &mut summaries[i];
             summary.steps += 1;
             summary.reward.accumulate(&step.reward);
@@ -180,12 +194,12 @@ pub fn run_episodes(
                     t,
                     obs: std::mem::replace(&mut obs[i], step.obs),
                     action,
-                    expert_action,
-                    noise: n,
+                    expert_action: p.expert_action,
+                    noise: p.noise,
                     reward: step.reward,
                     terminated: step.terminated,
                     truncated: step.truncated,
-                    state,
+                    state: p.state,
                 },
             )?;
             if !done {

@@ -65,7 +65,7 @@ impl Default for DoubilConfig {
 impl DoubilConfig {
     /// Checks the settings.
     pub fn validate(&self) -> Result<()> {
-        if self.samples < 2 || self.samples % 2 != 0 {
+        if self.samples < 2 || !self.samples.is_multiple_of(2) {
             return Err(Error::Invalid(format!(
                 "DoubIL needs an even number of samples >= 2, got {}",
                 self.samples
@@ -222,13 +222,15 @@ impl Learner for Stage2<'_> {
         let act = self.train.act.index_select(0, idx);
         let factor_a = tch::no_grad(|| sample_mean(&self.pi, &fresh, a_half) - &act);
         let factor_b = sample_mean(&self.pi, &fresh, b_half) - &act;
-        let mut loss = (factor_a * factor_b)
+        let double_sample = (factor_a * factor_b)
             .sum_dim_intlist(Some(&[1i64][..]), false, Kind::Float)
             .mean(Kind::Float);
-        if self.config.anchor > 0.0 {
+        let loss = if self.config.anchor > 0.0 {
             let obs = self.train.obs.index_select(0, idx);
-            loss = loss + self.config.anchor * mse(&self.pi.forward(&obs), &act);
-        }
+            double_sample + self.config.anchor * mse(&self.pi.forward(&obs), &act)
+        } else {
+            double_sample
+        };
         super::optimizer_step(&mut self.opt, &loss, self.clip_grad);
         Ok(loss.double_value(&[]))
     }

@@ -454,7 +454,7 @@ pub(crate) fn fit(
                 writeln!(log, "{line}").map_err(|e| Error::io("training log", e))?;
             }
             (ctx.progress)(stage, steps, config.steps, &val);
-            if !val.objective.is_finite() || !(val.bc_mse <= ASTRAY * best_bc) {
+            if !val.objective.is_finite() || val.bc_mse.is_nan() || val.bc_mse > ASTRAY * best_bc {
                 stop = Stop::Diverged;
                 break;
             }

@@ -111,10 +111,12 @@ impl Learner for Game<'_> {
         self.opt_pi.zero_grad();
         let residual = &act - self.pi.forward(&obs);
         let f_z = tch::no_grad(|| self.f.forward(&z));
-        let mut loss_pi = row_mean(2.0 * &residual * &f_z);
-        if self.config.bc_reg > 0.0 {
-            loss_pi = loss_pi + self.config.bc_reg * row_mean(residual.square());
-        }
+        let game = row_mean(2.0 * &residual * &f_z);
+        let loss_pi = if self.config.bc_reg > 0.0 {
+            game + self.config.bc_reg * row_mean(residual.square())
+        } else {
+            game
+        };
         loss_pi.backward();
         self.opt_pi.step();
 

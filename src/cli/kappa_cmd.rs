@@ -67,6 +67,7 @@ struct Report {
     rows: Vec<Row>,
 }
 
+/// Runs `causil kappa`: both routes, then the plot, then the table or JSON.
 pub fn run(args: KappaArgs) -> anyhow::Result<()> {
     let config = KappaConfig {
         rollouts: args.rollouts,

@@ -104,7 +104,6 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     };
     let outcome = train(&recording, &short_hash(&bytes), &config, &mut ctx)?;
     bar.finish_and_clear();
-    drop(ctx);
     std::io::Write::flush(&mut log).map_err(|e| crate::Error::io(&log_path, e))?;
     let interrupted = outcome.stages.iter().any(|s| s.stop == Stop::Interrupted);
     crate::policy_file::save(&args.output, &outcome.policy, &outcome.meta)?;
