@@ -109,44 +109,59 @@ fn small_config(steps: usize, seed: u64) -> SacConfig {
     }
 }
 
-fn mean_return(sac: &Sac, episodes: usize, seed: u64) -> f64 {
-    let summaries = sac.evaluate(episodes, seed).unwrap();
-    summaries.iter().map(|s| s.ret()).sum::<f64>() / episodes as f64
+/// Heads for the origin at full speed, stopping on it: `a = clamp(-x / 0.25, -1, 1)`,
+/// the optimal policy of the point mass.
+struct Greedy;
+
+impl Policy for Greedy {
+    fn obs_dim(&self) -> usize {
+        1
+    }
+    fn act_dim(&self) -> usize {
+        1
+    }
+    fn act_batch(&self, obs: &[f64], _n: usize) -> Vec<f64> {
+        obs.iter().map(|x| (-x / 0.25).clamp(-1.0, 1.0)).collect()
+    }
 }
 
-/// After 3000 steps (2500 gradient steps), the deterministic policy's mean return over 50
-/// episodes must exceed -6: the zero action scores -26.7, the optimum about -2.5. Seeds
-/// 0..4 scored between -2.6 and -2.9 when the threshold was set, so -6 leaves room for
-/// numerical drift while still failing any policy that does not head for the origin.
+/// After 3000 steps (2501 gradient steps), the deterministic policy's mean return over 50
+/// episodes must be within 1 of the optimal policy's (-2.05 on these episodes; the zero
+/// action scores about -27). Seeds 0..4 scored -2.12 to -2.21 when the threshold was set,
+/// so the margin of 1 leaves room for numerical drift while failing any policy that does
+/// not head for the origin and stop there.
 #[test]
 fn sac_solves_the_point_mass() {
     causil::nets::init_torch(1).unwrap();
-    let zero = {
-        let env = PointMass::new();
-        let zero = causil::policy::ZeroPolicy {
-            obs_dim: 1,
-            act_dim: 1,
-        };
-        let config = EvalConfig {
-            episodes: 50,
-            noise: NoiseConfig::none(),
-            seed: 77,
-        };
-        let s = evaluate(&env, &zero, &config).unwrap();
-        s.iter().map(|s| s.ret()).sum::<f64>() / 50.0
+    let env = PointMass::new();
+    let config = EvalConfig {
+        episodes: 50,
+        noise: NoiseConfig::none(),
+        seed: 77,
     };
-    assert!(zero < -15.0, "zero policy {zero}");
+    let mean = |policy: &dyn Policy| {
+        let s = evaluate(&env, policy, &config).unwrap();
+        s.iter().map(|s| s.ret()).sum::<f64>() / s.len() as f64
+    };
+    let zero = mean(&causil::policy::ZeroPolicy {
+        obs_dim: 1,
+        act_dim: 1,
+    });
+    let optimal = mean(&Greedy);
+    assert!(optimal > zero + 15.0, "optimal {optimal}, zero {zero}");
     let mut sac = Sac::new(Box::new(PointMass::new()), small_config(3000, 0)).unwrap();
-    let untrained = mean_return(&sac, 50, 77);
+    let untrained = mean(&sac.policy().unwrap());
     while sac.steps() < 3000 {
         sac.step().unwrap();
     }
-    assert_eq!(sac.updates(), 2500 + 1);
-    let trained = mean_return(&sac, 50, 77);
-    eprintln!("point mass: zero {zero:.2}, untrained {untrained:.2}, trained {trained:.2}");
+    assert_eq!(sac.updates(), 2501);
+    let trained = mean(&sac.policy().unwrap());
+    eprintln!(
+        "point mass: zero {zero:.2}, optimal {optimal:.2}, untrained {untrained:.2}, trained {trained:.2}"
+    );
     assert!(
-        trained > -6.0,
-        "SAC did not solve the point mass: mean return {trained:.2} (zero action {zero:.2})"
+        trained > optimal - 1.0,
+        "SAC did not solve the point mass: mean return {trained:.2} (optimal {optimal:.2}, zero action {zero:.2})"
     );
 }
 

@@ -2,6 +2,7 @@
 //! work, and `main` prints the error chain and returns an exit code.
 
 mod demo_cmd;
+mod detect_cmd;
 mod env_cmd;
 mod eval_cmd;
 mod expert_cmd;
@@ -45,6 +46,8 @@ enum Command {
     Train(Box<train_cmd::TrainArgs>),
     /// Evaluate a policy: returns with and without noise, action error on test files.
     Eval(eval_cmd::EvalArgs),
+    /// Test a recording for temporally correlated noise, and say where it acts.
+    Detect(Box<detect_cmd::DetectArgs>),
     /// The whole method on shipped defaults: record, train all three learners, evaluate.
     Demo(demo_cmd::DemoArgs),
     /// LQG ill-posedness bound kappa against the confounding horizon H (paper Fig. 7).
@@ -116,6 +119,7 @@ pub fn main() -> ExitCode {
         Command::Eval(args) => eval_cmd::run(args),
         Command::Kappa(args) => kappa_cmd::run(args),
         Command::Demo(args) => demo_cmd::run_demo(args),
+        Command::Detect(args) => detect_cmd::run(*args),
         Command::Bench(cmd) => env_cmd::bench(cmd),
         Command::Expert(cmd) => expert_cmd::run(cmd),
     };

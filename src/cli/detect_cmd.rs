@@ -1,0 +1,104 @@
+//! `causil detect`: is there temporally correlated noise in this data, and where?
+
+use std::path::PathBuf;
+
+use clap::Args;
+
+use super::interrupt_flag;
+use super::output::print_json;
+use crate::algos::doubil::DoubilConfig;
+use crate::algos::residuil::ResiduilConfig;
+use crate::algos::{Algo, FitConfig, FitContext};
+use crate::data::Recording;
+use crate::detect::{detect, DetectConfig};
+use crate::train::TrainConfig;
+
+/// Tests a recording for temporally correlated noise: fits BC and an IV learner on two
+/// halves of the episodes, cross-fits their gap on held-out states (an estimate of
+/// E|E[u|s]|^2, the noise BC learned) over several random splits, and reports "TCN
+/// detected" only when the gap is significant (one-sided t-test over the splits) and the
+/// halves agree on its direction. Names the regions of observation space where the gap
+/// is largest.
+#[derive(Args)]
+pub struct DetectArgs {
+    /// The recording.
+    #[arg(long)]
+    data: PathBuf,
+    /// The IV learner compared with BC.
+    #[arg(long, value_enum, default_value = "residuil")]
+    iv: Algo,
+    /// Random splits of the episodes into halves.
+    #[arg(long, default_value_t = 4)]
+    splits: usize,
+    /// Fraction of the episodes held out as the states the gap is measured on.
+    #[arg(long, default_value_t = 0.2)]
+    held_out: f64,
+    /// Significance level.
+    #[arg(long, default_value_t = 0.05)]
+    alpha: f64,
+    /// Least cosine similarity between the halves' gap fields for a detection.
+    #[arg(long, default_value_t = 0.25)]
+    min_agreement: f64,
+    /// Instrument lag H (default: the recording's noise horizon).
+    #[arg(long)]
+    horizon: Option<usize>,
+    #[command(flatten)]
+    fit: FitConfig,
+    #[command(flatten)]
+    doubil: DoubilConfig,
+    #[command(flatten)]
+    residuil: ResiduilConfig,
+    /// Print JSON instead of text.
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn run(args: DetectArgs) -> anyhow::Result<()> {
+    crate::nets::init_torch(1)?;
+    let recording = Recording::open(&args.data)?;
+    let config = DetectConfig {
+        iv: args.iv,
+        splits: args.splits,
+        held_out: args.held_out,
+        alpha: args.alpha,
+        min_agreement: args.min_agreement,
+        train: TrainConfig {
+            algo: Algo::Bc,
+            horizon: args.horizon,
+            fit: args.fit,
+            doubil: args.doubil,
+            residuil: args.residuil,
+            model: None,
+        },
+    };
+    let mut ctx = FitContext {
+        log: None,
+        progress: &|stage, step, total, _| eprint!("\r  {stage}: {step}/{total}      "),
+        interrupted: interrupt_flag(),
+    };
+    let report = detect(&recording, &config, &mut ctx)?;
+    eprintln!();
+    if args.json {
+        return print_json(&report);
+    }
+    println!(
+        "{}: gap E|E[u|s]|^2 = {:.5} ± {:.5} (s.e. over {} splits), p = {:.4}, agreement {:.2}",
+        if report.detected {
+            "TCN detected"
+        } else {
+            "no TCN detected"
+        },
+        report.gap,
+        report.standard_error,
+        report.per_split.len(),
+        report.p_value,
+        report.agreement
+    );
+    for r in &report.regions {
+        println!(
+            "  largest where obs[{}] in [{:.3}, {:.3}]: {:.2}x the mean gap",
+            r.dim, r.low, r.high, r.relative_gap
+        );
+    }
+    Ok(())
+}
