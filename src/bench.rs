@@ -339,9 +339,8 @@ pub fn train(episodes: usize, steps: usize) -> Result<TrainBench> {
         z_states: &dataset.z_state[..n],
     };
     let fresh = doubil::FreshNoise {
-        horizon: 1,
         dims: noise.dims,
-        scale: vec![1.0; spec.act_dim],
+        scale: vec![vec![1.0; spec.act_dim]],
     };
     let one = rayon::ThreadPoolBuilder::new()
         .num_threads(1)
@@ -354,7 +353,14 @@ pub fn train(episodes: usize, steps: usize) -> Result<TrainBench> {
         || {
             let start = Instant::now();
             one.install(|| {
-                doubil::resimulate(env.as_ref(), policy.as_ref(), &anchors, &fresh, samples, 0)
+                doubil::resimulate(
+                    env.as_ref(),
+                    &[policy.as_ref()],
+                    &anchors,
+                    &fresh,
+                    samples,
+                    0,
+                )
             })?;
             Ok((n * samples, start.elapsed()))
         },

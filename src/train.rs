@@ -50,6 +50,16 @@ pub struct Outcome {
     pub wall_s: f64,
 }
 
+/// DoubIL's path rows at lag j: the observation followed by the one j steps earlier as
+/// the input (`n x 2 obs_dim`, normalised), the action as the target.
+fn path_rows(d: &Dataset, normalizer: &Normalizer) -> Rows {
+    let rows = Rows::new(&d.z, &d.obs, &d.act, d.len(), normalizer);
+    Rows {
+        obs: tch::Tensor::cat(&[&rows.obs, &rows.z], 1),
+        ..rows
+    }
+}
+
 /// The instrument lag for a recording: `requested`, or its noise horizon, at least 1.
 pub fn horizon_for(recording: &Recording, requested: Option<usize>) -> Result<usize> {
     let h = requested.unwrap_or(recording.info.noise.horizon.max(1));
@@ -130,6 +140,13 @@ pub fn train(
         }
         Algo::Doubil => {
             let env = env.expect("built above for DoubIL");
+            let history = (1..horizon)
+                .map(|j| {
+                    let (t, v) = Dataset::new(recording, j)?
+                        .split(config.fit.val_fraction, config.fit.seed)?;
+                    Ok((path_rows(&t, &normalizer), path_rows(&v, &normalizer)))
+                })
+                .collect::<Result<Vec<_>>>()?;
             let data = DoubilData {
                 train: &train_rows,
                 train_anchors: Anchors {
@@ -141,19 +158,14 @@ pub fn train(
                     z_obs: &val.z,
                     z_states: &val.z_state,
                 },
-                noise: crate::noise::NoiseConfig {
-                    horizon,
-                    ..recording.info.noise
-                },
+                dims: recording.info.noise.dims,
                 normalizer: &normalizer,
+                history: &history,
             };
             let d = doubil::train(env.as_ref(), &data, &config.fit, &config.doubil, ctx)?;
-            (
-                d.trained.pi,
-                vec![d.stage1, d.trained.report],
-                d.resim_s,
-                d.fresh_states,
-            )
+            let mut stages = d.stage1;
+            stages.push(d.trained.report);
+            (d.trained.pi, stages, d.resim_s, d.fresh_states)
         }
     };
     let policy = NetPolicy::from_mlp(&pi, normalizer, None)?;

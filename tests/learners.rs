@@ -2,16 +2,18 @@
 //! K*. With temporally correlated noise BC's linear policy is biased away from K*, while
 //! the instrumental-variable learners recover it.
 
-use causil::algos::doubil::{self, Anchors, DoubilConfig, DoubilData};
-use causil::algos::{bc, residuil, FitConfig, FitContext, Rows};
+use causil::algos::doubil::{self, Anchors, DoubilConfig};
+use causil::algos::{residuil, Algo, FitConfig, FitContext};
+use causil::data::{Recorder, Recording, RecordingInfo};
 use causil::env::lqg::{LqgConfig, LqgExpert};
 use causil::env::EnvName;
 use causil::net_policy::NetPolicy;
-use causil::nets::Normalizer;
 use causil::noise::{NoiseConfig, NoiseDims, Tcn};
 use causil::policy::Policy;
+use causil::record::{record, RecordConfig};
 use causil::rollout::{episode_seeds, run_episode};
 use causil::sim::SimState;
+use causil::train::{train, TrainConfig};
 
 /// LQG rows for t >= H: the instrument z = s_{t-H} with its state, s_t, the recorded
 /// action a_t and the noise in it.
@@ -24,7 +26,7 @@ struct Data {
     n: usize,
 }
 
-fn record(episodes: usize, noise: NoiseConfig, seed: u64) -> Data {
+fn rows(episodes: usize, noise: NoiseConfig, seed: u64) -> Data {
     let mut env = EnvName::Lqg.make(None).unwrap();
     let expert = LqgExpert::new(&LqgConfig::default());
     let mut tcn = Tcn::new(noise, 1);
@@ -69,72 +71,76 @@ fn gain(policy: &NetPolicy) -> [f64; 2] {
     [at([1.0, 0.0]) - zero, at([0.0, 1.0]) - zero]
 }
 
-/// Gain errors `|K - K*|` of BC, DoubIL and ResiduIL with linear policies, trained on 100
-/// LQG episodes of 200 steps (20 more held out) recorded under `noise`.
-fn gain_errors(noise: NoiseConfig, seed: u64) -> [f64; 3] {
-    let train = record(100, noise, 10 * seed + 1);
-    let val = record(20, noise, 10 * seed + 2);
-    let normalizer = Normalizer::fit(&train.obs, train.n, 2).unwrap();
-    let rows = Rows::new(&train.z, &train.obs, &train.act, train.n, &normalizer);
-    let vrows = Rows::new(&val.z, &val.obs, &val.act, val.n, &normalizer);
-    let fit = FitConfig {
-        steps: 5000,
-        batch: 256,
-        lr: 1e-2,
-        linear: true,
-        patience: 0,
-        val_every: 500,
-        seed,
-        ..FitConfig::default()
-    };
-    let k_star = LqgExpert::new(&LqgConfig::default()).gain;
-    let err = |pi: &causil::nets::Mlp| {
-        let g = gain(&NetPolicy::from_mlp(pi, normalizer.clone(), None).unwrap());
-        ((g[0] - k_star[0]).powi(2) + (g[1] - k_star[1]).powi(2)).sqrt()
-    };
-    let bc = bc::train(&rows, &vrows, &fit, "bc", &mut FitContext::quiet()).unwrap();
-    let env = EnvName::Lqg.make(None).unwrap();
-    let data = DoubilData {
-        train: &rows,
-        train_anchors: Anchors {
-            z_obs: &train.z,
-            z_states: &train.states,
-        },
-        val: &vrows,
-        val_anchors: Anchors {
-            z_obs: &val.z,
-            z_states: &val.states,
-        },
+/// Records `episodes` LQG episodes of 200 steps under `noise` with the optimal controller.
+fn lqg_recording(
+    dir: &std::path::Path,
+    episodes: usize,
+    noise: NoiseConfig,
+    seed: u64,
+) -> Recording {
+    let mut env = EnvName::Lqg.make(None).unwrap();
+    let expert = causil::expert::load(EnvName::Lqg, None).unwrap();
+    let path = dir.join("lqg.mcap");
+    let info = RecordingInfo::new(env.spec(), noise, "lqg-optimal", &expert.hash, seed);
+    let mut recorder = Recorder::create(&path, info, true).unwrap();
+    let config = RecordConfig {
+        episodes,
         noise,
-        normalizer: &normalizer,
+        seed,
     };
-    let doubil_config = DoubilConfig {
-        anchor: 0.0,
-        ..DoubilConfig::default()
-    };
-    let doubil = doubil::train(
-        env.as_ref(),
-        &data,
-        &fit,
-        &doubil_config,
-        &mut FitContext::quiet(),
+    let never = std::sync::atomic::AtomicBool::new(false);
+    record(
+        env.as_mut(),
+        expert.policy.as_ref(),
+        &config,
+        &mut recorder,
+        &never,
+        &|_, _| {},
     )
     .unwrap();
-    let residuil_config = residuil::ResiduilConfig {
-        game_lr: 1e-3,
-        bc_reg: 0.0,
-        adversary_hidden: vec![],
-        ..Default::default()
-    };
-    let residuil = residuil::train(
-        &rows,
-        &vrows,
-        &fit,
-        &residuil_config,
-        &mut FitContext::quiet(),
-    )
-    .unwrap();
-    [err(&bc.pi), err(&doubil.trained.pi), err(&residuil.pi)]
+    recorder.finish().unwrap();
+    Recording::open(&path).unwrap()
+}
+
+/// Gain errors `|K - K*|` of BC, DoubIL and ResiduIL with linear policies, trained through
+/// the tool's pipeline on 120 LQG episodes (a sixth held out for validation) recorded
+/// under `noise`.
+fn gain_errors(noise: NoiseConfig, seed: u64) -> [f64; 3] {
+    let dir = tempfile::tempdir().unwrap();
+    let data = lqg_recording(dir.path(), 120, noise, 10 * seed + 1);
+    let k_star = LqgExpert::new(&LqgConfig::default()).gain;
+    let errors = [Algo::Bc, Algo::Doubil, Algo::Residuil].map(|algo| {
+        let config = TrainConfig {
+            algo,
+            horizon: None,
+            fit: FitConfig {
+                steps: 5000,
+                batch: 256,
+                lr: 1e-2,
+                linear: true,
+                patience: 0,
+                val_every: 500,
+                val_fraction: 1.0 / 6.0,
+                seed,
+                ..FitConfig::default()
+            },
+            doubil: DoubilConfig {
+                anchor: 0.0,
+                ..DoubilConfig::default()
+            },
+            residuil: residuil::ResiduilConfig {
+                game_lr: 1e-3,
+                bc_reg: 0.0,
+                adversary_hidden: vec![],
+                ..Default::default()
+            },
+            model: None,
+        };
+        let outcome = train(&data, "test", &config, &mut FitContext::quiet()).unwrap();
+        let g = gain(&outcome.policy);
+        ((g[0] - k_star[0]).powi(2) + (g[1] - k_star[1]).powi(2)).sqrt()
+    });
+    errors
 }
 
 fn shared(sigma: f64, horizon: usize) -> NoiseConfig {
@@ -145,11 +151,14 @@ fn shared(sigma: f64, horizon: usize) -> NoiseConfig {
     }
 }
 
-// Tolerances come from 8 seeds (0..8) of each setting, measured with the settings above:
-//   H = 1, sigma 1: BC 1.41..1.64, DoubIL 0.016..0.179, ResiduIL 0.005..0.229
-//   H = 2, sigma 1: BC 2.17..2.28, DoubIL 0.42..0.78 (at most 0.35 of BC), ResiduIL 0.056..0.37
-//   sigma 0:        BC and DoubIL 0.000, ResiduIL at most 0.049
+// Tolerances come from 8 seeds (0..8) of each setting, measured with the settings above
+// by `measure_tolerances` below:
+//   H = 1, sigma 1: BC 1.42..1.66, DoubIL 0.032..0.207, ResiduIL 0.086..0.224
+//   H = 2, sigma 1: BC 2.16..2.27, DoubIL 0.119..0.254, ResiduIL 0.051..0.220
+//   sigma 0:        BC and DoubIL 0.000, ResiduIL at most 0.032
 // The tests run other seeds (100..103), so they check the claim out of sample. |K*| = 4.3.
+// (Before DoubIL's stage 1 modelled the path at H >= 2, rolling every step with BC as the
+// paper does, its H = 2 errors were 0.42..0.78.)
 
 #[test]
 fn h1_bc_is_biased_while_doubil_and_residuil_recover_the_expert() {
@@ -165,7 +174,7 @@ fn h1_bc_is_biased_while_doubil_and_residuil_recover_the_expert() {
 }
 
 #[test]
-fn h2_instruments_two_steps_back_still_beat_bc() {
+fn h2_instruments_two_steps_back_recover_the_expert_too() {
     // DoubIL's stage 1 models P(a | s) alone, so its H-step resimulation misses the
     // correlation between the intermediate actions' noise and the instrument: at H = 2 it
     // removes most of BC's bias, not all (see doubil.rs). ResiduIL needs no such model.
@@ -208,19 +217,18 @@ fn resimulated_states_are_independent_of_the_recorded_noise() {
     // H = 1: the recorded state s_t carries u_{t-1}, which is also in the recorded action's
     // noise n_t = u_t + u_{t-1}; a state resimulated from s_{t-1} with fresh noise is not.
     let noise = shared(1.0, 1);
-    let data = record(100, noise, 7);
+    let data = rows(100, noise, 7);
     let env = EnvName::Lqg.make(None).unwrap();
     let expert = LqgExpert::new(&LqgConfig::default());
     let fresh_noise = doubil::FreshNoise {
-        horizon: 1,
         dims: NoiseDims::Shared,
-        scale: vec![1.0],
+        scale: vec![vec![1.0]],
     };
     let anchors = Anchors {
         z_obs: &data.z,
         z_states: &data.states,
     };
-    let fresh = doubil::resimulate(env.as_ref(), &expert, &anchors, &fresh_noise, 2, 3).unwrap();
+    let fresh = doubil::resimulate(env.as_ref(), &[&expert], &anchors, &fresh_noise, 2, 3).unwrap();
     // Velocity component of the recorded and the first fresh state of each row.
     let recorded_v: Vec<f64> = data.obs.chunks(2).map(|s| s[1]).collect();
     let fresh_v: Vec<f64> = fresh.chunks(4).map(|s| s[1]).collect();
@@ -244,4 +252,20 @@ fn resimulated_states_are_independent_of_the_recorded_noise() {
         follow > 0.7,
         "fresh vs recorded {follow}, recorded vs noise {recorded}"
     );
+}
+
+/// Re-derives the tolerances stated above:
+/// `cargo test --release --test learners -- --ignored --nocapture`.
+#[test]
+#[ignore]
+fn measure_tolerances() {
+    for (sigma, h) in [(1.0, 1), (1.0, 2), (0.0, 1), (0.0, 2)] {
+        for seed in 0..8 {
+            let e = gain_errors(shared(sigma, h), seed);
+            println!(
+                "H={h} sigma={sigma} seed={seed} bc {:.3} doubil {:.3} residuil {:.3}",
+                e[0], e[1], e[2]
+            );
+        }
+    }
 }

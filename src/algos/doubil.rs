@@ -4,7 +4,16 @@
 //! dimension. For every recorded step `t >= H` the simulator is restored to the recorded
 //! state at `t - H` (exactly: no replay from the episode start) and rolled H steps with
 //! `pi_1(s) + fresh noise`, K times, giving fresh states `s~_t^(k)` drawn from
-//! `P(s_t | s_{t-H})` but independent of the noise in the recorded `a_t`. Stage 2
+//! `P(s_t | s_{t-H})` but independent of the noise in the recorded `a_t`.
+//!
+//! For H >= 2 the rolled path needs more than `pi_1`: the action at step j of the path
+//! carries noise draws shared with the noise that moved the state there, so its
+//! distribution depends on the path since the anchor, not on the current state alone.
+//! Rolling every step with `pi_1` (the paper's method) is biased there: on the LQG system
+//! at H = 2 it left a gain error of 0.4 to 0.8 (|K*| = 4.3; BC's 2.2). Stage 1 therefore
+//! also regresses the action on (current state, anchor state) for the steps j >= 1,
+//! each with its own residual spread; at H = 2 that is the whole path, and for
+//! linear-Gaussian systems the resimulation is then exact. Stage 2
 //! minimises the projected error `E_z[(E[a_t - pi(s_t) | z])^2]` with the double-sample
 //! loss
 //!
@@ -34,6 +43,7 @@ use super::bc::{self, Trained};
 use super::{fit, matrix, mse, FitConfig, FitContext, FitReport, Learner, Rows, Validation};
 use crate::env::Env;
 use crate::error::{Error, Result};
+use crate::net_policy::NetPolicy;
 use crate::nets::{Mlp, Normalizer};
 use crate::noise::{NoiseConfig, NoiseDims, Tcn};
 use crate::policy::Policy;
@@ -89,26 +99,28 @@ pub struct Anchors<'a> {
     pub z_states: &'a [SimState],
 }
 
-/// The fresh noise of the resimulation: `a = pi_1(s) + scale * xi` with `xi ~ N(0, 1)` drawn
-/// anew at every step (stage 1 models `P(a | s)` as a Gaussian around BC), shared or
-/// independent across action dimensions as in the recording.
+/// The fresh noise of the resimulation: at step j of the H rolled from the anchor,
+/// `a = pi_1^(j)(..) + scale_j * xi` with `xi ~ N(0, 1)` drawn anew (stage 1 models the
+/// action's distribution as a Gaussian around its regression), shared or independent
+/// across action dimensions as in the recording.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FreshNoise {
-    /// Steps rolled from the restored state (H).
-    pub horizon: usize,
     /// Shared or independent draws, as in the recording.
     pub dims: NoiseDims,
-    /// Standard deviation of the stage-1 residuals per action dimension (act_dim).
-    pub scale: Vec<f64>,
+    /// Standard deviation of stage 1's residuals per action dimension, for each of the H
+    /// steps (H x act_dim).
+    pub scale: Vec<Vec<f64>>,
 }
 
-/// Resimulates K fresh observations for each anchor: restore its state, then H steps of
-/// `policy(obs) + noise`. Returns `n x K x obs_dim` row-major. Runs on all cores (one
+/// Resimulates K fresh observations for each anchor: restore its state, then H steps,
+/// step j acting with `stage1[j]` plus noise. `stage1[0]` sees the anchor's observation;
+/// for j >= 1, `stage1[j]` sees the current observation followed by the anchor's
+/// (`2 obs_dim` numbers). Returns `n x K x obs_dim` row-major. Runs on all cores (one
 /// forked env per worker); anchor i, sample k uses its own noise seed, so the result does
 /// not depend on the number of workers.
 pub fn resimulate(
     env: &dyn Env,
-    policy: &dyn Policy,
+    stage1: &[&dyn Policy],
     anchors: &Anchors<'_>,
     noise: &FreshNoise,
     samples: usize,
@@ -117,10 +129,18 @@ pub fn resimulate(
     let spec = env.spec().clone();
     let (obs_dim, act_dim) = (spec.obs_dim, spec.act_dim);
     let n = anchors.z_states.len();
-    if anchors.z_obs.len() != n * obs_dim || noise.scale.len() != act_dim {
+    let horizon = stage1.len();
+    let sizes_fit = anchors.z_obs.len() == n * obs_dim
+        && noise.scale.len() == horizon
+        && noise.scale.iter().all(|s| s.len() == act_dim)
+        && stage1.iter().enumerate().all(|(j, p)| {
+            p.obs_dim() == obs_dim * if j == 0 { 1 } else { 2 } && p.act_dim() == act_dim
+        });
+    if horizon == 0 || !sizes_fit {
         return Err(Error::Invalid(format!(
-            "resimulation: {} observation numbers and {} noise scales for {n} anchors of {obs_dim} / {act_dim}",
+            "resimulation: {} observation numbers for {n} anchors of {obs_dim}, {} stage-1 policies and {} noise scales (need H >= 1 of each, sized obs {obs_dim}, act {act_dim})",
             anchors.z_obs.len(),
+            stage1.len(),
             noise.scale.len()
         )));
     }
@@ -153,9 +173,13 @@ pub fn resimulate(
                         (i * samples + k) as u64,
                     ));
                     let mut obs = z.to_vec();
-                    for _ in 0..noise.horizon {
-                        let mut action = policy.act(&obs);
-                        for ((a, u), s) in action.iter_mut().zip(tcn.sample()).zip(&noise.scale) {
+                    for (j, (policy, scale)) in stage1.iter().zip(&noise.scale).enumerate() {
+                        let mut action = if j == 0 {
+                            policy.act(&obs)
+                        } else {
+                            policy.act(&[obs.as_slice(), z].concat())
+                        };
+                        for ((a, u), s) in action.iter_mut().zip(tcn.sample()).zip(scale) {
                             *a += s * u;
                         }
                         let step = env.step(&action)?;
@@ -273,8 +297,8 @@ impl Learner for Stage2<'_> {
 pub struct Doubil {
     /// Stage 2's policy network.
     pub trained: Trained,
-    /// Stage 1 (BC).
-    pub stage1: FitReport,
+    /// Stage 1: BC, then the path regressions of the steps j >= 1.
+    pub stage1: Vec<FitReport>,
     /// The fresh noise used (scale estimated from the stage-1 residuals).
     pub noise: FreshNoise,
     /// Fresh states generated (train and validation).
@@ -293,10 +317,15 @@ pub struct DoubilData<'a> {
     pub val: &'a Rows,
     /// Their anchors.
     pub val_anchors: Anchors<'a>,
-    /// The recording's noise structure (horizon and dims; its sigma is not used).
-    pub noise: NoiseConfig,
+    /// Whether the recording's noise draws are shared across action dimensions; the
+    /// fresh noise follows it.
+    pub dims: NoiseDims,
     /// The observation normaliser the rows were built with.
     pub normalizer: &'a Normalizer,
+    /// For an instrument lag H >= 2 (H - 1 entries; none for H = 1): the training and held-out rows of the later
+    /// resimulation steps j = 1 .. H-1, whose `obs` is the observation followed by the one
+    /// j steps earlier (`n x 2 obs_dim`, normalised) and `act` the action at the first.
+    pub history: &'a [(Rows, Rows)],
 }
 
 /// Runs both stages. `env` must simulate the recorded model (the caller checks the hash).
@@ -309,18 +338,39 @@ pub fn train(
 ) -> Result<Doubil> {
     config.validate()?;
     fit_config.validate()?;
-    if data.noise.horizon == 0 {
-        return Err(Error::Invalid(
-            "DoubIL needs an instrument lag H >= 1 (the recording has horizon 0)".into(),
-        ));
-    }
     let stage1 = bc::train(data.train, data.val, fit_config, "doubil-stage1", ctx)?;
-    let pi_1 = crate::net_policy::NetPolicy::from_mlp(&stage1.pi, data.normalizer.clone(), None)?;
-    let noise = FreshNoise {
-        horizon: data.noise.horizon,
-        dims: data.noise.dims,
-        scale: residual_scale(&stage1.pi, data.train),
+    let mut stage1_reports = vec![stage1.report.clone()];
+    let mut policies = vec![NetPolicy::from_mlp(
+        &stage1.pi,
+        data.normalizer.clone(),
+        None,
+    )?];
+    let mut scale = vec![residual_scale(&stage1.pi, data.train)];
+    // The later steps' actions depend on the path since the anchor, not on the current
+    // state alone: their noise shares draws with the noise that moved the state there.
+    // Regressing them on (current state, anchor) models that; the path has no other
+    // states at H = 2, where this is exact for linear-Gaussian systems.
+    let twice = Normalizer {
+        mean: [data.normalizer.mean.as_slice(), &data.normalizer.mean].concat(),
+        std: [data.normalizer.std.as_slice(), &data.normalizer.std].concat(),
     };
+    for (j, (train, val)) in data.history.iter().enumerate() {
+        let fitted = bc::train(
+            train,
+            val,
+            fit_config,
+            &format!("doubil-stage1-step{}", j + 1),
+            ctx,
+        )?;
+        policies.push(NetPolicy::from_mlp(&fitted.pi, twice.clone(), None)?);
+        stage1_reports.push(fitted.report);
+        scale.push(residual_scale(&fitted.pi, train));
+    }
+    let noise = FreshNoise {
+        dims: data.dims,
+        scale,
+    };
+    let stage1_policies: Vec<&dyn Policy> = policies.iter().map(|p| p as &dyn Policy).collect();
 
     let start = std::time::Instant::now();
     let k = config.samples;
@@ -328,7 +378,7 @@ pub fn train(
         let n = anchors.z_states.len() as i64;
         let raw = resimulate(
             env,
-            &pi_1,
+            &stage1_policies,
             anchors,
             &noise,
             k,
@@ -378,7 +428,7 @@ pub fn train(
             pi: learner.pi,
             report,
         },
-        stage1: stage1.report,
+        stage1: stage1_reports,
         fresh_states: (data.train_anchors.z_states.len() + data.val_anchors.z_states.len()) * k,
         noise,
         resim_s,
