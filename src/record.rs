@@ -27,7 +27,7 @@ pub struct RecordConfig {
 /// Records `config.episodes` episodes of `policy` acting on `env` into `recorder`, which
 /// must have been created with the same environment, noise and seed. `interrupted` is
 /// checked between episodes and at every step: once set, the episode under way is dropped
-/// and recording stops. `progress` hears of every episode written (episodes done so far,
+/// and recording stops. `progress` hears of every episode completed (episodes done so far,
 /// its summary). Returns the number of episodes written; the caller finishes the recorder.
 pub fn record(
     env: &mut dyn Env,
@@ -50,42 +50,67 @@ pub fn record(
             recorder.path().display()
         )));
     }
-    let mut noise = Tcn::new(config.noise, env.spec().act_dim);
-    let mut written = 0;
-    while written < config.episodes && !interrupted.load(Ordering::SeqCst) {
-        let index = recorder.episodes();
-        let (env_seed, noise_seed) = rollout::episode_seeds(config.seed, index as u64);
-        let mut steps = Vec::new();
-        let outcome = rollout::run_episode(
-            env,
-            policy,
-            &mut noise,
-            (env_seed, noise_seed),
-            true,
-            &mut |step| {
-                if interrupted.load(Ordering::SeqCst) {
-                    return Err(Error::Interrupted);
-                }
-                steps.push(step);
-                Ok(())
-            },
-        );
-        let summary = match outcome {
-            Ok(summary) => summary,
-            Err(Error::Interrupted) => break,
-            Err(e) => return Err(e),
+    // The episodes are simulated here and written on a second thread, so serialising and
+    // compressing one episode overlaps with simulating the next.
+    let first = recorder.episodes();
+    let (send, receive) = std::sync::mpsc::sync_channel::<Episode>(1);
+    let target = &mut *recorder;
+    std::thread::scope(|scope| {
+        let writer = scope.spawn(move || -> Result<()> {
+            for episode in receive {
+                target.write_episode(&episode)?;
+            }
+            Ok(())
+        });
+        let mut noise = Tcn::new(config.noise, env.spec().act_dim);
+        let mut simulated = 0;
+        let outcome = loop {
+            if simulated == config.episodes || interrupted.load(Ordering::SeqCst) {
+                break Ok(());
+            }
+            let index = first + simulated;
+            let (env_seed, noise_seed) = rollout::episode_seeds(config.seed, index as u64);
+            let mut steps = Vec::new();
+            let run = rollout::run_episode(
+                env,
+                policy,
+                &mut noise,
+                (env_seed, noise_seed),
+                true,
+                &mut |step| {
+                    if interrupted.load(Ordering::SeqCst) {
+                        return Err(Error::Interrupted);
+                    }
+                    steps.push(step);
+                    Ok(())
+                },
+            );
+            let summary = match run {
+                Ok(summary) => summary,
+                Err(Error::Interrupted) => break Ok(()),
+                Err(e) => break Err(e),
+            };
+            let episode = Episode {
+                index,
+                env_seed,
+                noise_seed,
+                steps,
+                summary,
+            };
+            // A closed channel means the writer failed: its error is reported below.
+            if send.send(episode).is_err() {
+                break Ok(());
+            }
+            simulated += 1;
+            progress(simulated, &summary);
         };
-        recorder.write_episode(&Episode {
-            index,
-            env_seed,
-            noise_seed,
-            steps,
-            summary,
-        })?;
-        written += 1;
-        progress(written, &summary);
-    }
-    Ok(written)
+        drop(send);
+        let written = writer
+            .join()
+            .unwrap_or_else(|p| std::panic::resume_unwind(p));
+        written.and(outcome)
+    })?;
+    Ok(recorder.episodes() - first)
 }
 
 /// Mean, spread and range of a quantity over episodes.

@@ -7,7 +7,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::env::{Env, Reward};
+use crate::env::{Env, Reward, Step};
 use crate::error::{Error, Result};
 use crate::noise::Tcn;
 use crate::policy::Policy;
@@ -165,20 +165,29 @@ pub fn run_episodes(
             .filter(|(i, _)| running.binary_search(i).is_ok())
             .map(|(_, lane)| lane)
             .collect();
-        let steps: Vec<Result<(Vec<f64>, crate::env::Step)>> = envs
-            .par_iter_mut()
-            .zip(work.par_iter())
-            .map(|(lane, p)| {
-                let action: Vec<f64> = p
-                    .expert_action
-                    .iter()
-                    .zip(&p.noise)
-                    .map(|(a, n)| a + n)
-                    .collect();
-                let step = lane.env.step(&action)?;
-                Ok((action, step))
-            })
-            .collect();
+        let execute = |lane: &mut &mut Lane<'_>, p: &Pending| -> Result<(Vec<f64>, Step)> {
+            let action: Vec<f64> = p
+                .expert_action
+                .iter()
+                .zip(&p.noise)
+                .map(|(a, n)| a + n)
+                .collect();
+            let step = lane.env.step(&action)?;
+            Ok((action, step))
+        };
+        // One lane steps on this thread: handing a single step to the pool costs more than
+        // the step.
+        let steps: Vec<Result<(Vec<f64>, Step)>> = if envs.len() > 1 {
+            envs.par_iter_mut()
+                .zip(work.par_iter())
+                .map(|(l, p)| execute(l, p))
+                .collect()
+        } else {
+            envs.iter_mut()
+                .zip(&work)
+                .map(|(l, p)| execute(l, p))
+                .collect()
+        };
         let mut still = Vec::with_capacity(running.len());
         for (p, step) in work.drain(..).zip(steps) {
             let (action, step) = step?;
