@@ -1,0 +1,105 @@
+//! The command line as a user meets it: help, version, exit codes, Ctrl-C.
+
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use causil::env::EnvName;
+use causil::net_policy::NetPolicy;
+use causil::nets::{NetConfig, Normalizer};
+use causil::policy_file::{save, PolicyMeta};
+
+fn causil() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_causil"))
+}
+
+#[test]
+fn help_and_version_explain_the_tool() {
+    let out = causil().arg("--help").output().unwrap();
+    assert!(out.status.success());
+    let text = String::from_utf8(out.stdout).unwrap();
+    for command in [
+        "record", "train", "eval", "detect", "kappa", "demo", "expert", "inspect",
+    ] {
+        assert!(text.contains(command), "--help does not list {command}");
+    }
+    let out = causil().arg("--version").output().unwrap();
+    assert!(String::from_utf8(out.stdout)
+        .unwrap()
+        .contains(env!("CARGO_PKG_VERSION")));
+    let out = causil().args(["train", "--help"]).output().unwrap();
+    let text = String::from_utf8(out.stdout).unwrap();
+    assert!(
+        text.contains("--weight-decay") && text.contains("--anchor") && text.contains("--game-lr")
+    );
+}
+
+#[test]
+fn bad_input_exits_with_a_message_not_a_panic() {
+    let out = causil()
+        .args(["inspect", "/no/such/file.mcap"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert!(
+        err.contains("/no/such/file.mcap") && !err.contains("panicked"),
+        "{err}"
+    );
+    let out = causil()
+        .args(["env", "info", "--env", "walker"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2), "a usage error is exit code 2");
+}
+
+#[test]
+fn ctrl_c_during_record_keeps_the_complete_episodes() {
+    let dir = tempfile::tempdir().unwrap();
+    // A 2x256 MLP expert, so an episode takes a noticeable time.
+    let env = EnvName::HalfCheetah.make(None).unwrap();
+    let spec = env.spec().clone();
+    let net = NetConfig::default();
+    let layers = causil::algos::random_layers(&net.widths(spec.obs_dim, spec.act_dim), 3);
+    let policy = NetPolicy::new(
+        Normalizer::identity(spec.obs_dim),
+        &layers,
+        net.output,
+        None,
+    )
+    .unwrap();
+    let expert = dir.path().join("expert.policy");
+    save(
+        &expert,
+        &policy,
+        &PolicyMeta::new(&spec, net, "random", serde_json::json!({})),
+    )
+    .unwrap();
+
+    let out = dir.path().join("demos.mcap");
+    let mut child = causil()
+        .args(["record", "--env", "half-cheetah", "--episodes", "500", "-o"])
+        .arg(&out)
+        .arg("--expert")
+        .arg(&expert)
+        .spawn()
+        .unwrap();
+    // Wait until the recording is under way, then interrupt it.
+    let partial = dir.path().join("demos.mcap.partial");
+    let start = Instant::now();
+    while !partial.exists() && start.elapsed() < Duration::from_secs(30) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    std::thread::sleep(Duration::from_millis(1500));
+    let killed = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(killed.success());
+    let status = child.wait().unwrap();
+    assert_eq!(status.code(), Some(130), "interrupted runs exit with 130");
+    let recording = causil::data::Recording::open(&out).unwrap();
+    let n = recording.episodes.len();
+    assert!(n >= 1 && n < 500, "{n} episodes kept");
+    assert!(recording.episodes.iter().all(|e| e.steps.len() == 1000));
+    assert!(!partial.exists());
+}
