@@ -1,45 +1,17 @@
 //! `detect` on the LQG system, where the truth is known: it must flag confounded data and
 //! stay quiet on unconfounded data (no noise; independent noise without carry-over).
 
-use std::sync::atomic::AtomicBool;
+mod common;
 
 use causil::algos::residuil::ResiduilConfig;
 use causil::algos::{Algo, FitConfig, FitContext};
-use causil::data::{Recorder, Recording, RecordingInfo};
 use causil::detect::{detect, DetectConfig, DetectReport};
-use causil::env::EnvName;
 use causil::noise::{NoiseConfig, NoiseDims};
-use causil::record::{record, RecordConfig};
 use causil::train::TrainConfig;
-
-fn recording(noise: NoiseConfig, seed: u64, dir: &std::path::Path) -> Recording {
-    let mut env = EnvName::Lqg.make(None).unwrap();
-    let expert = causil::expert::load(EnvName::Lqg, None).unwrap();
-    let path = dir.join(format!("lqg-{seed}-{}-{}.mcap", noise.sigma, noise.horizon));
-    let info = RecordingInfo::new(env.spec(), noise, "lqg-optimal", &expert.hash, seed);
-    let mut recorder = Recorder::create(&path, info, true).unwrap();
-    let config = RecordConfig {
-        episodes: 40,
-        noise,
-        seed,
-    };
-    let never = AtomicBool::new(false);
-    record(
-        env.as_mut(),
-        expert.policy.as_ref(),
-        &config,
-        &mut recorder,
-        &never,
-        &|_, _| {},
-    )
-    .unwrap();
-    recorder.finish().unwrap();
-    Recording::open(&path).unwrap()
-}
 
 fn run(noise: NoiseConfig, seed: u64) -> DetectReport {
     let dir = tempfile::tempdir().unwrap();
-    let data = recording(noise, seed, dir.path());
+    let data = common::lqg_recording(dir.path(), 40, noise, seed);
     let config = DetectConfig {
         iv: Algo::Residuil,
         splits: 3,

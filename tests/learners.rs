@@ -2,15 +2,15 @@
 //! K*. With temporally correlated noise BC's linear policy is biased away from K*, while
 //! the instrumental-variable learners recover it.
 
+mod common;
+
 use causil::algos::doubil::{self, Anchors, DoubilConfig};
 use causil::algos::{residuil, Algo, FitConfig, FitContext};
-use causil::data::{Recorder, Recording, RecordingInfo};
 use causil::env::lqg::{LqgConfig, LqgExpert};
 use causil::env::EnvName;
 use causil::net_policy::NetPolicy;
 use causil::noise::{NoiseConfig, NoiseDims, Tcn};
 use causil::policy::Policy;
-use causil::record::{record, RecordConfig};
 use causil::rollout::{episode_seeds, run_episode};
 use causil::sim::SimState;
 use causil::train::{train, TrainConfig};
@@ -71,43 +71,12 @@ fn gain(policy: &NetPolicy) -> [f64; 2] {
     [at([1.0, 0.0]) - zero, at([0.0, 1.0]) - zero]
 }
 
-/// Records `episodes` LQG episodes of 200 steps under `noise` with the optimal controller.
-fn lqg_recording(
-    dir: &std::path::Path,
-    episodes: usize,
-    noise: NoiseConfig,
-    seed: u64,
-) -> Recording {
-    let mut env = EnvName::Lqg.make(None).unwrap();
-    let expert = causil::expert::load(EnvName::Lqg, None).unwrap();
-    let path = dir.join("lqg.mcap");
-    let info = RecordingInfo::new(env.spec(), noise, "lqg-optimal", &expert.hash, seed);
-    let mut recorder = Recorder::create(&path, info, true).unwrap();
-    let config = RecordConfig {
-        episodes,
-        noise,
-        seed,
-    };
-    let never = std::sync::atomic::AtomicBool::new(false);
-    record(
-        env.as_mut(),
-        expert.policy.as_ref(),
-        &config,
-        &mut recorder,
-        &never,
-        &|_, _| {},
-    )
-    .unwrap();
-    recorder.finish().unwrap();
-    Recording::open(&path).unwrap()
-}
-
 /// Gain errors `|K - K*|` of BC, DoubIL and ResiduIL with linear policies, trained through
 /// the tool's pipeline on 120 LQG episodes (a sixth held out for validation) recorded
 /// under `noise`.
 fn gain_errors(noise: NoiseConfig, seed: u64) -> [f64; 3] {
     let dir = tempfile::tempdir().unwrap();
-    let data = lqg_recording(dir.path(), 120, noise, 10 * seed + 1);
+    let data = common::lqg_recording(dir.path(), 120, noise, 10 * seed + 1);
     let k_star = LqgExpert::new(&LqgConfig::default()).gain;
     let errors = [Algo::Bc, Algo::Doubil, Algo::Residuil].map(|algo| {
         let config = TrainConfig {

@@ -1,42 +1,20 @@
 //! Bad inputs to training and evaluation are clear errors, not panics or nonsense.
 
-use std::sync::atomic::AtomicBool;
+mod common;
 
 use causil::algos::{Algo, FitConfig, FitContext};
-use causil::data::{Recorder, Recording, RecordingInfo};
+use causil::data::Recording;
 use causil::env::EnvName;
 use causil::noise::{NoiseConfig, NoiseDims};
-use causil::record::{record, RecordConfig};
 use causil::train::{train, TrainConfig};
 
 fn lqg_recording(dir: &std::path::Path, episodes: usize) -> Recording {
-    let mut env = EnvName::Lqg.make(None).unwrap();
-    let expert = causil::expert::load(EnvName::Lqg, None).unwrap();
     let noise = NoiseConfig {
         sigma: 1.0,
         horizon: 1,
         dims: NoiseDims::Shared,
     };
-    let path = dir.join("lqg.mcap");
-    let info = RecordingInfo::new(env.spec(), noise, "lqg-optimal", &expert.hash, 0);
-    let mut recorder = Recorder::create(&path, info, true).unwrap();
-    let config = RecordConfig {
-        episodes,
-        noise,
-        seed: 0,
-    };
-    let never = AtomicBool::new(false);
-    record(
-        env.as_mut(),
-        expert.policy.as_ref(),
-        &config,
-        &mut recorder,
-        &never,
-        &|_, _| {},
-    )
-    .unwrap();
-    recorder.finish().unwrap();
-    Recording::open(&path).unwrap()
+    common::lqg_recording(dir, episodes, noise, 0)
 }
 
 fn config(algo: Algo) -> TrainConfig {

@@ -6,12 +6,10 @@ use clap::Args;
 
 use super::interrupt_flag;
 use super::output::print_json;
-use crate::algos::doubil::DoubilConfig;
-use crate::algos::residuil::ResiduilConfig;
-use crate::algos::{Algo, FitConfig, FitContext};
+use super::LearnerArgs;
+use crate::algos::{Algo, FitContext};
 use crate::data::Recording;
 use crate::detect::{detect, DetectConfig};
-use crate::train::TrainConfig;
 
 /// Tests a recording for temporally correlated noise: fits BC and an IV learner on two
 /// halves of the episodes, cross-fits their gap on held-out states (an estimate of
@@ -43,11 +41,7 @@ pub struct DetectArgs {
     #[arg(long)]
     horizon: Option<usize>,
     #[command(flatten)]
-    fit: FitConfig,
-    #[command(flatten)]
-    doubil: DoubilConfig,
-    #[command(flatten)]
-    residuil: ResiduilConfig,
+    learner: LearnerArgs,
     /// Print JSON instead of text.
     #[arg(long)]
     json: bool,
@@ -62,14 +56,7 @@ pub fn run(args: DetectArgs) -> anyhow::Result<()> {
         held_out: args.held_out,
         alpha: args.alpha,
         min_agreement: args.min_agreement,
-        train: TrainConfig {
-            algo: Algo::Bc,
-            horizon: args.horizon,
-            fit: args.fit,
-            doubil: args.doubil,
-            residuil: args.residuil,
-            model: None,
-        },
+        train: args.learner.config(Algo::Bc, args.horizon, None),
     };
     let mut ctx = FitContext {
         log: None,

@@ -9,6 +9,7 @@ mod expert_cmd;
 mod kappa_cmd;
 mod output;
 mod record_cmd;
+mod sweep_cmd;
 mod train_cmd;
 
 use std::process::ExitCode;
@@ -55,9 +56,44 @@ enum Command {
     /// Train the robots' experts (soft actor-critic) and measure SAC's throughput.
     #[command(subcommand)]
     Expert(expert_cmd::ExpertCommand),
+    /// The paper's experiment grid: BC vs DoubIL vs ResiduIL over data sizes, seeds and
+    /// noise scales; resumable, shardable (`sweep merge` joins shards).
+    Sweep(Box<sweep_cmd::SweepArgs>),
+    /// Figures and a summary table from a sweep's results file.
+    Plot(sweep_cmd::PlotArgs),
     /// Throughput benchmarks, each against a baseline measured in the same run.
     #[command(subcommand)]
     Bench(env_cmd::BenchCommand),
+}
+
+/// The learners' settings, shared by the commands that train.
+#[derive(Args)]
+pub struct LearnerArgs {
+    #[command(flatten)]
+    fit: crate::algos::FitConfig,
+    #[command(flatten)]
+    doubil: crate::algos::doubil::DoubilConfig,
+    #[command(flatten)]
+    residuil: crate::algos::residuil::ResiduilConfig,
+}
+
+impl LearnerArgs {
+    /// The training config of `algo` with these settings.
+    pub fn config(
+        self,
+        algo: crate::algos::Algo,
+        horizon: Option<usize>,
+        model: Option<std::path::PathBuf>,
+    ) -> crate::train::TrainConfig {
+        crate::train::TrainConfig {
+            algo,
+            horizon,
+            fit: self.fit,
+            doubil: self.doubil,
+            residuil: self.residuil,
+            model,
+        }
+    }
 }
 
 /// The confounding noise of a recording or an evaluation.
@@ -122,6 +158,8 @@ pub fn main() -> ExitCode {
         Command::Detect(args) => detect_cmd::run(*args),
         Command::Bench(cmd) => env_cmd::bench(cmd),
         Command::Expert(cmd) => expert_cmd::run(cmd),
+        Command::Sweep(args) => sweep_cmd::run_sweep(*args),
+        Command::Plot(args) => sweep_cmd::run_plot(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -9,12 +9,11 @@ use serde::Serialize;
 
 use super::interrupt_flag;
 use super::output::{print_json, progress};
-use crate::algos::doubil::DoubilConfig;
-use crate::algos::residuil::ResiduilConfig;
-use crate::algos::{Algo, FitConfig, FitContext, FitReport, Stop};
+use super::LearnerArgs;
+use crate::algos::{Algo, FitContext, FitReport, Stop};
 use crate::data::Recording;
 use crate::env::short_hash;
-use crate::train::{train, TrainConfig};
+use crate::train::train;
 
 /// Trains BC, DoubIL or ResiduIL on an MCAP recording and writes a policy file.
 #[derive(Args)]
@@ -44,11 +43,7 @@ pub struct TrainArgs {
     #[arg(long, default_value_t = 1)]
     threads: usize,
     #[command(flatten)]
-    fit: FitConfig,
-    #[command(flatten)]
-    doubil: DoubilConfig,
-    #[command(flatten)]
-    residuil: ResiduilConfig,
+    learner: LearnerArgs,
     /// Print a JSON report.
     #[arg(long)]
     json: bool,
@@ -74,14 +69,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     crate::nets::init_torch(args.threads)?;
     let recording = Recording::open(&args.data)?;
     let bytes = std::fs::read(&args.data).map_err(|e| crate::Error::io(&args.data, e))?;
-    let config = TrainConfig {
-        algo: args.algo,
-        horizon: args.horizon,
-        fit: args.fit,
-        doubil: args.doubil,
-        residuil: args.residuil,
-        model: args.model,
-    };
+    let config = args.learner.config(args.algo, args.horizon, args.model);
     let log_path = args.log.unwrap_or_else(|| {
         let mut p = args.output.clone().into_os_string();
         p.push(".log.jsonl");

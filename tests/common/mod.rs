@@ -1,0 +1,40 @@
+//! Helpers shared by the integration tests.
+
+use std::sync::atomic::AtomicBool;
+
+use causil::data::{Recorder, Recording, RecordingInfo};
+use causil::env::EnvName;
+use causil::noise::NoiseConfig;
+use causil::record::{record, RecordConfig};
+
+/// Records `episodes` LQG episodes (200 steps each) of the optimal controller under
+/// `noise` into `dir/lqg.mcap` and reads them back.
+pub fn lqg_recording(
+    dir: &std::path::Path,
+    episodes: usize,
+    noise: NoiseConfig,
+    seed: u64,
+) -> Recording {
+    let mut env = EnvName::Lqg.make(None).unwrap();
+    let expert = causil::expert::load(EnvName::Lqg, None).unwrap();
+    let path = dir.join("lqg.mcap");
+    let info = RecordingInfo::new(env.spec(), noise, &expert.description, &expert.hash, seed);
+    let mut recorder = Recorder::create(&path, info, true).unwrap();
+    let config = RecordConfig {
+        episodes,
+        noise,
+        seed,
+    };
+    let never = AtomicBool::new(false);
+    record(
+        env.as_mut(),
+        expert.policy.as_ref(),
+        &config,
+        &mut recorder,
+        &never,
+        &|_, _| {},
+    )
+    .unwrap();
+    recorder.finish().unwrap();
+    Recording::open(&path).unwrap()
+}
