@@ -77,3 +77,32 @@ fn stays_quiet_without_confounding() {
         );
     }
 }
+
+/// Measures the false alarm rate stated in the note:
+/// `cargo test --release --test detect -- --ignored --nocapture`.
+#[test]
+#[ignore]
+fn measure_false_alarms() {
+    let mut alarms = [0, 0, 0];
+    let seeds = 10..30;
+    for seed in seeds.clone() {
+        for (i, n) in [noise(0.0, 1), noise(1.0, 0), noise(1.0, 1)]
+            .into_iter()
+            .enumerate()
+        {
+            let r = run(n, seed);
+            alarms[i] += r.detected as usize;
+            println!(
+                "seed {seed} sigma {} H {}: detected {} p {:.4} agreement {:.2}",
+                n.sigma, n.horizon, r.detected, r.p_value, r.agreement
+            );
+        }
+    }
+    println!(
+        "detections over {} seeds: sigma 0 {}, independent {}, confounded {}",
+        seeds.len(),
+        alarms[0],
+        alarms[1],
+        alarms[2]
+    );
+}
