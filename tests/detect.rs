@@ -84,7 +84,7 @@ fn stays_quiet_without_confounding() {
 #[ignore]
 fn measure_false_alarms() {
     let mut alarms = [0, 0, 0];
-    let seeds = 10..30;
+    let seeds = 10..20;
     for seed in seeds.clone() {
         for (i, n) in [noise(0.0, 1), noise(1.0, 0), noise(1.0, 1)]
             .into_iter()

@@ -222,16 +222,18 @@ struct Stage2<'a> {
     rng: rand_chacha::ChaCha8Rng,
 }
 
-/// `pi` over the samples `which` of fresh observations `fresh` (b x K x obs_dim):
-/// the mean over those samples, b x act_dim.
-fn sample_mean(pi: &Mlp, fresh: &Tensor, which: &[i64]) -> Tensor {
+/// The samples `which` of fresh observations `fresh` (b x K x obs_dim), stacked:
+/// (b x |which|) x obs_dim, sample-minor.
+fn pick(fresh: &Tensor, which: &[i64]) -> Tensor {
     let (b, d) = (fresh.size()[0], fresh.size()[2]);
-    let m = which.len() as i64;
-    let picked = fresh
+    fresh
         .index_select(1, &Tensor::of_slice(which))
-        .reshape(&[b * m, d]);
-    pi.forward(&picked)
-        .view([b, m, -1])
+        .reshape(&[b * which.len() as i64, d])
+}
+
+/// The per-row mean of `m` consecutive outputs: (b x m) x act_dim -> b x act_dim.
+fn mean_of_samples(out: &Tensor, m: i64) -> Tensor {
+    out.view([-1, m, out.size()[1]])
         .mean_dim(Some(&[1i64][..]), false, Kind::Float)
 }
 
@@ -242,16 +244,26 @@ impl Learner for Stage2<'_> {
         let mut order: Vec<i64> = (0..k).collect();
         order.shuffle(&mut self.rng);
         let (a_half, b_half) = order.split_at(order.len() / 2);
+        let m = a_half.len() as i64;
         let fresh = self.train_fresh.index_select(0, idx);
         let act = self.train.act.index_select(0, idx);
-        let factor_a = tch::no_grad(|| sample_mean(&self.pi, &fresh, a_half) - &act);
-        let factor_b = sample_mean(&self.pi, &fresh, b_half) - &act;
+        let factor_a = tch::no_grad(|| mean_of_samples(&self.pi.forward(&pick(&fresh, a_half)), m) - &act);
+        // One forward pass for the B half and, with an anchor, the recorded observations.
+        let b_rows = pick(&fresh, b_half);
+        let n_b = b_rows.size()[0];
+        let input = if self.config.anchor > 0.0 {
+            Tensor::cat(&[b_rows, self.train.obs.index_select(0, idx)], 0)
+        } else {
+            b_rows
+        };
+        let out = self.pi.forward(&input);
+        let factor_b = mean_of_samples(&out.narrow(0, 0, n_b), m) - &act;
         let double_sample = (factor_a * factor_b)
             .sum_dim_intlist(Some(&[1i64][..]), false, Kind::Float)
             .mean(Kind::Float);
         let loss = if self.config.anchor > 0.0 {
-            let obs = self.train.obs.index_select(0, idx);
-            double_sample + self.config.anchor * mse(&self.pi.forward(&obs), &act)
+            let anchored = out.narrow(0, n_b, act.size()[0]);
+            double_sample + self.config.anchor * mse(&anchored, &act)
         } else {
             double_sample
         };
