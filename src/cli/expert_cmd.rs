@@ -15,6 +15,7 @@ use crate::expert::sac::{self, Finish, Sac, SacConfig, Timings};
 /// Python on a 2-core machine like ours (one torch thread).
 const SB3_STEPS_PER_S: f64 = 84.0;
 
+/// The `expert` subcommands.
 #[derive(Subcommand)]
 pub enum ExpertCommand {
     /// Trains an expert with soft actor-critic on the noiseless robot (resumable).
@@ -23,6 +24,7 @@ pub enum ExpertCommand {
     Bench(BenchArgs),
 }
 
+/// Arguments of `expert train`.
 #[derive(Args)]
 pub struct TrainArgs {
     /// The robot (half-cheetah or ant).
@@ -54,6 +56,7 @@ pub struct TrainArgs {
     json: bool,
 }
 
+/// Arguments of `expert bench`.
 #[derive(Args)]
 pub struct BenchArgs {
     /// The robot.
@@ -109,13 +112,18 @@ struct BenchReport {
     env_steps_per_s: f64,
     /// Gradient steps per second of update time.
     grad_steps_per_s: f64,
+    /// Env steps per second of this process's CPU time (robust to a shared machine).
+    env_steps_per_cpu_s: f64,
     /// env_steps_per_s over the SB3 reference.
     ratio_vs_sb3: f64,
+    /// env_steps_per_cpu_s over the SB3 reference.
+    cpu_ratio_vs_sb3: f64,
     sb3_steps_per_s: f64,
     split_ms: SplitMs,
     acting_us: sac::ActingTimes,
 }
 
+/// Runs an `expert` subcommand.
 pub fn run(cmd: ExpertCommand) -> anyhow::Result<()> {
     match cmd {
         ExpertCommand::Train(args) => train(*args),
@@ -217,6 +225,7 @@ fn bench(args: BenchArgs) -> anyhow::Result<()> {
         learner.step()?;
     }
     let before = learner.timings();
+    let cpu_before = cpu_seconds()?;
     let start = Instant::now();
     for i in 0..args.steps {
         if interrupt_flag().load(std::sync::atomic::Ordering::SeqCst) {
@@ -228,6 +237,7 @@ fn bench(args: BenchArgs) -> anyhow::Result<()> {
         }
     }
     let wall = start.elapsed().as_secs_f64();
+    let cpu = cpu_seconds()? - cpu_before;
     bar.finish_and_clear();
     let after = learner.timings();
     let acting = learner.bench_acting(args.act_calls)?;
@@ -260,7 +270,9 @@ fn bench(args: BenchArgs) -> anyhow::Result<()> {
         steps: args.steps,
         env_steps_per_s,
         grad_steps_per_s: args.steps as f64 / update_s,
+        env_steps_per_cpu_s: args.steps as f64 / cpu,
         ratio_vs_sb3: env_steps_per_s / SB3_STEPS_PER_S,
+        cpu_ratio_vs_sb3: args.steps as f64 / cpu / SB3_STEPS_PER_S,
         sb3_steps_per_s: SB3_STEPS_PER_S,
         split_ms: split,
         acting_us: acting,
@@ -274,6 +286,10 @@ fn bench(args: BenchArgs) -> anyhow::Result<()> {
         args.env, report.env_steps_per_s, report.ratio_vs_sb3, report.grad_steps_per_s
     );
     println!(
+        "{:.1} env+update steps per CPU second ({:.2}x the reference): the wall-clock figure is lower when other work shares the cores",
+        report.env_steps_per_cpu_s, report.cpu_ratio_vs_sb3
+    );
+    println!(
         "per step (ms): env {:.3}  act {:.3}  sample {:.3}  alpha {:.3}  critic {:.3}  actor {:.3}  polyak {:.3}  other {:.3}",
         s.env, s.act, s.sample, s.alpha, s.critic, s.actor, s.polyak, s.other
     );
@@ -283,4 +299,24 @@ fn bench(args: BenchArgs) -> anyhow::Result<()> {
         a.torch_no_grad, a.net_policy, a.net_policy_with_export
     );
     Ok(())
+}
+
+/// User plus system CPU seconds of this process so far, from `/proc/self/stat` (clock
+/// ticks of 1/100 s, Linux's USER_HZ).
+fn cpu_seconds() -> anyhow::Result<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat")?;
+    // Fields after the parenthesised command name, starting at field 3 (state); utime and
+    // stime are fields 14 and 15.
+    let rest = stat
+        .rsplit_once(')')
+        .map(|(_, r)| r)
+        .ok_or_else(|| anyhow::anyhow!("unexpected /proc/self/stat: {stat}"))?;
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    let ticks = |i: usize| -> anyhow::Result<f64> {
+        Ok(fields
+            .get(i)
+            .ok_or_else(|| anyhow::anyhow!("/proc/self/stat has no field {}", i + 3))?
+            .parse::<f64>()?)
+    };
+    Ok((ticks(11)? + ticks(12)?) / 100.0)
 }

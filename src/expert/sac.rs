@@ -136,7 +136,7 @@ impl SacConfig {
     /// Checks the settings before any work.
     pub fn validate(&self) -> Result<()> {
         let finite_pos = |v: f64| v.is_finite() && v > 0.0;
-        let problem = if self.hidden.iter().any(|&w| w == 0) {
+        let problem = if self.hidden.contains(&0) {
             format!("hidden widths must be at least 1, got {:?}", self.hidden)
         } else if !finite_pos(self.lr) {
             format!("the learning rate must be finite and > 0, got {}", self.lr)
@@ -695,11 +695,6 @@ impl Sac {
     /// The word position of the learner's RNG (how many 32-bit words it has drawn).
     pub fn rng_position(&self) -> u128 {
         self.rng.get_word_pos()
-    }
-
-    /// The env this learner trains on.
-    pub fn env(&self) -> &dyn Env {
-        self.env.as_ref()
     }
 
     /// Every variable (actor, critics, target critics, temperature) by a qualified name,
@@ -1325,7 +1320,7 @@ pub fn train(
         if eval_due || step == config.steps {
             let mean = evaluate_and_log(&sac, &mut log, &log_path)?;
             last_eval = Some((mean, step));
-            if run.best_eval.map_or(true, |(best, _)| mean >= best) {
+            if run.best_eval.is_none_or(|(best, _)| mean >= best) {
                 run.best_eval = Some((mean, step));
                 let policy = sac.policy()?;
                 crate::policy_file::save(&best_path, &policy, &sac.policy_meta()?)?;
