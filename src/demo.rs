@@ -1,21 +1,20 @@
 //! The one-command demonstration: record confounded demonstrations with the shipped
 //! expert, train BC, DoubIL and ResiduIL on them, evaluate all three against the expert,
-//! and print one comparison table.
+//! and print one comparison table. It is one cell of the sweep's pipeline and uses its
+//! pieces ([`crate::sweep::record_expert`], [`crate::sweep::score`]).
 
-use std::path::{Path, PathBuf};
-use std::sync::atomic::AtomicBool;
+use std::path::PathBuf;
 use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 
 use crate::algos::{Algo, FitConfig, FitContext};
-use crate::data::{Recorder, Recording, RecordingInfo};
 use crate::env::{short_hash, EnvName, Reward};
 use crate::error::Result;
-use crate::eval::{action_error, evaluate, EvalConfig};
 use crate::noise::{NoiseConfig, NoiseDims};
 use crate::policy::Policy;
-use crate::record::{record, RecordConfig};
+use crate::record::RecordConfig;
+use crate::sweep::{record_expert, score, TestSets};
 use crate::train::{train, TrainConfig};
 
 /// What the demo runs.
@@ -108,38 +107,6 @@ pub struct DemoReport {
     pub rows: Vec<DemoRow>,
 }
 
-fn record_file(
-    env: EnvName,
-    expert: &crate::expert::Expert,
-    noise: NoiseConfig,
-    episodes: usize,
-    seed: u64,
-    path: &Path,
-    interrupted: &AtomicBool,
-) -> Result<Recording> {
-    let mut e = env.make(None)?;
-    let info = RecordingInfo::new(e.spec(), noise, &expert.description, &expert.hash, seed);
-    let mut recorder = Recorder::create(path, info, true)?;
-    let config = RecordConfig {
-        episodes,
-        noise,
-        seed,
-    };
-    let written = record(
-        e.as_mut(),
-        expert.policy.as_ref(),
-        &config,
-        &mut recorder,
-        interrupted,
-        &|_, _| {},
-    )?;
-    recorder.finish()?;
-    if written < episodes {
-        return Err(crate::Error::Interrupted);
-    }
-    Recording::open(path)
-}
-
 /// Runs the demo; `status` hears of each stage as it starts.
 pub fn run(
     config: &DemoConfig,
@@ -153,34 +120,30 @@ pub fn run(
     let t = Instant::now();
     let dir = &config.out_dir;
     let train_path = dir.join("train.mcap");
-    let data = record_file(
-        config.env,
-        &expert,
-        config.noise,
-        config.episodes,
-        config.seed,
-        &train_path,
-        ctx.interrupted,
-    )?;
+    let record = |episodes, noise, seed, path: &std::path::Path| {
+        let record_config = RecordConfig {
+            episodes,
+            noise,
+            seed,
+        };
+        record_expert(config.env, &expert, &record_config, path, ctx.interrupted)
+    };
+    let data = record(config.episodes, config.noise, config.seed, &train_path)?;
     let test_seed = crate::seeds::derive(config.seed, "demo-test", 0);
-    let noisy = record_file(
-        config.env,
-        &expert,
-        config.noise,
-        config.test_episodes,
-        test_seed,
-        &dir.join("test-noisy.mcap"),
-        ctx.interrupted,
-    )?;
-    let clean = record_file(
-        config.env,
-        &expert,
-        NoiseConfig::none(),
-        config.test_episodes,
-        test_seed,
-        &dir.join("test-noiseless.mcap"),
-        ctx.interrupted,
-    )?;
+    let tests = TestSets {
+        noisy: record(
+            config.test_episodes,
+            config.noise,
+            test_seed,
+            &dir.join("test-noisy.mcap"),
+        )?,
+        noiseless: record(
+            config.test_episodes,
+            NoiseConfig::none(),
+            test_seed,
+            &dir.join("test-noiseless.mcap"),
+        )?,
+    };
     let record_s = t.elapsed().as_secs_f64();
     let data_hash =
         short_hash(&std::fs::read(&train_path).map_err(|e| crate::Error::io(&train_path, e))?);
@@ -221,36 +184,22 @@ pub fn run(
     let mut rows = Vec::new();
     let candidates = std::iter::once(("expert".to_string(), expert.policy, 0.0)).chain(learned);
     for (name, policy, train_s) in candidates {
-        let mean = |noise: NoiseConfig| -> Result<(f64, Reward)> {
-            let eval = EvalConfig {
-                episodes: config.eval_episodes,
-                noise,
-                seed: eval_seed,
-            };
-            let episodes = evaluate(env.as_ref(), policy.as_ref(), &eval)?;
-            let n = episodes.len() as f64;
-            let mut terms = Reward::default();
-            for e in &episodes {
-                terms.accumulate(&e.reward);
-            }
-            let terms = Reward {
-                forward: terms.forward / n,
-                control: terms.control / n,
-                contact: terms.contact / n,
-                healthy: terms.healthy / n,
-            };
-            Ok((terms.total(), terms))
-        };
-        let (return_tcn, terms_tcn) = mean(config.noise)?;
-        let (return_noiseless, terms_noiseless) = mean(NoiseConfig::none())?;
+        let scores = score(
+            env.as_ref(),
+            policy.as_ref(),
+            config.noise,
+            config.eval_episodes,
+            eval_seed,
+            &tests,
+        )?;
         rows.push(DemoRow {
             name,
-            return_tcn,
-            terms_tcn,
-            return_noiseless,
-            terms_noiseless,
-            action_error_noisy: action_error(policy.as_ref(), &noisy)?,
-            action_error_noiseless: action_error(policy.as_ref(), &clean)?,
+            return_tcn: scores.tcn.mean,
+            terms_tcn: scores.tcn.terms,
+            return_noiseless: scores.noiseless.mean,
+            terms_noiseless: scores.noiseless.terms,
+            action_error_noisy: scores.action_error_noisy,
+            action_error_noiseless: scores.action_error_noiseless,
             train_s,
         });
     }

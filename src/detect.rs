@@ -151,16 +151,23 @@ pub fn detect(
     let obs_dim = recording.info.obs_dim;
     let n = obs.len() / obs_dim;
 
-    let fit =
-        |episodes: &[usize], algo: Algo, ctx: &mut FitContext<'_>| -> Result<Box<dyn Policy>> {
-            let config = TrainConfig {
-                algo,
-                ..config.train.clone()
-            };
-            Ok(Box::new(
-                train(&subset(recording, episodes), "detect", &config, ctx)?.policy,
-            ))
+    // Every fit gets its own seed: fits of the two halves that shared an initialisation
+    // and minibatch order would share their optimisation error too, which the cross-fit
+    // would then mistake for a bias common to both halves.
+    let fit = |episodes: &[usize],
+               algo: Algo,
+               fit_index: u64,
+               ctx: &mut FitContext<'_>|
+     -> Result<Box<dyn Policy>> {
+        let mut train_config = TrainConfig {
+            algo,
+            ..config.train.clone()
         };
+        train_config.fit.seed = seeds::derive(config.train.fit.seed, "detect-fit", fit_index);
+        Ok(Box::new(
+            train(&subset(recording, episodes), "detect", &train_config, ctx)?.policy,
+        ))
+    };
     let mut per_split = Vec::with_capacity(config.splits);
     let mut field_sum = vec![0.0; n];
     for r in 0..config.splits {
@@ -170,15 +177,16 @@ pub fn detect(
             seeds::derive(config.train.fit.seed, "detect-split", r as u64),
         );
         let (a, b) = halves.split_at(halves.len() / 2);
+        let first = 4 * r as u64;
         let d_a = gap_field(
-            fit(a, Algo::Bc, ctx)?.as_ref(),
-            fit(a, config.iv, ctx)?.as_ref(),
+            fit(a, Algo::Bc, first, ctx)?.as_ref(),
+            fit(a, config.iv, first + 1, ctx)?.as_ref(),
             &obs,
             n,
         );
         let d_b = gap_field(
-            fit(b, Algo::Bc, ctx)?.as_ref(),
-            fit(b, config.iv, ctx)?.as_ref(),
+            fit(b, Algo::Bc, first + 2, ctx)?.as_ref(),
+            fit(b, config.iv, first + 3, ctx)?.as_ref(),
             &obs,
             n,
         );

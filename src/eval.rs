@@ -92,6 +92,21 @@ pub fn action_error(policy: &dyn Policy, recording: &Recording) -> Result<f64> {
     Ok(total / steps.len() as f64)
 }
 
+/// Mean and standard error of the mean (sample standard deviation over `sqrt(n)`; 0 for
+/// a single value, NaN for none).
+pub fn mean_se(values: &[f64]) -> (f64, f64) {
+    if values.is_empty() {
+        return (f64::NAN, f64::NAN);
+    }
+    let n = values.len() as f64;
+    let mean = values.iter().sum::<f64>() / n;
+    if values.len() < 2 {
+        return (mean, 0.0);
+    }
+    let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0);
+    (mean, (var / n).sqrt())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

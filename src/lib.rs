@@ -28,4 +28,5 @@ pub mod policy_file;
 pub mod record;
 pub mod rollout;
 pub mod seeds;
+pub mod sweep;
 pub mod train;

@@ -22,7 +22,7 @@ fn run(noise: NoiseConfig, seed: u64) -> DetectReport {
             algo: Algo::Bc,
             horizon: None,
             fit: FitConfig {
-                steps: 2000,
+                steps: 4000,
                 batch: 256,
                 lr: 1e-2,
                 linear: true,
@@ -84,7 +84,7 @@ fn stays_quiet_without_confounding() {
 #[ignore]
 fn measure_false_alarms() {
     let mut alarms = [0, 0, 0];
-    let seeds = 10..20;
+    let seeds = 10u64..20;
     for seed in seeds.clone() {
         for (i, n) in [noise(0.0, 1), noise(1.0, 0), noise(1.0, 1)]
             .into_iter()
@@ -100,7 +100,7 @@ fn measure_false_alarms() {
     }
     println!(
         "detections over {} seeds: sigma 0 {}, independent {}, confounded {}",
-        seeds.len(),
+        seeds.end - seeds.start,
         alarms[0],
         alarms[1],
         alarms[2]

@@ -247,7 +247,8 @@ impl Learner for Stage2<'_> {
         let m = a_half.len() as i64;
         let fresh = self.train_fresh.index_select(0, idx);
         let act = self.train.act.index_select(0, idx);
-        let factor_a = tch::no_grad(|| mean_of_samples(&self.pi.forward(&pick(&fresh, a_half)), m) - &act);
+        let factor_a =
+            tch::no_grad(|| mean_of_samples(&self.pi.forward(&pick(&fresh, a_half)), m) - &act);
         // One forward pass for the B half and, with an anchor, the recorded observations.
         let b_rows = pick(&fresh, b_half);
         let n_b = b_rows.size()[0];

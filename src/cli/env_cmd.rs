@@ -5,8 +5,9 @@ use std::path::PathBuf;
 use clap::{Args, Subcommand, ValueEnum};
 use serde::Serialize;
 
-use super::output::{mean_se, print_json, progress};
+use super::output::{print_json, progress};
 use crate::env::{EnvName, EnvSpec, Reward};
+use crate::eval::mean_se;
 use crate::noise::{NoiseConfig, Tcn};
 use crate::policy::{Policy, RandomPolicy, ZeroPolicy};
 use crate::rollout::{episode_seeds, run_episode, EpisodeSummary};

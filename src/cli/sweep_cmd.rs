@@ -1,0 +1,278 @@
+//! `causil sweep` (the paper's grid of cells, resumable and shardable), `causil sweep
+//! merge` (joins shards) and `causil plot` (the figures of a results file).
+
+use std::cell::RefCell;
+use std::path::PathBuf;
+use std::sync::atomic::AtomicBool;
+
+use anyhow::Context;
+use clap::{Args, Subcommand};
+
+use super::output::{print_json, progress};
+use super::{interrupt_flag, LearnerArgs};
+use crate::env::EnvName;
+use crate::noise::NoiseDims;
+use crate::sweep::{self, Event, Hooks, LearnerSettings, Shard, SweepConfig};
+
+/// Runs the paper's experiment: for every noise scale, dataset seed, data size and learner
+/// (BC, DoubIL, ResiduIL), train on recorded expert demonstrations and evaluate (returns
+/// under TCN and without noise, action error against the expert on held-out noisy and
+/// noiseless rollouts); one JSON line per cell in the results file, plus one per sigma for
+/// the expert. A rerun skips the cells the file holds, so a sweep can be stopped at any
+/// point (Ctrl-C stops after the current cell; a second Ctrl-C quits at once, losing only
+/// that cell) and resumed. `--shard i/N` runs every N-th cell, e.g. as a SLURM job array
+/// (`--array=0-3` with `--shard $SLURM_ARRAY_TASK_ID/4`); `causil sweep merge` joins the
+/// shards' files.
+#[derive(Args)]
+#[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
+pub struct SweepArgs {
+    #[command(subcommand)]
+    command: Option<SweepCommand>,
+    #[command(flatten)]
+    run: RunArgs,
+}
+
+#[derive(Subcommand)]
+enum SweepCommand {
+    /// Joins results files (a sweep's shards) into one: one row per cell; rows of one cell
+    /// made with different setups are refused.
+    Merge(MergeArgs),
+}
+
+#[derive(Args)]
+struct MergeArgs {
+    /// The results files to join.
+    #[arg(required = true)]
+    inputs: Vec<PathBuf>,
+    /// The joined file.
+    #[arg(short, long)]
+    output: PathBuf,
+    /// Overwrite the output if it exists.
+    #[arg(long)]
+    force: bool,
+}
+
+#[derive(Args)]
+struct RunArgs {
+    /// The environment.
+    #[arg(long, value_enum, required = true)]
+    env: Option<EnvName>,
+    /// Training set sizes in episodes [default: 10 20 30 40 50].
+    #[arg(long, num_args = 1..)]
+    sizes: Vec<usize>,
+    /// Number of dataset seeds (0, 1, ...) [default: 4].
+    #[arg(long)]
+    seeds: Option<usize>,
+    /// Noise scales sigma [default: 3 for half-cheetah, 2 for ant, 1 for lqg].
+    #[arg(long, num_args = 1..)]
+    sigma: Vec<f64>,
+    /// How many past draws each step's noise carries (H): a_t = pi(s_t) + u_t + ... + u_{t-H}.
+    #[arg(long = "noise-horizon", default_value_t = 1)]
+    noise_horizon: usize,
+    /// One draw per step shared by every action dimension, or one per dimension.
+    #[arg(long, value_enum, default_value = "shared")]
+    noise_dims: NoiseDims,
+    /// Instrument lag H of the learners (default: the noise horizon).
+    #[arg(long)]
+    horizon: Option<usize>,
+    /// Evaluation episodes per cell and noise setting [default: 100].
+    #[arg(long)]
+    eval_episodes: Option<usize>,
+    /// Episodes of each held-out test set (noisy and noiseless expert rollouts) [default: 10].
+    #[arg(long)]
+    test_episodes: Option<usize>,
+    /// The JSON-lines results file (appended to; finished cells are skipped).
+    #[arg(long, required = true)]
+    results: Option<PathBuf>,
+    /// Where recordings, policies and training logs are kept [default: sweep-work next to
+    /// the results file].
+    #[arg(long)]
+    work_dir: Option<PathBuf>,
+    /// Run only the cells whose index modulo N is i.
+    #[arg(long, default_value = "0/1")]
+    shard: Shard,
+    /// Run at most this many cells, then stop (e.g. to fit a job's time limit).
+    #[arg(long)]
+    max_cells: Option<usize>,
+    /// The expert's policy file (default: the shipped one).
+    #[arg(long)]
+    expert: Option<PathBuf>,
+    /// Threads for libtorch (1 is fastest for these network sizes; run shards in parallel
+    /// instead).
+    #[arg(long, default_value_t = 1)]
+    threads: usize,
+    /// Print a JSON report at the end.
+    #[arg(long)]
+    json: bool,
+    #[command(flatten)]
+    learner: LearnerArgs,
+}
+
+/// Draws the paper's panels from a sweep's results file, as PNG and SVG: action error on
+/// noisy and noiseless test states, return under TCN and without noise, and forward reward
+/// under TCN, each against data size (mean ± s.e. over seeds, one line per learner, the
+/// expert as a reference line); and against sigma for every size the file holds at several
+/// sigmas. Prints the summary table at the largest size.
+#[derive(Args)]
+pub struct PlotArgs {
+    /// The results file.
+    #[arg(long)]
+    results: PathBuf,
+    /// Directory for the figures.
+    #[arg(long)]
+    out: PathBuf,
+    /// The training-settings hash to plot, when the file holds several.
+    #[arg(long)]
+    config: Option<String>,
+}
+
+/// Runs `causil sweep` or `causil sweep merge`.
+pub fn run_sweep(args: SweepArgs) -> anyhow::Result<()> {
+    match args.command {
+        Some(SweepCommand::Merge(merge)) => run_merge(merge),
+        None => run_cells(args.run),
+    }
+}
+
+fn run_merge(args: MergeArgs) -> anyhow::Result<()> {
+    let report = sweep::merge(&args.inputs, &args.output, args.force)?;
+    println!(
+        "{}: {} rows from {} files ({} duplicates dropped)",
+        args.output.display(),
+        report.written,
+        args.inputs.len(),
+        report.duplicates
+    );
+    Ok(())
+}
+
+fn run_cells(args: RunArgs) -> anyhow::Result<()> {
+    let (Some(env), Some(results)) = (args.env, args.results) else {
+        anyhow::bail!("--env and --results are required");
+    };
+    crate::nets::init_torch(args.threads)?;
+    let base = SweepConfig::new(env, results.clone());
+    let config = SweepConfig {
+        sigmas: if args.sigma.is_empty() {
+            base.sigmas
+        } else {
+            args.sigma
+        },
+        sizes: if args.sizes.is_empty() {
+            base.sizes
+        } else {
+            args.sizes
+        },
+        seeds: args.seeds.unwrap_or(base.seeds),
+        noise_horizon: args.noise_horizon,
+        noise_dims: args.noise_dims,
+        learners: LearnerSettings {
+            horizon: args.horizon,
+            fit: args.learner.fit,
+            doubil: args.learner.doubil,
+            residuil: args.learner.residuil,
+        },
+        eval_episodes: args.eval_episodes.unwrap_or(base.eval_episodes),
+        test_episodes: args.test_episodes.unwrap_or(base.test_episodes),
+        expert: args.expert,
+        work_dir: args.work_dir.unwrap_or(base.work_dir),
+        shard: args.shard,
+        max_cells: args.max_cells,
+        ..base
+    };
+    config.validate()?;
+    let bar = progress(0, "sweep");
+    // A hidden bar (stderr not a terminal, e.g. a cluster job's log) prints nothing.
+    let say = |line: String| {
+        if bar.is_hidden() {
+            eprintln!("{line}");
+        } else {
+            bar.println(line);
+        }
+    };
+    let current = RefCell::new(String::new());
+    let event = |e: Event<'_>| match e {
+        Event::Plan(plan) => {
+            bar.set_length(plan.to_run as u64);
+            say(format!(
+                "{} cells in the grid, {} in shard {}/{}, {} finished before: running {}",
+                plan.grid,
+                plan.in_shard,
+                config.shard.index,
+                config.shard.count,
+                plan.finished,
+                plan.to_run
+            ));
+        }
+        Event::Note(note) => say(note.to_string()),
+        Event::Start(key) => {
+            *current.borrow_mut() = key.to_string();
+            bar.set_message(key.to_string());
+        }
+        Event::Done(row) => {
+            let s = &row.scores;
+            say(format!(
+                "{}: error noisy {:.4}, noiseless {:.4}; return tcn {:.1} ± {:.1}, noiseless \
+                 {:.1} ± {:.1} ({:.0} s)",
+                row.key,
+                s.action_error_noisy,
+                s.action_error_noiseless,
+                s.tcn.mean,
+                s.tcn.se,
+                s.noiseless.mean,
+                s.noiseless.se,
+                row.timing.total_s
+            ));
+            bar.inc(1);
+        }
+    };
+    let fit = |stage: &str, step: usize, total: usize, _: &crate::algos::Validation| {
+        bar.set_message(format!("{}: {stage} {step}/{total}", current.borrow()));
+    };
+    // The first Ctrl-C lets the current cell finish; the second quits at once (the
+    // cell in progress is then simply not written).
+    let never = AtomicBool::new(false);
+    let hooks = Hooks {
+        stop: interrupt_flag(),
+        abort: &never,
+        event: &event,
+        fit: &fit,
+    };
+    let report = sweep::run(&config, &hooks).with_context(|| {
+        let cell = current.borrow();
+        if cell.is_empty() {
+            format!("sweep into {}", results.display())
+        } else {
+            format!("sweep into {}, cell {cell}", results.display())
+        }
+    })?;
+    bar.finish_and_clear();
+    if args.json {
+        print_json(&report)?;
+    } else {
+        println!(
+            "ran {} cells in {:.0} s ({} finished before, {} remain in this shard); results in {}",
+            report.ran,
+            report.wall_s,
+            report.plan.finished,
+            report.remaining,
+            results.display()
+        );
+    }
+    if report.interrupted {
+        eprintln!("interrupted: rerun the same command to resume");
+        return Err(crate::Error::Interrupted.into());
+    }
+    Ok(())
+}
+
+/// Runs `causil plot`.
+pub fn run_plot(args: PlotArgs) -> anyhow::Result<()> {
+    let rows = sweep::read_results(&args.results)?;
+    let points = sweep::summarize(&rows, args.config.as_deref())?;
+    let written = sweep::plot(&points, &args.out)
+        .with_context(|| format!("plotting {}", args.results.display()))?;
+    print!("{}", sweep::table(&points));
+    println!("wrote {} files to {}", written.len(), args.out.display());
+    Ok(())
+}
