@@ -99,7 +99,7 @@ fn ctrl_c_during_record_keeps_the_complete_episodes() {
     assert_eq!(status.code(), Some(130), "interrupted runs exit with 130");
     let recording = causil::data::Recording::open(&out).unwrap();
     let n = recording.episodes.len();
-    assert!(n >= 1 && n < 500, "{n} episodes kept");
+    assert!((1..500).contains(&n), "{n} episodes kept");
     assert!(recording.episodes.iter().all(|e| e.steps.len() == 1000));
     assert!(!partial.exists());
 }

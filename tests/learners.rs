@@ -78,7 +78,7 @@ fn gain_errors(noise: NoiseConfig, seed: u64) -> [f64; 3] {
     let dir = tempfile::tempdir().unwrap();
     let data = common::lqg_recording(dir.path(), 120, noise, 10 * seed + 1);
     let k_star = LqgExpert::new(&LqgConfig::default()).gain;
-    let errors = [Algo::Bc, Algo::Doubil, Algo::Residuil].map(|algo| {
+    [Algo::Bc, Algo::Doubil, Algo::Residuil].map(|algo| {
         let config = TrainConfig {
             algo,
             horizon: None,
@@ -108,8 +108,7 @@ fn gain_errors(noise: NoiseConfig, seed: u64) -> [f64; 3] {
         let outcome = train(&data, "test", &config, &mut FitContext::quiet()).unwrap();
         let g = gain(&outcome.policy);
         ((g[0] - k_star[0]).powi(2) + (g[1] - k_star[1]).powi(2)).sqrt()
-    });
-    errors
+    })
 }
 
 fn shared(sigma: f64, horizon: usize) -> NoiseConfig {
