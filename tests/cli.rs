@@ -103,3 +103,39 @@ fn ctrl_c_during_record_keeps_the_complete_episodes() {
     assert!(recording.episodes.iter().all(|e| e.steps.len() == 1000));
     assert!(!partial.exists());
 }
+
+#[test]
+fn the_quick_demo_compares_all_three_learners() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = causil()
+        .args(["demo", "--quick", "--json", "--out-dir"])
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let rows = report["rows"].as_array().unwrap();
+    let names: Vec<&str> = rows.iter().map(|r| r["name"].as_str().unwrap()).collect();
+    assert_eq!(names, ["expert", "bc", "doubil", "residuil"]);
+    for row in rows {
+        for field in [
+            "return_tcn",
+            "return_noiseless",
+            "action_error_noisy",
+            "action_error_noiseless",
+        ] {
+            let v = row[field].as_f64().unwrap_or(f64::NAN);
+            assert!(v.is_finite(), "{}: {field} = {v}", row["name"]);
+        }
+    }
+    assert_eq!(
+        rows[0]["action_error_noisy"].as_f64(),
+        Some(0.0),
+        "the expert matches itself"
+    );
+    assert!(report["total_s"].as_f64().unwrap() > 0.0);
+}

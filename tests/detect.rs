@@ -52,6 +52,10 @@ fn noise(sigma: f64, horizon: usize) -> NoiseConfig {
     }
 }
 
+// Measured by `measure_false_alarms` (seeds 10..20, these settings): no false alarm in
+// 20 unconfounded recordings (10 with sigma 0, 10 with independent noise and no
+// carry-over), 8 detections in 10 confounded ones. The tests run seeds 0..3.
+
 #[test]
 fn flags_confounded_data() {
     for seed in 0..3 {
