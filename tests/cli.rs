@@ -132,10 +132,7 @@ fn the_quick_demo_compares_all_three_learners() {
             assert!(v.is_finite(), "{}: {field} = {v}", row["name"]);
         }
     }
-    assert_eq!(
-        rows[0]["action_error_noisy"].as_f64(),
-        Some(0.0),
-        "the expert matches itself"
-    );
+    // The expert matches itself (up to the rounding of batched against single inference).
+    assert!(rows[0]["action_error_noisy"].as_f64().unwrap() < 1e-9);
     assert!(report["total_s"].as_f64().unwrap() > 0.0);
 }
