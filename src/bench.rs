@@ -115,18 +115,6 @@ pub fn sim(name: EnvName, steps: usize) -> Result<SimBench> {
     })
 }
 
-/// A 2x256 MLP policy with random weights (the size of the experts and learners).
-fn mlp_policy(obs_dim: usize, act_dim: usize) -> Result<crate::net_policy::NetPolicy> {
-    let net = crate::nets::NetConfig::default();
-    let layers = crate::algos::random_layers(&net.widths(obs_dim, act_dim), 7);
-    crate::net_policy::NetPolicy::new(
-        crate::nets::Normalizer::identity(obs_dim),
-        &layers,
-        net.output,
-        None,
-    )
-}
-
 /// Recording throughput against the bare env loop.
 #[derive(Debug, Clone, Serialize)]
 pub struct RecordBench {
@@ -150,7 +138,8 @@ pub fn record(name: EnvName, episodes: usize) -> Result<RecordBench> {
     std::fs::create_dir_all(&dir).map_err(|e| crate::Error::io(&dir, e))?;
     let mut env = name.make(None)?;
     let spec = env.spec().clone();
-    let policy = mlp_policy(spec.obs_dim, spec.act_dim)?;
+    let policy =
+        crate::net_policy::NetPolicy::random(spec.obs_dim, spec.act_dim, &Default::default(), 7)?;
     let noise = NoiseConfig {
         sigma: name.default_sigma(),
         horizon: 1,
@@ -271,7 +260,12 @@ pub fn train(episodes: usize, steps: usize) -> Result<TrainBench> {
         match crate::expert::load(name, None) {
             Ok(e) => (e.policy, e.description),
             Err(_) => (
-                Box::new(mlp_policy(spec.obs_dim, spec.act_dim)?),
+                Box::new(crate::net_policy::NetPolicy::random(
+                    spec.obs_dim,
+                    spec.act_dim,
+                    &Default::default(),
+                    7,
+                )?),
                 "random 2x256 MLP".into(),
             ),
         };

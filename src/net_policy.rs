@@ -100,6 +100,13 @@ impl NetPolicy {
         })
     }
 
+    /// An untrained policy of the given shape with seeded random weights (torch's default
+    /// initialisation) and no normalisation: a stand-in expert for tests and benchmarks.
+    pub fn random(obs_dim: usize, act_dim: usize, net: &NetConfig, seed: u64) -> Result<NetPolicy> {
+        let layers = crate::nets::random_layers(&net.widths(obs_dim, act_dim), seed);
+        NetPolicy::new(Normalizer::identity(obs_dim), &layers, net.output, None)
+    }
+
     /// The policy of a trained network, with its observation normaliser and optional
     /// action scale.
     pub fn from_mlp(

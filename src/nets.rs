@@ -2,6 +2,8 @@
 //! normalisation, action scaling, and the export of trained weights to plain `f32` layers,
 //! which [`crate::net_policy::NetPolicy`] runs without torch and [`crate::policy_file`] saves.
 
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use tch::{nn, Kind, Tensor};
 
@@ -113,6 +115,26 @@ impl Layer {
         }
         Ok(())
     }
+}
+
+/// Layers of the given widths (`[in, hidden.., out]`) with weights and biases uniform in
+/// `±1/sqrt(fan_in)` (torch's default initialisation), from a seeded stream.
+pub fn random_layers(widths: &[usize], seed: u64) -> Vec<Layer> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    widths
+        .windows(2)
+        .map(|w| {
+            let (in_dim, out_dim) = (w[0], w[1]);
+            let bound = 1.0 / (in_dim as f32).sqrt();
+            let mut draw = |n: usize| (0..n).map(|_| rng.gen_range(-bound..bound)).collect();
+            Layer {
+                in_dim,
+                out_dim,
+                weight: draw(in_dim * out_dim),
+                bias: draw(out_dim),
+            }
+        })
+        .collect()
 }
 
 /// A multilayer perceptron: affine layers with ReLU between them and an optional tanh on

@@ -5,7 +5,7 @@ use std::time::{Duration, Instant};
 
 use causil::env::EnvName;
 use causil::net_policy::NetPolicy;
-use causil::nets::{NetConfig, Normalizer};
+use causil::nets::NetConfig;
 use causil::policy_file::{save, PolicyMeta};
 
 fn causil() -> Command {
@@ -59,14 +59,7 @@ fn ctrl_c_during_record_keeps_the_complete_episodes() {
     let env = EnvName::HalfCheetah.make(None).unwrap();
     let spec = env.spec().clone();
     let net = NetConfig::default();
-    let layers = causil::algos::random_layers(&net.widths(spec.obs_dim, spec.act_dim), 3);
-    let policy = NetPolicy::new(
-        Normalizer::identity(spec.obs_dim),
-        &layers,
-        net.output,
-        None,
-    )
-    .unwrap();
+    let policy = NetPolicy::random(spec.obs_dim, spec.act_dim, &net, 3).unwrap();
     let expert = dir.path().join("expert.policy");
     save(
         &expert,

@@ -15,7 +15,7 @@ use causil::algos::{Algo, FitConfig, FitContext, Stop};
 use causil::data::{Recorder, Recording, RecordingInfo};
 use causil::env::EnvName;
 use causil::net_policy::NetPolicy;
-use causil::nets::{NetConfig, Normalizer};
+use causil::nets::NetConfig;
 use causil::noise::{NoiseConfig, NoiseDims};
 use causil::record::{record, RecordConfig};
 use causil::train::{train, TrainConfig};
@@ -25,14 +25,7 @@ fn noisy_cheetah(dir: &std::path::Path) -> Recording {
     let mut env = EnvName::HalfCheetah.make(None).unwrap();
     let spec = env.spec().clone();
     let net = NetConfig::default();
-    let layers = causil::algos::random_layers(&net.widths(spec.obs_dim, spec.act_dim), 11);
-    let expert = NetPolicy::new(
-        Normalizer::identity(spec.obs_dim),
-        &layers,
-        net.output,
-        None,
-    )
-    .unwrap();
+    let expert = NetPolicy::random(spec.obs_dim, spec.act_dim, &net, 11).unwrap();
     let noise = NoiseConfig {
         sigma: 3.0,
         horizon: 1,

@@ -2,13 +2,10 @@
 
 use std::path::Path;
 use std::process::Command;
-use std::sync::atomic::AtomicBool;
 
-use causil::data::{Recorder, Recording, RecordingInfo};
-use causil::env::lqg::{LqgConfig, LqgExpert};
-use causil::env::EnvName;
 use causil::noise::{NoiseConfig, NoiseDims};
-use causil::record::{record, RecordConfig};
+
+mod common;
 
 #[test]
 fn python_mcap_reads_a_recording() {
@@ -19,32 +16,13 @@ fn python_mcap_reads_a_recording() {
     );
 
     let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("lqg.mcap");
-    let mut env = EnvName::Lqg.make(None).unwrap();
-    let expert = LqgExpert::new(&LqgConfig::default());
-    let config = RecordConfig {
-        episodes: 3,
-        noise: NoiseConfig {
-            sigma: 0.3,
-            horizon: 1,
-            dims: NoiseDims::Shared,
-        },
-        seed: 4,
+    let noise = NoiseConfig {
+        sigma: 0.3,
+        horizon: 1,
+        dims: NoiseDims::Shared,
     };
-    let info = RecordingInfo::new(env.spec(), config.noise, "lqg-optimal", "0", config.seed);
-    let mut recorder = Recorder::create(&path, info, false).unwrap();
-    let never = AtomicBool::new(false);
-    record(
-        &mut *env,
-        &expert,
-        &config,
-        &mut recorder,
-        &never,
-        &|_, _| {},
-    )
-    .unwrap();
-    recorder.finish().unwrap();
-    let recording = Recording::open(&path).unwrap();
+    let recording = common::lqg_recording(dir.path(), 3, noise, 4);
+    let path = recording.path.clone();
 
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/interop/read_mcap.py");
     let out = Command::new("python3")

@@ -18,7 +18,7 @@ use serde::{Deserialize, Serialize};
 use tch::{nn, Kind, Tensor};
 
 use crate::error::{Error, Result};
-use crate::nets::{Layer, Mlp, NetConfig, Normalizer};
+use crate::nets::{Mlp, NetConfig, Normalizer};
 
 /// The learning algorithms.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
@@ -281,31 +281,11 @@ impl Minibatches {
     }
 }
 
-/// Layers of the given widths (`[in, hidden.., out]`) with weights and biases uniform in
-/// `±1/sqrt(fan_in)` (torch's default initialisation), from a seeded stream.
-pub fn random_layers(widths: &[usize], seed: u64) -> Vec<Layer> {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    widths
-        .windows(2)
-        .map(|w| {
-            let (in_dim, out_dim) = (w[0], w[1]);
-            let bound = 1.0 / (in_dim as f32).sqrt();
-            let mut draw = |n: usize| (0..n).map(|_| rng.gen_range(-bound..bound)).collect();
-            Layer {
-                in_dim,
-                out_dim,
-                weight: draw(in_dim * out_dim),
-                bias: draw(out_dim),
-            }
-        })
-        .collect()
-}
-
-/// Initialises an MLP with [`random_layers`], so the same seed gives the same network
+/// Initialises an MLP with [`crate::nets::random_layers`], so the same seed gives the same network
 /// whatever else uses torch's global generator.
 pub(crate) fn seeded_init(mlp: &mut Mlp, seed: u64) -> Result<()> {
     let config = mlp.config();
-    mlp.import(&random_layers(
+    mlp.import(&crate::nets::random_layers(
         &config.widths(mlp.in_dim(), mlp.out_dim()),
         seed,
     ))
