@@ -104,7 +104,7 @@ pub struct NoiseArgs {
     #[arg(long)]
     sigma: Option<f64>,
     /// How many past draws each step's noise carries (H): a_t = pi(s_t) + u_t + ... + u_{t-H}.
-    #[arg(long = "noise-horizon", default_value_t = 1)]
+    #[arg(long = "noise-horizon", visible_alias = "horizon", default_value_t = 1)]
     horizon: usize,
     /// One draw per step shared by every action dimension, or one per dimension.
     #[arg(long, value_enum, default_value = "shared")]
