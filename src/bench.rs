@@ -215,8 +215,13 @@ pub struct TrainBench {
     pub bc_ms: f64,
     /// DoubIL stage 1 (BC on the same data).
     pub doubil_stage1_ms: f64,
-    /// DoubIL stage 2 (K forward passes of the double-sample loss).
+    /// DoubIL stage 2 (K forward passes of the double-sample loss, plus the BC anchor's
+    /// pass over the batch's recorded observations).
     pub doubil_stage2_ms: f64,
+    /// DoubIL stage 2 without the anchor (`--anchor 0`): the paper's step, the same work
+    /// as its 2.8 ms (two of the K = 4 samples through the network without gradient, two
+    /// with).
+    pub doubil_stage2_paper_ms: f64,
     /// ResiduIL (two players, OAdam).
     pub residuil_ms: f64,
     /// The paper's PyTorch loops from Python on the same libtorch and machine: BC
@@ -227,6 +232,8 @@ pub struct TrainBench {
     pub speedup_residuil: f64,
     /// See `speedup_bc`.
     pub speedup_doubil_stage2: f64,
+    /// See `speedup_bc`: the like-for-like ratio for DoubIL's stage 2.
+    pub speedup_doubil_stage2_paper: f64,
     /// Wall time of DoubIL's resimulation on all cores in seconds.
     pub resim_s: f64,
     /// Fresh states per second on all cores.
@@ -307,22 +314,29 @@ pub fn train(episodes: usize, steps: usize) -> Result<TrainBench> {
         patience: 0,
         ..FitConfig::default()
     };
-    let run = |algo| -> Result<crate::train::Outcome> {
+    let run = |algo, doubil| -> Result<crate::train::Outcome> {
         let config = TrainConfig {
             algo,
             horizon: None,
             fit: fit.clone(),
-            doubil: Default::default(),
+            doubil,
             residuil: Default::default(),
             model: None,
         };
         crate::train::train(&recording, "bench", &config, &mut FitContext::quiet())
     };
-    let bc = run(crate::algos::Algo::Bc)?;
+    use crate::algos::{doubil::DoubilConfig, Algo};
+    let bc = run(Algo::Bc, DoubilConfig::default())?;
     stage_s.push(("bc".to_string(), bc.wall_s));
-    let doubil = run(crate::algos::Algo::Doubil)?;
+    let doubil = run(Algo::Doubil, DoubilConfig::default())?;
     stage_s.push(("doubil".to_string(), doubil.wall_s));
-    let residuil = run(crate::algos::Algo::Residuil)?;
+    let unanchored = DoubilConfig {
+        anchor: 0.0,
+        ..DoubilConfig::default()
+    };
+    let doubil_paper = run(Algo::Doubil, unanchored)?;
+    stage_s.push(("doubil --anchor 0".to_string(), doubil_paper.wall_s));
+    let residuil = run(Algo::Residuil, DoubilConfig::default())?;
     stage_s.push(("residuil".to_string(), residuil.wall_s));
 
     // Resimulation on one core against the bare env loop on one core.
@@ -375,10 +389,12 @@ pub fn train(episodes: usize, steps: usize) -> Result<TrainBench> {
         bc_ms: ms(&bc, 0),
         doubil_stage1_ms: ms(&doubil, 0),
         doubil_stage2_ms: ms(&doubil, 1),
+        doubil_stage2_paper_ms: ms(&doubil_paper, 1),
         residuil_ms: ms(&residuil, 0),
         speedup_bc: 1.35 / ms(&bc, 0),
         speedup_residuil: 3.9 / ms(&residuil, 0),
         speedup_doubil_stage2: 2.8 / ms(&doubil, 1),
+        speedup_doubil_stage2_paper: 2.8 / ms(&doubil_paper, 1),
         resim_s: doubil.resim_s,
         resim_states_per_s: doubil.fresh_states as f64 / doubil.resim_s,
         resim_states_per_s_one_core: resim_one,

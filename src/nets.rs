@@ -191,9 +191,11 @@ impl Mlp {
         let last = self.layers.len() - 1;
         let mut h = x.shallow_clone();
         for (i, layer) in self.layers.iter().enumerate() {
-            h = h.apply(layer);
+            // One fused `x W^T + b` (tch's Linear module runs a matmul and then an add),
+            // and the ReLU in place: neither's gradient needs the pre-activation.
+            h = h.linear(&layer.ws, layer.bs.as_ref());
             if i < last {
-                h = h.relu();
+                h = h.relu_();
             }
         }
         match self.output {

@@ -24,7 +24,19 @@ use tch::{nn, Tensor};
 
 use crate::error::{Error, Result};
 
-/// Settings of [`OAdam`]; the defaults are the paper's ResiduIL values.
+/// How weight decay enters the update.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum DecayMode {
+    /// Decoupled from the gradient (AdamW): `theta <- (1 - lr weight_decay) theta` before
+    /// the Adam step.
+    Decoupled,
+    /// As an L2 term in the gradient, `g += weight_decay * theta` (torch's Adam, and the
+    /// paper's reference code).
+    L2,
+}
+
+/// Settings of [`Adam`] and [`OAdam`]; the defaults are the paper's ResiduIL values.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct OAdamConfig {
@@ -35,8 +47,13 @@ pub struct OAdamConfig {
     pub betas: (f64, f64),
     /// Added to `sqrt(v_hat)` in the denominator (1e-8, torch's default).
     pub eps: f64,
-    /// L2 penalty added to the gradient, `g += weight_decay * theta` (0: none).
+    /// Weight decay (0: none).
     pub weight_decay: f64,
+    /// How the weight decay is applied.
+    pub decay_mode: DecayMode,
+    /// When positive, the gradient (all parameters together) is rescaled to at most this
+    /// L2 norm before the update (0: no clipping).
+    pub clip_norm: f64,
 }
 
 impl Default for OAdamConfig {
@@ -46,24 +63,25 @@ impl Default for OAdamConfig {
             betas: (0.0, 0.01),
             eps: 1e-8,
             weight_decay: 0.0,
+            decay_mode: DecayMode::L2,
+            clip_norm: 0.0,
         }
     }
 }
 
 impl OAdamConfig {
     /// Plain Adam with torch's defaults and learning rate `lr`: betas (0.9, 0.999), eps
-    /// 1e-8, no weight decay (the settings of [`Adam`]).
+    /// 1e-8, no weight decay, no clipping.
     pub fn adam(lr: f64) -> OAdamConfig {
         OAdamConfig {
             lr,
             betas: (0.9, 0.999),
-            eps: 1e-8,
-            weight_decay: 0.0,
+            ..OAdamConfig::default()
         }
     }
 
-    /// Checks the ranges: `lr >= 0`, betas in [0, 1), `eps > 0`, `weight_decay >= 0`, all
-    /// finite.
+    /// Checks the ranges: `lr >= 0`, betas in [0, 1), `eps > 0`, `weight_decay >= 0`,
+    /// `clip_norm >= 0`, all finite.
     pub fn check(&self) -> Result<()> {
         let (b1, b2) = self.betas;
         let problem = if !(self.lr.is_finite() && self.lr >= 0.0) {
@@ -77,6 +95,11 @@ impl OAdamConfig {
                 "weight decay must be finite and >= 0, got {}",
                 self.weight_decay
             )
+        } else if !(self.clip_norm.is_finite() && self.clip_norm >= 0.0) {
+            format!(
+                "the clipping norm must be finite and >= 0, got {}",
+                self.clip_norm
+            )
         } else {
             return Ok(());
         };
@@ -84,30 +107,28 @@ impl OAdamConfig {
     }
 }
 
-/// The state of one parameter: views into the core's flat moment buffers.
-struct Slot {
-    /// The parameter (shares storage with the VarStore's variable).
-    theta: Tensor,
-    /// First moment estimate `m` (a view of the flat buffer).
-    m: Tensor,
-    /// Second moment estimate `v` (a view of the flat buffer).
-    v: Tensor,
-    /// The previous Adam step `s_{t-1}` (OAdam only; a view of the flat buffer).
-    prev_step: Option<Tensor>,
-    /// Where this parameter starts in the flat buffers.
-    offset: i64,
-}
-
 /// The moment-tracking core shared by [`Adam`] and [`OAdam`]. The moments of all
-/// parameters live in flat buffers (total numel), so that an update is a handful of tensor
-/// operations over all parameters at once instead of a handful per parameter.
+/// parameters live in flat `f32` buffers on the Rust side, and an update is one pass over
+/// them: the gradients and parameters are copied out, updated in a loop the compiler
+/// vectorises, and copied back. Per parameter tensor that is three copies instead of the
+/// dozen elementwise tensor operations (each with its own allocation and dispatch) an
+/// update built from torch operations costs (0.08 against 0.35 ms per step for a 2x256
+/// policy of half-cheetah, and 0.13 for torch's own Adam).
 struct Moments {
     config: OAdamConfig,
-    slots: Vec<Slot>,
-    /// `m`, `v` and (OAdam) `s_{t-1}` of all parameters, concatenated (total numel).
-    flat_m: Tensor,
-    flat_v: Tensor,
-    flat_prev: Option<Tensor>,
+    /// The parameters (sharing storage with the VarStore's variables).
+    params: Vec<Tensor>,
+    /// Where each parameter starts in the flat buffers; one more entry, the total.
+    offsets: Vec<usize>,
+    /// First moment estimates `m` (total numel).
+    m: Vec<f32>,
+    /// Second moment estimates `v` (total numel).
+    v: Vec<f32>,
+    /// The previous Adam step `s_{t-1}` (OAdam only; total numel).
+    prev: Option<Vec<f32>>,
+    /// Scratch: the gradients, then the parameters, of one update (total numel each).
+    grad: Vec<f32>,
+    theta: Vec<f32>,
     /// Steps taken (`t`).
     t: i32,
 }
@@ -115,47 +136,40 @@ struct Moments {
 impl Moments {
     fn new(vars: &nn::VarStore, config: OAdamConfig, optimistic: bool) -> Result<Moments> {
         config.check()?;
-        let thetas = vars.trainable_variables();
-        let total: i64 = thetas.iter().map(|t| t.numel() as i64).sum();
-        let zeros = || Tensor::zeros(&[total], (tch::Kind::Float, tch::Device::Cpu));
-        let (flat_m, flat_v) = (zeros(), zeros());
-        let flat_prev = optimistic.then(zeros);
-        let mut offset = 0;
-        let slots = thetas
-            .into_iter()
-            .map(|theta| {
-                let n = theta.numel() as i64;
-                let view = |flat: &Tensor| flat.narrow(0, offset, n).view(theta.size().as_slice());
-                let slot = Slot {
-                    m: view(&flat_m),
-                    v: view(&flat_v),
-                    prev_step: flat_prev.as_ref().map(view),
-                    offset,
-                    theta,
-                };
-                offset += n;
-                slot
-            })
-            .collect();
+        let params = vars.trainable_variables();
+        let mut offsets = vec![0];
+        for p in &params {
+            if p.kind() != tch::Kind::Float || p.device() != tch::Device::Cpu {
+                return Err(Error::Invalid(format!(
+                    "Adam updates f32 parameters on the CPU, got {:?} on {:?}",
+                    p.kind(),
+                    p.device()
+                )));
+            }
+            offsets.push(offsets[offsets.len() - 1] + p.numel());
+        }
+        let total = offsets[offsets.len() - 1];
         Ok(Moments {
             config,
-            slots,
-            flat_m,
-            flat_v,
-            flat_prev,
+            params,
+            offsets,
+            m: vec![0.0; total],
+            v: vec![0.0; total],
+            prev: optimistic.then(|| vec![0.0; total]),
+            grad: vec![0.0; total],
+            theta: vec![0.0; total],
             t: 0,
         })
     }
 
     fn zero_grad(&mut self) {
-        for slot in &mut self.slots {
-            slot.theta.zero_grad();
+        for p in &mut self.params {
+            p.zero_grad();
         }
     }
 
     /// One update from the gradients left by `backward()`; a parameter without a gradient
-    /// (not in the loss's graph) is left alone. When every parameter has a gradient (the
-    /// usual case), the moments are updated in one pass over the flat buffers.
+    /// (not in the loss's graph) is left alone, moments included.
     fn step(&mut self) {
         self.t += 1;
         let OAdamConfig {
@@ -163,62 +177,97 @@ impl Moments {
             betas: (b1, b2),
             eps,
             weight_decay,
+            decay_mode,
+            clip_norm,
         } = self.config;
-        let bias1 = 1.0 - b1.powi(self.t);
-        let bias2 = 1.0 - b2.powi(self.t);
-        tch::no_grad(|| {
-            let grads: Vec<Tensor> = self.slots.iter().map(|s| s.theta.grad()).collect();
-            if grads.iter().all(|g| g.defined()) && !self.slots.is_empty() {
-                let flat = |ts: Vec<Tensor>| Tensor::cat(&ts, 0);
-                let mut g = flat(grads.iter().map(|g| g.view(-1)).collect());
-                if weight_decay > 0.0 {
-                    let theta = flat(self.slots.iter().map(|s| s.theta.view(-1)).collect());
-                    g += theta * weight_decay;
-                }
-                let update = adam_update(
-                    &mut self.flat_m,
-                    &mut self.flat_v,
-                    self.flat_prev.as_mut(),
-                    &g,
-                    (b1, b2, eps, bias1, bias2, lr),
-                );
-                for slot in &mut self.slots {
-                    let n = slot.theta.numel() as i64;
-                    let part = update.narrow(0, slot.offset, n);
-                    let _ = slot.theta.g_sub_(&part.view(slot.theta.size().as_slice()));
-                }
-                return;
+        let mut updated = Vec::with_capacity(self.params.len());
+        for (i, p) in self.params.iter().enumerate() {
+            let g = p.grad();
+            if !g.defined() {
+                continue;
             }
-            for (slot, grad) in self.slots.iter_mut().zip(grads) {
-                if !grad.defined() {
-                    continue;
-                }
-                let g = if weight_decay > 0.0 {
-                    &grad + &slot.theta * weight_decay
-                } else {
-                    grad
-                };
-                let update = adam_update(
-                    &mut slot.m,
-                    &mut slot.v,
-                    slot.prev_step.as_mut(),
-                    &g,
-                    (b1, b2, eps, bias1, bias2, lr),
-                );
-                let _ = slot.theta.g_sub_(&update);
+            let range = self.offsets[i]..self.offsets[i + 1];
+            g.copy_data(&mut self.grad[range.clone()], range.len());
+            p.copy_data(&mut self.theta[range.clone()], range.len());
+            updated.push(i);
+        }
+        let ranges = || {
+            updated
+                .iter()
+                .map(|&i| self.offsets[i]..self.offsets[i + 1])
+        };
+        // torch's clip_grad_norm_: scale by clip / (norm + 1e-6) when the norm exceeds it.
+        let mut g_scale = 1.0f32;
+        if clip_norm > 0.0 {
+            let norm = ranges()
+                .flat_map(|r| self.grad[r].iter())
+                .map(|&g| (g as f64) * (g as f64))
+                .sum::<f64>()
+                .sqrt();
+            if norm > clip_norm {
+                g_scale = (clip_norm / (norm + 1e-6)) as f32;
+            }
+        }
+        let (l2, shrink) = match decay_mode {
+            DecayMode::L2 => (weight_decay as f32, 1.0f32),
+            DecayMode::Decoupled => (0.0, (1.0 - lr * weight_decay) as f32),
+        };
+        let k = StepConstants {
+            b1: b1 as f32,
+            b2: b2 as f32,
+            // In f64 first: 1 - (0.999 as f32) is 1.3e-5 away from 0.001 (torch also
+            // passes these as double scalars).
+            one_minus_b1: (1.0 - b1) as f32,
+            one_minus_b2: (1.0 - b2) as f32,
+            m_scale: (1.0 / (1.0 - b1.powi(self.t))) as f32,
+            v_scale: (1.0 / (1.0 - b2.powi(self.t)).sqrt()) as f32,
+            eps: eps as f32,
+            lr: lr as f32,
+            g_scale,
+            l2,
+            shrink,
+        };
+        for r in ranges() {
+            let prev = self.prev.as_mut().map(|p| &mut p[r.clone()]);
+            k.update(
+                &self.grad[r.clone()],
+                &mut self.m[r.clone()],
+                &mut self.v[r.clone()],
+                prev,
+                &mut self.theta[r],
+            );
+        }
+        tch::no_grad(|| {
+            for &i in &updated {
+                let p = &mut self.params[i];
+                let new = Tensor::of_slice(&self.theta[self.offsets[i]..self.offsets[i + 1]]);
+                p.copy_(&new.view(p.size().as_slice()));
             }
         });
     }
 
-    /// Writes `t` and every moment to `path` (torch's multi-tensor format).
+    /// The moments of parameter `i` as tensors of its shape.
+    fn moments_of(&self, i: usize) -> (Tensor, Tensor, Option<Tensor>) {
+        let range = self.offsets[i]..self.offsets[i + 1];
+        let size = self.params[i].size();
+        let tensor = |buf: &[f32]| Tensor::of_slice(&buf[range.clone()]).view(size.as_slice());
+        (
+            tensor(&self.m),
+            tensor(&self.v),
+            self.prev.as_deref().map(tensor),
+        )
+    }
+
+    /// Writes `t` and every moment to `path` (torch's multi-tensor format: `t`, and `m.i`,
+    /// `v.i` and, for OAdam, `prev.i` for parameter `i`).
     fn save(&self, path: &Path) -> Result<()> {
         let mut named: Vec<(String, Tensor)> = vec![("t".into(), Tensor::of_slice(&[self.t]))];
-        for (i, slot) in self.slots.iter().enumerate() {
-            // Copies, so that each file entry holds its own numbers, not the flat buffer.
-            named.push((format!("m.{i}"), slot.m.copy()));
-            named.push((format!("v.{i}"), slot.v.copy()));
-            if let Some(prev) = &slot.prev_step {
-                named.push((format!("prev.{i}"), prev.copy()));
+        for i in 0..self.params.len() {
+            let (m, v, prev) = self.moments_of(i);
+            named.push((format!("m.{i}"), m));
+            named.push((format!("v.{i}"), v));
+            if let Some(prev) = prev {
+                named.push((format!("prev.{i}"), prev));
             }
         }
         Tensor::save_multi(&named, path).map_err(|e| Error::file(path, e.to_string()))
@@ -231,20 +280,7 @@ impl Moments {
             .map_err(|e| bad(e.to_string()))?
             .into_iter()
             .collect();
-        let get = |name: &str, like: &Tensor| -> Result<Tensor> {
-            let t = named
-                .get(name)
-                .ok_or_else(|| bad(format!("no tensor {name}: not this optimiser's state")))?;
-            if t.size() != like.size() {
-                return Err(bad(format!(
-                    "{name} has shape {:?}, but the parameter's is {:?}",
-                    t.size(),
-                    like.size()
-                )));
-            }
-            Ok(t.shallow_clone())
-        };
-        let expected = self.slots.len() * if self.is_optimistic() { 3 } else { 2 } + 1;
+        let expected = self.params.len() * if self.prev.is_some() { 3 } else { 2 } + 1;
         if named.len() != expected {
             return Err(bad(format!(
                 "{} tensors, but this optimiser's state has {expected}",
@@ -257,66 +293,94 @@ impl Moments {
             .ok_or_else(|| bad("no step count t".into()))?
             .int64_value(&[0]);
         let t = i32::try_from(t).map_err(|_| bad(format!("step count {t} out of range")))?;
-        let mut loaded = Vec::with_capacity(self.slots.len());
-        for (i, slot) in self.slots.iter().enumerate() {
-            let prev = match &slot.prev_step {
-                Some(p) => Some(get(&format!("prev.{i}"), p)?),
-                None => None,
-            };
-            loaded.push((
-                get(&format!("m.{i}"), &slot.m)?,
-                get(&format!("v.{i}"), &slot.v)?,
-                prev,
-            ));
-        }
-        tch::no_grad(|| {
-            for (slot, (m, v, prev)) in self.slots.iter_mut().zip(loaded) {
-                slot.m.copy_(&m);
-                slot.v.copy_(&v);
-                if let (Some(dst), Some(src)) = (slot.prev_step.as_mut(), prev) {
-                    dst.copy_(&src);
+        // Check everything before changing anything.
+        let mut loaded = Vec::with_capacity(expected - 1);
+        for (i, p) in self.params.iter().enumerate() {
+            let names = [Some("m"), Some("v"), self.prev.is_some().then_some("prev")];
+            for (which, name) in names.into_iter().enumerate() {
+                let Some(name) = name else { continue };
+                let name = format!("{name}.{i}");
+                let tensor = named
+                    .get(&name)
+                    .ok_or_else(|| bad(format!("no tensor {name}: not this optimiser's state")))?;
+                if tensor.size() != p.size() || tensor.kind() != tch::Kind::Float {
+                    return Err(bad(format!(
+                        "{name} is {:?} {:?}, but the parameter is f32 {:?}",
+                        tensor.kind(),
+                        tensor.size(),
+                        p.size()
+                    )));
                 }
+                loaded.push((which, i, tensor));
             }
-        });
+        }
+        for (which, i, tensor) in loaded {
+            let range = self.offsets[i]..self.offsets[i + 1];
+            let buf = match which {
+                0 => &mut self.m,
+                1 => &mut self.v,
+                _ => self.prev.as_mut().expect("checked above"),
+            };
+            tensor.copy_data(&mut buf[range.clone()], range.len());
+        }
         self.t = t;
         Ok(())
     }
-
-    fn is_optimistic(&self) -> bool {
-        self.flat_prev.is_some()
-    }
 }
 
-/// Updates the moments `m`, `v` (and OAdam's previous step `prev`) in place with the
-/// gradient `g` (all of one shape) and returns the parameter decrement: `lr s_t` (Adam) or
-/// `lr (2 s_t - s_{t-1})` (OAdam). `k` is `(b1, b2, eps, 1 - b1^t, 1 - b2^t, lr)`.
-fn adam_update(
-    m: &mut Tensor,
-    v: &mut Tensor,
-    prev: Option<&mut Tensor>,
-    g: &Tensor,
-    k: (f64, f64, f64, f64, f64, f64),
-) -> Tensor {
-    let (b1, b2, eps, bias1, bias2, lr) = k;
-    // m = b1 m + (1 - b1) g; v = b2 v + (1 - b2) g^2.
-    let _ = m.lerp_(g, 1.0 - b1);
-    let _ = v.g_mul_scalar_(b2);
-    let _ = v.addcmul_(g, &(g * (1.0 - b2)));
-    // s = m_hat / (sqrt(v_hat) + eps).
-    let mut denom = v.sqrt();
-    let _ = denom.g_div_scalar_(bias2.sqrt());
-    let _ = denom.g_add_scalar_(eps);
-    let mut step = &*m / &denom;
-    let _ = step.g_div_scalar_(bias1);
-    match prev {
-        None => {
-            let _ = step.g_mul_scalar_(lr);
-            step
-        }
-        Some(prev) => {
-            let update = (&step * 2.0 - &*prev) * lr;
-            prev.copy_(&step);
-            update
+/// The numbers of one update step, in `f32`.
+struct StepConstants {
+    b1: f32,
+    b2: f32,
+    one_minus_b1: f32,
+    one_minus_b2: f32,
+    /// Bias corrections `1 / (1 - b1^t)` and `1 / sqrt(1 - b2^t)`.
+    m_scale: f32,
+    v_scale: f32,
+    eps: f32,
+    lr: f32,
+    /// Gradient clipping factor (1: none).
+    g_scale: f32,
+    /// L2 weight decay added to the gradient (0 when decoupled).
+    l2: f32,
+    /// Decoupled weight decay factor `1 - lr weight_decay` (1 when L2).
+    shrink: f32,
+}
+
+impl StepConstants {
+    /// Updates one parameter's moments, previous step (OAdam) and values in place from its
+    /// gradient `grad` (all slices of one length):
+    /// `s = m_hat / (sqrt(v_hat) + eps)`, `theta <- shrink theta - lr s` (Adam) or
+    /// `- lr (2 s - s_prev)` (OAdam).
+    fn update(
+        &self,
+        grad: &[f32],
+        m: &mut [f32],
+        v: &mut [f32],
+        prev: Option<&mut [f32]>,
+        theta: &mut [f32],
+    ) {
+        let adam_step = |g: f32, m: &mut f32, v: &mut f32, theta: f32| {
+            let g = g * self.g_scale + self.l2 * theta;
+            *m = self.b1 * *m + self.one_minus_b1 * g;
+            *v = self.b2 * *v + self.one_minus_b2 * g * g;
+            (*m * self.m_scale) / (v.sqrt() * self.v_scale + self.eps)
+        };
+        let moments = grad.iter().zip(m.iter_mut().zip(v.iter_mut()));
+        match prev {
+            None => {
+                for ((g, (m, v)), theta) in moments.zip(theta) {
+                    let s = adam_step(*g, m, v, *theta);
+                    *theta = self.shrink * *theta - self.lr * s;
+                }
+            }
+            Some(prev) => {
+                for ((g, (m, v)), (prev, theta)) in moments.zip(prev.iter_mut().zip(theta)) {
+                    let s = adam_step(*g, m, v, *theta);
+                    *theta = self.shrink * *theta - self.lr * (2.0 * s - *prev);
+                    *prev = s;
+                }
+            }
         }
     }
 }
@@ -341,6 +405,13 @@ impl Adam {
     /// One update from the gradients left by `backward()`. A parameter without a gradient
     /// is left alone.
     pub fn step(&mut self) {
+        self.0.step();
+    }
+
+    /// Zeroes the gradients, back-propagates `loss` and takes one update.
+    pub fn backward_step(&mut self, loss: &Tensor) {
+        self.0.zero_grad();
+        loss.backward();
         self.0.step();
     }
 
@@ -372,12 +443,12 @@ impl OAdam {
 
     /// Number of tracked parameter tensors.
     pub fn len(&self) -> usize {
-        self.0.slots.len()
+        self.0.params.len()
     }
 
     /// Whether no parameter is tracked.
     pub fn is_empty(&self) -> bool {
-        self.0.slots.is_empty()
+        self.0.params.is_empty()
     }
 
     /// Resets every tracked gradient to zero (call before `backward()`).

@@ -1,7 +1,7 @@
 //! Optimistic Adam: the update rule, the bilinear game, and the bookkeeping.
 
 use causil::nets::{Mlp, NetConfig};
-use causil::optim::{OAdam, OAdamConfig};
+use causil::optim::{Adam, DecayMode, OAdam, OAdamConfig};
 use tch::{nn, Device, Kind, Tensor};
 
 /// How both players of the bilinear game update.
@@ -103,6 +103,7 @@ fn update_rule_matches_a_hand_computation() {
         betas: (0.9, 0.999),
         eps: 1e-8,
         weight_decay: 0.01,
+        ..OAdamConfig::default()
     };
     let vs = nn::VarStore::new(Device::Cpu);
     let p = vs.root().var("p", &[1], nn::Init::Const(0.5));
@@ -123,6 +124,98 @@ fn update_rule_matches_a_hand_computation() {
         let got = p.double_value(&[0]);
         assert!((got - q).abs() < 1e-5, "step {t}: torch {got}, by hand {q}");
     }
+}
+
+#[test]
+fn adam_matches_torchs_adam_and_adamw_with_and_without_clipping() {
+    // The same network, data and settings through torch's own optimisers (tch's
+    // nn::adam = torch Adam with L2 decay, nn::adamw = AdamW) and through ours: after 40
+    // steps every parameter agrees to float rounding.
+    use tch::nn::{Module, OptimizerConfig};
+    let (x, y) = regression_data();
+    for (mode, clip) in [
+        (DecayMode::L2, 0.0),
+        (DecayMode::Decoupled, 0.0),
+        (DecayMode::L2, 0.05),
+        (DecayMode::Decoupled, 0.05),
+    ] {
+        let net = |vs: &nn::VarStore| {
+            tch::manual_seed(3);
+            nn::seq()
+                .add(nn::linear(vs.root() / "a", 4, 16, Default::default()))
+                .add_fn(|h| h.relu())
+                .add(nn::linear(vs.root() / "b", 16, 2, Default::default()))
+        };
+        let (vs_torch, vs_ours) = (
+            nn::VarStore::new(Device::Cpu),
+            nn::VarStore::new(Device::Cpu),
+        );
+        let (net_torch, net_ours) = (net(&vs_torch), net(&vs_ours));
+        let (lr, wd) = (1e-2, 0.1);
+        let mut torch_opt = match mode {
+            DecayMode::L2 => nn::adam(0.9, 0.999, wd).build(&vs_torch, lr),
+            DecayMode::Decoupled => nn::adamw(0.9, 0.999, wd).build(&vs_torch, lr),
+        }
+        .expect("torch optimiser");
+        let config = OAdamConfig {
+            weight_decay: wd,
+            decay_mode: mode,
+            clip_norm: clip,
+            ..OAdamConfig::adam(lr)
+        };
+        let mut ours = Adam::new(&vs_ours, config).expect("config");
+        for _ in 0..40 {
+            let loss = (net_torch.forward(&x) - &y).square().mean(Kind::Float);
+            if clip > 0.0 {
+                torch_opt.backward_step_clip_norm(&loss, clip);
+            } else {
+                torch_opt.backward_step(&loss);
+            }
+            ours.backward_step(&(net_ours.forward(&x) - &y).square().mean(Kind::Float));
+        }
+        let (a, b) = (vs_torch.variables(), vs_ours.variables());
+        for (name, t) in &a {
+            let diff = (t - &b[name]).abs().max().double_value(&[]);
+            assert!(
+                diff < 1e-5,
+                "{mode:?} clip {clip}: {name} differs by {diff}"
+            );
+        }
+    }
+}
+
+#[test]
+fn clipping_bounds_the_first_step() {
+    // Adam's first step is lr * sign(g) whatever the gradient's scale, so the clipping
+    // shows in the moments: read them from a saved state.
+    let dir = tempfile::tempdir().expect("tempdir");
+    let vs = nn::VarStore::new(Device::Cpu);
+    let p = vs.root().var("p", &[2], nn::Init::Const(0.0));
+    let config = OAdamConfig {
+        clip_norm: 0.5,
+        ..OAdamConfig::adam(0.1)
+    };
+    let mut opt = Adam::new(&vs, config).expect("config");
+    // g = p - c = (-3, -4): norm 5, clipped to 0.5.
+    let c = Tensor::of_slice(&[3.0f32, 4.0]);
+    opt.backward_step(&((&p - &c).square() * 0.5).sum(Kind::Float));
+    let path = dir.path().join("adam.ot");
+    opt.save(&path).expect("save");
+    let state: std::collections::HashMap<String, Tensor> = Tensor::load_multi(&path)
+        .expect("load")
+        .into_iter()
+        .collect();
+    let m = Vec::<f32>::from(&state["m.0"]);
+    // m = (1 - 0.9) * g_clipped = 0.1 * (-0.3, -0.4).
+    assert!(
+        (m[0] + 0.03).abs() < 1e-6 && (m[1] + 0.04).abs() < 1e-6,
+        "{m:?}"
+    );
+    let got = Vec::<f32>::from(&p);
+    assert!(
+        (got[0] - 0.1).abs() < 1e-6 && (got[1] - 0.1).abs() < 1e-6,
+        "{got:?}"
+    );
 }
 
 /// A small regression problem: `(inputs 64 x 4, targets 64 x 2)`.

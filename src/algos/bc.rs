@@ -7,6 +7,7 @@ use tch::{nn, Device, Tensor};
 use super::{fit, mse, seeded_init, FitConfig, FitContext, FitReport, Learner, Rows, Validation};
 use crate::error::Result;
 use crate::nets::Mlp;
+use crate::optim::Adam;
 
 /// A trained policy network with the store that owns its variables.
 pub struct Trained {
@@ -20,8 +21,7 @@ pub struct Trained {
 
 struct Bc<'a> {
     pi: Mlp,
-    opt: nn::Optimizer,
-    clip_grad: f64,
+    opt: Adam,
     train: &'a Rows,
     val: &'a Rows,
 }
@@ -31,7 +31,7 @@ impl Learner for Bc<'_> {
         let obs = self.train.obs.index_select(0, idx);
         let act = self.train.act.index_select(0, idx);
         let loss = mse(&self.pi.forward(&obs), &act);
-        super::optimizer_step(&mut self.opt, &loss, self.clip_grad);
+        self.opt.backward_step(&loss);
         Ok(loss.double_value(&[]))
     }
 
@@ -67,7 +67,6 @@ pub fn train(
     let mut learner = Bc {
         pi,
         opt,
-        clip_grad: config.clip_grad,
         train,
         val,
     };

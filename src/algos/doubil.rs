@@ -46,6 +46,7 @@ use crate::error::{Error, Result};
 use crate::net_policy::NetPolicy;
 use crate::nets::{Mlp, Normalizer};
 use crate::noise::{NoiseConfig, NoiseDims, Tcn};
+use crate::optim::Adam;
 use crate::policy::Policy;
 use crate::seeds;
 use crate::sim::SimState;
@@ -210,9 +211,8 @@ pub fn residual_scale(pi: &Mlp, rows: &Rows) -> Vec<f64> {
 /// Stage 2's rows: the recorded rows plus K fresh, normalised observations each.
 struct Stage2<'a> {
     pi: Mlp,
-    opt: nn::Optimizer,
+    opt: Adam,
     config: &'a DoubilConfig,
-    clip_grad: f64,
     train: &'a Rows,
     /// Fresh observations, normalised (n x K x obs_dim).
     train_fresh: Tensor,
@@ -268,7 +268,7 @@ impl Learner for Stage2<'_> {
         } else {
             double_sample
         };
-        super::optimizer_step(&mut self.opt, &loss, self.clip_grad);
+        self.opt.backward_step(&loss);
         Ok(loss.double_value(&[]))
     }
 
@@ -421,7 +421,6 @@ pub fn train(
         pi,
         opt,
         config,
-        clip_grad: fit_config.clip_grad,
         train: data.train,
         train_fresh,
         val: data.val,

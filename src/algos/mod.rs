@@ -19,6 +19,7 @@ use tch::{nn, Kind, Tensor};
 
 use crate::error::{Error, Result};
 use crate::nets::{Mlp, NetConfig, Normalizer};
+use crate::optim::{Adam, OAdamConfig};
 
 /// The learning algorithms.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
@@ -43,15 +44,7 @@ impl Algo {
     }
 }
 
-/// How weight decay is applied.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
-#[serde(rename_all = "kebab-case")]
-pub enum DecayMode {
-    /// Decoupled from the gradient (AdamW).
-    Decoupled,
-    /// As an L2 term in Adam's gradient (the paper's reference code).
-    L2,
-}
+pub use crate::optim::DecayMode;
 
 /// Optimisation settings shared by the learners. The defaults are the paper's except for
 /// weight decay (0: the paper's 5e-3 keeps every learned policy from running on MuJoCo)
@@ -156,13 +149,16 @@ impl FitConfig {
     }
 
     /// An Adam optimiser over `vs` with these settings.
-    pub(crate) fn optimizer(&self, vs: &nn::VarStore) -> Result<nn::Optimizer> {
-        use tch::nn::OptimizerConfig;
-        let opt = match self.decay_mode {
-            DecayMode::Decoupled => nn::adamw(0.9, 0.999, self.weight_decay).build(vs, self.lr),
-            DecayMode::L2 => nn::adam(0.9, 0.999, self.weight_decay).build(vs, self.lr),
-        };
-        Ok(opt?)
+    pub(crate) fn optimizer(&self, vs: &nn::VarStore) -> Result<Adam> {
+        Adam::new(
+            vs,
+            OAdamConfig {
+                weight_decay: self.weight_decay,
+                decay_mode: self.decay_mode,
+                clip_norm: self.clip_grad,
+                ..OAdamConfig::adam(self.lr)
+            },
+        )
     }
 }
 
@@ -212,16 +208,6 @@ pub(crate) fn mse(pred: &Tensor, target: &Tensor) -> Tensor {
         .square()
         .sum_dim_intlist(Some(&[1i64][..]), false, Kind::Float)
         .mean(Kind::Float)
-}
-
-/// Backpropagates `loss` and takes an optimiser step, clipping the gradient's global norm
-/// to `clip_grad` when it is positive.
-pub(crate) fn optimizer_step(opt: &mut nn::Optimizer, loss: &Tensor, clip_grad: f64) {
-    if clip_grad > 0.0 {
-        opt.backward_step_clip_norm(loss, clip_grad);
-    } else {
-        opt.backward_step(loss);
-    }
 }
 
 /// Ridge penalty of [`projected_error`], relative to the number of rows.

@@ -333,8 +333,8 @@ pub fn bench(cmd: BenchCommand) -> anyhow::Result<()> {
             );
             println!("  doubil stage 1   {:.3} ms/step", r.doubil_stage1_ms);
             println!(
-                "  doubil stage 2   {:.3} ms/step ({:.2}x the paper's 2.8 ms)",
-                r.doubil_stage2_ms, r.speedup_doubil_stage2
+                "  doubil stage 2   {:.3} ms/step with the BC anchor ({:.2}x the paper's 2.8 ms, which has none); --anchor 0: {:.3} ms/step ({:.2}x)",
+                r.doubil_stage2_ms, r.speedup_doubil_stage2, r.doubil_stage2_paper_ms, r.speedup_doubil_stage2_paper
             );
             println!(
                 "  residuil         {:.3} ms/step ({:.2}x the paper's 3.9 ms)",
@@ -345,7 +345,7 @@ pub fn bench(cmd: BenchCommand) -> anyhow::Result<()> {
                 r.resim_states_per_s, r.resim_s, r.resim_states_per_s_one_core, r.env_steps_per_s_one_core, r.resim_ratio
             );
             for (stage, s) in &r.stage_s {
-                println!("  wall {stage:<10} {s:.1} s");
+                println!("  wall {stage:<18} {s:.1} s");
             }
             Ok(())
         }
