@@ -1,21 +1,23 @@
 //! Adam and optimistic Adam (OAdam; Daskalakis, Ilyas, Syrgkanis and Zeng, "Training GANs
 //! with Optimism", ICLR 2018), over one moment-tracking core whose state can be saved and
 //! restored (tch's `nn::Optimizer` cannot save its state, so a resumed run would restart
-//! its moments).
+//! its moments). Every learner and SAC use it.
 //!
-//! With the gradient `g_t` (plus `weight_decay * theta`, torch-Adam style L2):
+//! With the gradient `g_t` (clipped to a global norm if asked, plus `weight_decay * theta`
+//! in L2 mode):
 //!
 //! ```text
 //! m_t = b1 m_{t-1} + (1 - b1) g_t        m_hat = m_t / (1 - b1^t)
 //! v_t = b2 v_{t-1} + (1 - b2) g_t^2      v_hat = v_t / (1 - b2^t)
 //! s_t = m_hat / (sqrt(v_hat) + eps)      (the Adam step; s_0 = 0)
-//! Adam:  theta_t = theta_{t-1} - lr s_t
-//! OAdam: theta_t = theta_{t-1} - lr (2 s_t - s_{t-1})
+//! Adam:  theta_t = d theta_{t-1} - lr s_t
+//! OAdam: theta_t = d theta_{t-1} - lr (2 s_t - s_{t-1})
 //! ```
 //!
-//! OAdam is the optimiser of ResiduIL's game: the `- s_{t-1}` term extrapolates against the
-//! previous step, which in a min-max game damps the rotation that makes simultaneous
-//! gradient descent-ascent spiral away from the equilibrium. Plain Adam trains SAC.
+//! with `d = 1 - lr weight_decay` in decoupled mode (AdamW) and 1 otherwise. OAdam is the
+//! optimiser of ResiduIL's game: the `- s_{t-1}` term extrapolates against the previous
+//! step, which in a min-max game damps the rotation that makes simultaneous gradient
+//! descent-ascent spiral away from the equilibrium.
 
 use std::path::Path;
 
