@@ -224,19 +224,23 @@ impl LinePlot {
                     colour.stroke_width(2),
                 ))
                 .map_err(e)?;
-            chart
-                .draw_series(points.iter().filter(|p| p.2 > 0.0).map(|p| {
-                    ErrorBar::new_vertical(
-                        p.0,
-                        p.1 - p.2,
-                        p.1,
-                        p.1 + p.2,
-                        colour.stroke_width(2),
-                        12,
-                    )
-                }))
-                .map_err(e)?;
+            // Error bars as plain paths: plotters' ErrorBar also circles the mean, which
+            // would hide the series' own marker.
             let plotting = chart.plotting_area();
+            for p in points.iter().filter(|p| p.2 > 0.0) {
+                let (lo, hi) = (
+                    plotting.map_coordinate(&(p.0, p.1 - p.2)),
+                    plotting.map_coordinate(&(p.0, p.1 + p.2)),
+                );
+                let style = colour.stroke_width(2);
+                for path in [
+                    vec![lo, hi],
+                    vec![(lo.0 - 6, lo.1), (lo.0 + 6, lo.1)],
+                    vec![(hi.0 - 6, hi.1), (hi.0 + 6, hi.1)],
+                ] {
+                    root.draw(&PathElement::new(path, style)).map_err(e)?;
+                }
+            }
             for p in &points {
                 let at = plotting.map_coordinate(&(p.0, p.1));
                 marker(root, i, at, colour).map_err(e)?;
