@@ -352,9 +352,7 @@ fn the_shipped_half_cheetah_expert_runs() {
     check_shipped_expert(EnvName::HalfCheetah, 6000.0);
 }
 
-/// Ignored until the ant expert is trained (its run is resumable: see the README).
 #[test]
-#[ignore = "the ant expert is still training (runs/sac-ant); run with --ignored once models/experts/ant.policy exists"]
 fn the_shipped_ant_expert_runs() {
     check_shipped_expert(EnvName::Ant, 3000.0);
 }
