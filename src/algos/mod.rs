@@ -204,10 +204,9 @@ pub(crate) fn matrix(values: &[f64], n: i64, d: i64) -> Tensor {
 /// Mean squared error of `pred` against `target`, summed over action dimensions and
 /// averaged over rows (the action error the paper reports).
 pub(crate) fn mse(pred: &Tensor, target: &Tensor) -> Tensor {
-    (pred - target)
-        .square()
-        .sum_dim_intlist(Some(&[1i64][..]), false, Kind::Float)
-        .mean(Kind::Float)
+    // torch's fused mean over all elements, times the width: one op each way instead of
+    // four.
+    pred.mse_loss(target, tch::Reduction::Mean) * pred.size()[1] as f64
 }
 
 /// Ridge penalty of [`projected_error`], relative to the number of rows.
