@@ -89,18 +89,6 @@ pub struct DetectReport {
     pub regions: Vec<Region>,
 }
 
-/// A recording with only the episodes at `indices` (positions in `episodes`).
-fn subset(recording: &Recording, indices: &[usize]) -> Recording {
-    Recording {
-        path: recording.path.clone(),
-        info: recording.info.clone(),
-        episodes: indices
-            .iter()
-            .map(|&i| recording.episodes[i].clone())
-            .collect(),
-    }
-}
-
 /// `pi_BC - pi_IV` on `obs` (n x obs_dim): n x act_dim.
 fn gap_field(bc: &dyn Policy, iv: &dyn Policy, obs: &[f64], n: usize) -> Vec<f64> {
     let a = bc.act_batch(obs, n);
@@ -165,7 +153,13 @@ pub fn detect(
         };
         train_config.fit.seed = seeds::derive(config.train.fit.seed, "detect-fit", fit_index);
         Ok(Box::new(
-            train(&subset(recording, episodes), "detect", &train_config, ctx)?.policy,
+            train(
+                &recording.subset(episodes.iter().copied()),
+                "detect",
+                &train_config,
+                ctx,
+            )?
+            .policy,
         ))
     };
     let mut per_split = Vec::with_capacity(config.splits);

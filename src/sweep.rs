@@ -193,15 +193,6 @@ pub fn record_expert(
     Recording::open(path)
 }
 
-/// The first `n` episodes of a recording (all of them if it has fewer).
-fn first_episodes(recording: &Recording, n: usize) -> Recording {
-    Recording {
-        path: recording.path.clone(),
-        info: recording.info.clone(),
-        episodes: recording.episodes[..n.min(recording.episodes.len())].to_vec(),
-    }
-}
-
 // ---------------------------------------------------------------------------------------
 // What a sweep runs.
 // ---------------------------------------------------------------------------------------
@@ -741,10 +732,10 @@ fn read_located(path: &Path) -> Result<(Vec<Located>, Option<Torn>)> {
     Ok((rows, torn))
 }
 
-/// Reads a results file: its rows in file order (duplicates included). A missing file
-/// has none; an incomplete last line (a sweep killed while writing it) is an error:
-/// resuming the sweep on the file drops it.
-pub fn read_results(path: &Path) -> Result<Vec<Row>> {
+/// Reads a results file that must exist and be complete: its rows in file order
+/// (duplicates included). An incomplete last line (a sweep killed while writing it) is an
+/// error: resuming the sweep on the file drops it.
+fn read_complete(path: &Path) -> Result<Vec<Located>> {
     if !path.is_file() {
         return Err(Error::file(path, "no such results file"));
     }
@@ -759,7 +750,13 @@ pub fn read_results(path: &Path) -> Result<Vec<Row>> {
             ),
         ));
     }
-    Ok(rows.into_iter().map(|l| l.row).collect())
+    Ok(rows)
+}
+
+/// Reads a results file: its rows in file order (duplicates included); see
+/// [`read_complete`] for what is refused.
+pub fn read_results(path: &Path) -> Result<Vec<Row>> {
+    Ok(read_complete(path)?.into_iter().map(|l| l.row).collect())
 }
 
 /// How two setups differ, field by field.
@@ -867,21 +864,7 @@ pub fn merge(inputs: &[PathBuf], output: &Path, force: bool) -> Result<MergeRepo
     }
     let mut all = Vec::new();
     for input in inputs {
-        if !input.is_file() {
-            return Err(Error::file(input, "no such results file"));
-        }
-        let (rows, torn) = read_located(input)?;
-        if let Some(torn) = torn {
-            return Err(Error::file(
-                input,
-                format!(
-                    "line {} is incomplete (a sweep was killed while writing it): resume the \
-                     sweep on this file to drop it",
-                    torn.line
-                ),
-            ));
-        }
-        all.extend(rows);
+        all.extend(read_complete(input)?);
     }
     let read = all.len();
     let index = Index::new(all)?;
@@ -1155,7 +1138,7 @@ impl Pipeline<'_> {
                     && info.expert_hash == self.expert.hash
                     && r.episodes.len() >= record.episodes;
                 if fits {
-                    return Ok(first_episodes(&r, record.episodes));
+                    return Ok(r.subset(0..record.episodes));
                 }
                 format!(
                     "{} does not fit (another expert, model or noise, or fewer than {} episodes)",
@@ -1318,7 +1301,7 @@ impl Pipeline<'_> {
         hooks: &Hooks<'_>,
     ) -> Result<(FitSummary, crate::net_policy::NetPolicy, f64)> {
         let (_, recording, file_hash) = self.train.as_ref().expect("loaded by the caller");
-        let data = first_episodes(recording, size);
+        let data = recording.subset(0..size.min(recording.episodes.len()));
         let data_hash = short_hash(format!("{file_hash} first {size}").as_bytes());
         let config = self.config.learners.train_config(algo, seed);
         let stem = key.file_stem();

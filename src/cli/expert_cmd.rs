@@ -237,7 +237,7 @@ fn bench(args: BenchArgs) -> anyhow::Result<()> {
         }
     }
     let wall = start.elapsed().as_secs_f64();
-    let cpu = cpu_seconds()? - cpu_before;
+    let env_steps_per_cpu_s = args.steps as f64 / (cpu_seconds()? - cpu_before);
     bar.finish_and_clear();
     let after = learner.timings();
     let acting = learner.bench_acting(args.act_calls)?;
@@ -270,9 +270,9 @@ fn bench(args: BenchArgs) -> anyhow::Result<()> {
         steps: args.steps,
         env_steps_per_s,
         grad_steps_per_s: args.steps as f64 / update_s,
-        env_steps_per_cpu_s: args.steps as f64 / cpu,
+        env_steps_per_cpu_s,
         ratio_vs_sb3: env_steps_per_s / SB3_STEPS_PER_S,
-        cpu_ratio_vs_sb3: args.steps as f64 / cpu / SB3_STEPS_PER_S,
+        cpu_ratio_vs_sb3: env_steps_per_cpu_s / SB3_STEPS_PER_S,
         sb3_steps_per_s: SB3_STEPS_PER_S,
         split_ms: split,
         acting_us: acting,

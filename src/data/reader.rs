@@ -54,6 +54,18 @@ impl Recording {
         })
     }
 
+    /// The same recording holding only the episodes at `indices` (in that order).
+    pub fn subset(&self, indices: impl IntoIterator<Item = usize>) -> Recording {
+        Recording {
+            path: self.path.clone(),
+            info: self.info.clone(),
+            episodes: indices
+                .into_iter()
+                .map(|i| self.episodes[i].clone())
+                .collect(),
+        }
+    }
+
     /// Checks that this recording was made on `spec`'s environment (name, model hash and
     /// sizes).
     pub fn check_env(&self, spec: &EnvSpec) -> Result<()> {
