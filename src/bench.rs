@@ -321,6 +321,7 @@ pub fn train(episodes: usize, steps: usize) -> Result<TrainBench> {
             fit: fit.clone(),
             doubil,
             residuil: Default::default(),
+            tsls: Default::default(),
             model: None,
         };
         crate::train::train(&recording, "bench", &config, &mut FitContext::quiet())

@@ -162,6 +162,7 @@ pub fn run(
             },
             doubil: Default::default(),
             residuil: Default::default(),
+            tsls: Default::default(),
             model: None,
         };
         let outcome = train(&data, &data_hash, &train_config, ctx)?;

@@ -4,7 +4,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::data::Recording;
-use crate::env::Env;
+use crate::env::{Env, EnvSpec};
 use crate::error::{Error, Result};
 use crate::noise::{NoiseConfig, Tcn};
 use crate::policy::Policy;
@@ -55,10 +55,24 @@ pub fn evaluate(
     Ok(summaries)
 }
 
+/// A policy's action error on a recording's states, of its raw outputs and of the outputs
+/// clamped to the action box (what the actuators execute).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ActionError {
+    /// Mean over steps of `|pi(s_t) - pi_E(s_t)|^2`, summed over action dimensions.
+    pub raw: f64,
+    /// The same with `pi(s_t)` clamped to the action box first.
+    pub clamped: f64,
+}
+
 /// The action error of `policy` on a recording: the mean over its steps of
 /// `|pi(s_t) - pi_E(s_t)|^2` (summed over action dimensions) against the expert's clean
-/// actions, on the recorded states.
-pub fn action_error(policy: &dyn Policy, recording: &Recording) -> Result<f64> {
+/// actions, on the recorded states; raw and with the outputs clamped by `spec`'s box.
+pub fn action_error(
+    policy: &dyn Policy,
+    recording: &Recording,
+    spec: &EnvSpec,
+) -> Result<ActionError> {
     let info = &recording.info;
     if policy.obs_dim() != info.obs_dim || policy.act_dim() != info.act_dim {
         return Err(Error::file(
@@ -79,17 +93,17 @@ pub fn action_error(policy: &dyn Policy, recording: &Recording) -> Result<f64> {
     }
     let obs: Vec<f64> = steps.iter().flat_map(|s| s.obs.iter().copied()).collect();
     let actions = policy.act_batch(&obs, steps.len());
-    let total: f64 = actions
-        .chunks_exact(info.act_dim)
-        .zip(&steps)
-        .map(|(a, s)| {
-            a.iter()
-                .zip(&s.expert_action)
-                .map(|(a, e)| (a - e).powi(2))
-                .sum::<f64>()
-        })
-        .sum();
-    Ok(total / steps.len() as f64)
+    let sq = |a: &[f64], e: &[f64]| a.iter().zip(e).map(|(a, e)| (a - e).powi(2)).sum::<f64>();
+    let (mut raw, mut clamped) = (0.0, 0.0);
+    for (a, s) in actions.chunks_exact(info.act_dim).zip(&steps) {
+        raw += sq(a, &s.expert_action);
+        clamped += sq(&spec.clamp(a), &s.expert_action);
+    }
+    let n = steps.len() as f64;
+    Ok(ActionError {
+        raw: raw / n,
+        clamped: clamped / n,
+    })
 }
 
 /// Mean and standard error of the mean (sample standard deviation over `sqrt(n)`; 0 for

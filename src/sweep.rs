@@ -25,6 +25,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::algos::doubil::DoubilConfig;
 use crate::algos::residuil::ResiduilConfig;
+use crate::algos::tsls::TslsConfig;
 use crate::algos::{Algo, FitConfig, FitContext, FitReport, Stop, Validation};
 use crate::data::{Recorder, Recording, RecordingInfo};
 use crate::env::{short_hash, Env, EnvName, Reward};
@@ -128,6 +129,10 @@ pub struct Scores {
     pub action_error_noisy: f64,
     /// The same over the noiseless test set's states.
     pub action_error_noiseless: f64,
+    /// [`Scores::action_error_noisy`] of the outputs clamped to the action box.
+    pub action_error_noisy_clamped: f64,
+    /// [`Scores::action_error_noiseless`] of the outputs clamped to the action box.
+    pub action_error_noiseless_clamped: f64,
 }
 
 /// Scores `policy`: `episodes` evaluation episodes seeded by `seed` under `noise` and
@@ -151,11 +156,15 @@ pub fn score(
             },
         )
     };
+    let noisy = action_error(policy, &tests.noisy, env.spec())?;
+    let noiseless = action_error(policy, &tests.noiseless, env.spec())?;
     Ok(Scores {
         tcn: returns(noise)?,
         noiseless: returns(NoiseConfig::none())?,
-        action_error_noisy: action_error(policy, &tests.noisy)?,
-        action_error_noiseless: action_error(policy, &tests.noiseless)?,
+        action_error_noisy: noisy.raw,
+        action_error_noiseless: noiseless.raw,
+        action_error_noisy_clamped: noisy.clamped,
+        action_error_noiseless_clamped: noiseless.clamped,
     })
 }
 
@@ -209,6 +218,8 @@ pub struct LearnerSettings {
     pub doubil: DoubilConfig,
     /// ResiduIL's settings.
     pub residuil: ResiduilConfig,
+    /// 2SLS's settings.
+    pub tsls: TslsConfig,
 }
 
 impl LearnerSettings {
@@ -216,7 +227,8 @@ impl LearnerSettings {
     pub fn validate(&self) -> Result<()> {
         self.fit.validate()?;
         self.doubil.validate()?;
-        self.residuil.validate()
+        self.residuil.validate()?;
+        self.tsls.validate()
     }
 
     /// The hash of these settings (16 hex digits), as a cell key carries it.
@@ -237,6 +249,7 @@ impl LearnerSettings {
             },
             doubil: self.doubil.clone(),
             residuil: self.residuil.clone(),
+            tsls: self.tsls.clone(),
             model: None,
         }
     }
@@ -295,6 +308,8 @@ pub struct SweepConfig {
     pub sizes: Vec<usize>,
     /// Dataset seeds `0..seeds`.
     pub seeds: usize,
+    /// The learners trained in each (sigma, seed, size), in this order.
+    pub algos: Vec<Algo>,
     /// The noise horizon H: each action carries the last H + 1 draws.
     pub noise_horizon: usize,
     /// Shared or independent noise draws across action dimensions.
@@ -327,6 +342,7 @@ impl SweepConfig {
             sigmas: vec![env.default_sigma()],
             sizes: vec![10, 20, 30, 40, 50],
             seeds: 4,
+            algos: Algo::value_variants().to_vec(),
             noise_horizon: 1,
             noise_dims: NoiseDims::Shared,
             learners: LearnerSettings {
@@ -334,6 +350,7 @@ impl SweepConfig {
                 fit: FitConfig::default(),
                 doubil: DoubilConfig::default(),
                 residuil: ResiduilConfig::default(),
+                tsls: TslsConfig::default(),
             },
             eval_episodes: 100,
             test_episodes: 10,
@@ -359,6 +376,9 @@ impl SweepConfig {
         let bad = |what: String| Err(Error::Invalid(what));
         if self.sigmas.is_empty() || self.sizes.is_empty() || self.seeds == 0 {
             return bad("a sweep needs at least one sigma, one size and one seed".into());
+        }
+        if self.algos.is_empty() {
+            return bad("a sweep needs at least one learner".into());
         }
         if let Some(s) = self.sigmas.iter().find(|s| !(s.is_finite() && **s >= 0.0)) {
             return bad(format!("sigma must be finite and >= 0, got {s}"));
@@ -399,7 +419,7 @@ impl SweepConfig {
     }
 
     /// Every cell of the sweep, in the order that numbers them for sharding: per sigma,
-    /// the expert, then per dataset seed, per size, BC, DoubIL and ResiduIL.
+    /// the expert, then per dataset seed, per size, each learner of `algos`.
     pub fn cells(&self) -> Result<Vec<CellKey>> {
         let train_hash = self.learners.hash()?;
         let mut cells = Vec::new();
@@ -415,7 +435,7 @@ impl SweepConfig {
             });
             for seed in 0..self.seeds as u64 {
                 for &size in &self.sizes {
-                    for &algo in Algo::value_variants() {
+                    for &algo in &self.algos {
                         cells.push(CellKey {
                             env: self.env,
                             sigma,
@@ -483,6 +503,8 @@ impl Learner {
             Learner::Algo(Algo::Bc) => "BC",
             Learner::Algo(Algo::Doubil) => "DoubIL",
             Learner::Algo(Algo::Residuil) => "ResiduIL",
+            Learner::Algo(Algo::Tsls) => "2SLS",
+            Learner::Algo(Algo::Oracle) => "oracle",
         }
     }
 }
@@ -1366,6 +1388,11 @@ pub struct Point {
     pub action_error_noisy: Estimate,
     /// Action error on the noiseless test states.
     pub action_error_noiseless: Estimate,
+    /// Action error of the clamped outputs on the noisy test states.
+    pub action_error_noisy_clamped: Estimate,
+    /// Share of BC's bias removed on the noisy test states, `(err_BC - err) / (err_BC -
+    /// err_oracle)`, paired by dataset seed (where BC and the oracle ran on the same data).
+    pub bias_removed: Option<Estimate>,
     /// Return under TCN.
     pub return_tcn: Estimate,
     /// Forward reward under TCN.
@@ -1379,15 +1406,17 @@ pub struct Point {
 enum Panel {
     ActionErrorNoisy,
     ActionErrorNoiseless,
+    ActionErrorNoisyClamped,
     ReturnTcn,
     ForwardTcn,
     ReturnNoiseless,
 }
 
 impl Panel {
-    const ALL: [Panel; 5] = [
+    const ALL: [Panel; 6] = [
         Panel::ActionErrorNoisy,
         Panel::ActionErrorNoiseless,
+        Panel::ActionErrorNoisyClamped,
         Panel::ReturnTcn,
         Panel::ForwardTcn,
         Panel::ReturnNoiseless,
@@ -1398,6 +1427,7 @@ impl Panel {
         match self {
             Panel::ActionErrorNoisy => "action-error-noisy",
             Panel::ActionErrorNoiseless => "action-error-noiseless",
+            Panel::ActionErrorNoisyClamped => "action-error-noisy-clamped",
             Panel::ReturnTcn => "return-tcn",
             Panel::ForwardTcn => "forward-tcn",
             Panel::ReturnNoiseless => "return-noiseless",
@@ -1409,6 +1439,7 @@ impl Panel {
         match self {
             Panel::ActionErrorNoisy => "action error on noisy test states",
             Panel::ActionErrorNoiseless => "action error on noiseless test states",
+            Panel::ActionErrorNoisyClamped => "action error of clamped outputs, noisy test states",
             Panel::ReturnTcn => "return under TCN",
             Panel::ForwardTcn => "forward reward under TCN",
             Panel::ReturnNoiseless => "return without noise",
@@ -1420,6 +1451,7 @@ impl Panel {
             Panel::ActionErrorNoisy | Panel::ActionErrorNoiseless => {
                 "action error |π(s) − π_E(s)|² (mean ± s.e.)"
             }
+            Panel::ActionErrorNoisyClamped => "action error |clamp(π(s)) − π_E(s)|² (mean ± s.e.)",
             Panel::ReturnTcn | Panel::ReturnNoiseless => "return per episode (mean ± s.e.)",
             Panel::ForwardTcn => "forward reward per episode (mean ± s.e.)",
         }
@@ -1431,6 +1463,7 @@ impl Panel {
         match self {
             Panel::ActionErrorNoisy => (s.action_error_noisy, 0.0),
             Panel::ActionErrorNoiseless => (s.action_error_noiseless, 0.0),
+            Panel::ActionErrorNoisyClamped => (s.action_error_noisy_clamped, 0.0),
             Panel::ReturnTcn => (s.tcn.mean, s.tcn.se),
             Panel::ForwardTcn => (s.tcn.terms.forward, s.tcn.terms_se.forward),
             Panel::ReturnNoiseless => (s.noiseless.mean, s.noiseless.se),
@@ -1441,6 +1474,7 @@ impl Panel {
         match self {
             Panel::ActionErrorNoisy => p.action_error_noisy,
             Panel::ActionErrorNoiseless => p.action_error_noiseless,
+            Panel::ActionErrorNoisyClamped => p.action_error_noisy_clamped,
             Panel::ReturnTcn => p.return_tcn,
             Panel::ForwardTcn => p.forward_tcn,
             Panel::ReturnNoiseless => p.return_noiseless,
@@ -1449,7 +1483,10 @@ impl Panel {
 
     /// Whether the expert belongs on the panel (its action error is zero by definition).
     fn shows_expert(self) -> bool {
-        !matches!(self, Panel::ActionErrorNoisy | Panel::ActionErrorNoiseless)
+        !matches!(
+            self,
+            Panel::ActionErrorNoisy | Panel::ActionErrorNoiseless | Panel::ActionErrorNoisyClamped
+        )
     }
 }
 
@@ -1505,9 +1542,40 @@ pub fn summarize(rows: &[Row], train_hash: Option<&str>) -> Result<Vec<Point>> {
             None => groups.push((row.key.clone(), vec![row])),
         }
     }
+    // The noisy-state action error of `learner` on the same data as `row`.
+    let error_of = |row: &Row, learner: Learner| {
+        index.rows.iter().map(|l| &l.row).find_map(|r| {
+            let k = &r.key;
+            (k.learner == learner
+                && k.env == row.key.env
+                && sigma_text(k.sigma) == sigma_text(row.key.sigma)
+                && k.size == row.key.size
+                && k.seed == row.key.seed)
+                .then_some(r.scores.action_error_noisy)
+        })
+    };
     Ok(groups
         .into_iter()
         .map(|(key, rows)| {
+            let shares: Option<Vec<f64>> = (key.learner != Learner::Expert)
+                .then(|| {
+                    rows.iter()
+                        .map(|r| {
+                            let bc = error_of(r, Learner::Algo(Algo::Bc))?;
+                            let oracle = error_of(r, Learner::Algo(Algo::Oracle))?;
+                            Some((bc - r.scores.action_error_noisy) / (bc - oracle))
+                        })
+                        .collect()
+                })
+                .flatten();
+            let bias_removed = shares.map(|s| {
+                let (mean, se) = mean_se(&s);
+                Estimate {
+                    mean,
+                    se,
+                    n: s.len(),
+                }
+            });
             let estimate = |panel: Panel| {
                 if let [row] = rows[..] {
                     if key.learner == Learner::Expert {
@@ -1535,6 +1603,8 @@ pub fn summarize(rows: &[Row], train_hash: Option<&str>) -> Result<Vec<Point>> {
                 learner: key.learner,
                 action_error_noisy: estimate(Panel::ActionErrorNoisy),
                 action_error_noiseless: estimate(Panel::ActionErrorNoiseless),
+                action_error_noisy_clamped: estimate(Panel::ActionErrorNoisyClamped),
+                bias_removed,
                 return_tcn: estimate(Panel::ReturnTcn),
                 forward_tcn: estimate(Panel::ForwardTcn),
                 return_noiseless: estimate(Panel::ReturnNoiseless),
@@ -1678,7 +1748,9 @@ pub fn figures(points: &[Point]) -> Vec<Figure> {
                             reference_lines.push(("expert".to_string(), mean_se(&values).0));
                         }
                     }
-                    Panel::ActionErrorNoisy | Panel::ActionErrorNoiseless => {}
+                    Panel::ActionErrorNoisy
+                    | Panel::ActionErrorNoiseless
+                    | Panel::ActionErrorNoisyClamped => {}
                 }
                 series.retain(|s| !s.points.is_empty());
                 figures.push(Figure {
@@ -1721,7 +1793,7 @@ pub fn plot(points: &[Point], out_dir: &Path) -> Result<Vec<PathBuf>> {
 pub fn table(points: &[Point]) -> String {
     let mut out = String::new();
     let pm = |e: Estimate| format!("{:.1} ± {:.1}", e.mean, e.se);
-    let pm4 = |e: Estimate| format!("{:.4} ± {:.4}", e.mean, e.se);
+    let pm3 = |e: Estimate| format!("{:.3} ± {:.3}", e.mean, e.se);
     let mut seen: Vec<(EnvName, String)> = Vec::new();
     for p in points {
         let id = (p.env, sigma_text(p.sigma));
@@ -1743,21 +1815,23 @@ pub fn table(points: &[Point]) -> String {
             sigma_text(p.sigma)
         ));
         out.push_str(&format!(
-            "{:<9} {:>5} {:>20} {:>20} {:>20} {:>22} {:>22}\n",
+            "{:<9} {:>5} {:>18} {:>18} {:>18} {:>18} {:>18} {:>18} {:>14}\n",
             "",
             "seeds",
             "return tcn",
             "forward tcn",
             "return noiseless",
             "error noisy",
-            "error noiseless"
+            "clamped noisy",
+            "error noiseless",
+            "bias removed"
         ));
         let rows = here().filter(|q| q.learner == Learner::Expert).chain(
             learners().filter_map(|l| here().find(|q| q.learner == l && q.size == Some(size))),
         );
         for q in rows {
             out.push_str(&format!(
-                "{:<9} {:>5} {:>20} {:>20} {:>20} {:>22} {:>22}\n",
+                "{:<9} {:>5} {:>18} {:>18} {:>18} {:>18} {:>18} {:>18} {:>14}\n",
                 q.learner.label(),
                 if q.size.is_some() {
                     q.action_error_noisy.n.to_string()
@@ -1767,8 +1841,11 @@ pub fn table(points: &[Point]) -> String {
                 pm(q.return_tcn),
                 pm(q.forward_tcn),
                 pm(q.return_noiseless),
-                pm4(q.action_error_noisy),
-                pm4(q.action_error_noiseless)
+                pm3(q.action_error_noisy),
+                pm3(q.action_error_noisy_clamped),
+                pm3(q.action_error_noiseless),
+                q.bias_removed
+                    .map_or("-".into(), |e| format!("{:.2} ± {:.2}", e.mean, e.se))
             ));
         }
     }

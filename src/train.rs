@@ -9,6 +9,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::algos::doubil::{self, Anchors, DoubilConfig, DoubilData};
 use crate::algos::residuil::{self, ResiduilConfig};
+use crate::algos::tsls::{self, TslsConfig};
 use crate::algos::{bc, Algo, FitConfig, FitContext, FitReport, Rows};
 use crate::data::{Dataset, Recording};
 use crate::env::Env;
@@ -30,6 +31,9 @@ pub struct TrainConfig {
     pub doubil: DoubilConfig,
     /// ResiduIL's settings.
     pub residuil: ResiduilConfig,
+    /// 2SLS's settings.
+    #[serde(default)]
+    pub tsls: TslsConfig,
     /// A user MJCF for DoubIL's resimulation, instead of the shipped model.
     pub model: Option<PathBuf>,
 }
@@ -138,6 +142,16 @@ pub fn train(
             let t = residuil::train(&train_rows, &val_rows, &config.fit, &config.residuil, ctx)?;
             (t.pi, vec![t.report], 0.0, 0)
         }
+        Algo::Tsls => {
+            let t = tsls::train(&train_rows, &val_rows, &config.fit, &config.tsls)?;
+            (t.pi, vec![t.report], 0.0, 0)
+        }
+        Algo::Oracle => {
+            // The clean expert actions as targets, for training and validation alike.
+            let clean = |d: &Dataset| Rows::new(&d.z, &d.obs, &d.expert_act, d.len(), &normalizer);
+            let t = bc::train(&clean(&train), &clean(&val), &config.fit, "oracle", ctx)?;
+            (t.pi, vec![t.report], 0.0, 0)
+        }
         Algo::Doubil => {
             let env = env.expect("built above for DoubIL");
             let history = (1..horizon)
@@ -179,7 +193,7 @@ pub fn train(
     stored.horizon = Some(horizon);
     let mut meta = PolicyMeta::new(
         &spec,
-        config.fit.net(),
+        pi.config(),
         config.algo.as_str(),
         serde_json::to_value(&stored).map_err(|e| Error::Invalid(e.to_string()))?,
     );

@@ -38,6 +38,7 @@ fn run(noise: NoiseConfig, seed: u64) -> DetectReport {
                 adversary_hidden: vec![],
                 ..Default::default()
             },
+            tsls: Default::default(),
             model: None,
         },
     };

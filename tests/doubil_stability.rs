@@ -75,6 +75,7 @@ fn stage2(data: &Recording, anchor: f64) -> (Vec<f64>, Stop) {
             ..DoubilConfig::default()
         },
         residuil: Default::default(),
+        tsls: Default::default(),
         model: None,
     };
     let mut log = Vec::new();

@@ -71,14 +71,21 @@ fn gain(policy: &NetPolicy) -> [f64; 2] {
     [at([1.0, 0.0]) - zero, at([0.0, 1.0]) - zero]
 }
 
-/// Gain errors `|K - K*|` of BC, DoubIL and ResiduIL with linear policies, trained through
-/// the tool's pipeline on 120 LQG episodes (a sixth held out for validation) recorded
-/// under `noise`.
-fn gain_errors(noise: NoiseConfig, seed: u64) -> [f64; 3] {
+/// Gain errors `|K - K*|` of BC, DoubIL, ResiduIL, 2SLS and the oracle (BC on the clean
+/// expert actions) with linear policies, trained through the tool's pipeline on 120 LQG
+/// episodes (a sixth held out for validation) recorded under `noise`.
+fn gain_errors(noise: NoiseConfig, seed: u64) -> [f64; 5] {
     let dir = tempfile::tempdir().unwrap();
     let data = common::lqg_recording(dir.path(), 120, noise, 10 * seed + 1);
     let k_star = LqgExpert::new(&LqgConfig::default()).gain;
-    [Algo::Bc, Algo::Doubil, Algo::Residuil].map(|algo| {
+    [
+        Algo::Bc,
+        Algo::Doubil,
+        Algo::Residuil,
+        Algo::Tsls,
+        Algo::Oracle,
+    ]
+    .map(|algo| {
         let config = TrainConfig {
             algo,
             horizon: None,
@@ -103,6 +110,7 @@ fn gain_errors(noise: NoiseConfig, seed: u64) -> [f64; 3] {
                 adversary_hidden: vec![],
                 ..Default::default()
             },
+            tsls: Default::default(),
             model: None,
         };
         let outcome = train(&data, "test", &config, &mut FitContext::quiet()).unwrap();
@@ -121,9 +129,12 @@ fn shared(sigma: f64, horizon: usize) -> NoiseConfig {
 
 // Tolerances come from 8 seeds (0..8) of each setting, measured with the settings above
 // by `measure_tolerances` below:
-//   H = 1, sigma 1: BC 1.42..1.66, DoubIL 0.032..0.207, ResiduIL 0.086..0.224
-//   H = 2, sigma 1: BC 2.16..2.27, DoubIL 0.119..0.254, ResiduIL 0.051..0.220
-//   sigma 0:        BC and DoubIL 0.000, ResiduIL at most 0.032
+//   H = 1, sigma 1: BC 1.42..1.66, DoubIL 0.032..0.207, ResiduIL 0.086..0.224,
+//                   2SLS 0.032..0.091, oracle 0.000
+//   H = 2, sigma 1: BC 2.16..2.27, DoubIL 0.119..0.254, ResiduIL 0.051..0.220,
+//                   2SLS 0.069..0.126, oracle 0.000
+//   sigma 0:        BC, DoubIL and the oracle 0.000, ResiduIL at most 0.032, 2SLS at
+//                   most 0.047 (its ridge)
 // The tests run other seeds (100..103), so they check the claim out of sample. |K*| = 4.3.
 // (Before DoubIL's stage 1 modelled the path at H >= 2, rolling every step with BC as the
 // paper does, its H = 2 errors were 0.42..0.78.)
@@ -131,13 +142,15 @@ fn shared(sigma: f64, horizon: usize) -> NoiseConfig {
 #[test]
 fn h1_bc_is_biased_while_doubil_and_residuil_recover_the_expert() {
     for seed in 100..103 {
-        let [bc, doubil, residuil] = gain_errors(shared(1.0, 1), seed);
+        let [bc, doubil, residuil, tsls, oracle] = gain_errors(shared(1.0, 1), seed);
         assert!(bc > 1.2, "seed {seed}: BC gain error {bc} is not biased");
         assert!(doubil < 0.4, "seed {seed}: DoubIL gain error {doubil}");
         assert!(
             residuil < 0.4,
             "seed {seed}: ResiduIL gain error {residuil}"
         );
+        assert!(tsls < 0.25, "seed {seed}: 2SLS gain error {tsls}");
+        assert!(oracle < 0.01, "seed {seed}: oracle gain error {oracle}");
     }
 }
 
@@ -147,13 +160,15 @@ fn h2_instruments_two_steps_back_recover_the_expert_too() {
     // correlation between the intermediate actions' noise and the instrument: at H = 2 it
     // removes most of BC's bias, not all (see doubil.rs). ResiduIL needs no such model.
     for seed in 100..103 {
-        let [bc, doubil, residuil] = gain_errors(shared(1.0, 2), seed);
+        let [bc, doubil, residuil, tsls, oracle] = gain_errors(shared(1.0, 2), seed);
         assert!(bc > 1.8, "seed {seed}: BC gain error {bc} is not biased");
         assert!(doubil < 0.5 * bc, "seed {seed}: DoubIL {doubil} vs BC {bc}");
         assert!(
             residuil < 0.6,
             "seed {seed}: ResiduIL gain error {residuil}"
         );
+        assert!(tsls < 0.3, "seed {seed}: 2SLS gain error {tsls}");
+        assert!(oracle < 0.01, "seed {seed}: oracle gain error {oracle}");
     }
 }
 
@@ -161,7 +176,10 @@ fn h2_instruments_two_steps_back_recover_the_expert_too() {
 fn without_noise_all_three_agree_on_the_expert() {
     for horizon in [1, 2] {
         let errors = gain_errors(shared(0.0, horizon), 100 + horizon as u64);
-        for (name, e) in ["BC", "DoubIL", "ResiduIL"].iter().zip(errors) {
+        for (name, e) in ["BC", "DoubIL", "ResiduIL", "2SLS", "oracle"]
+            .iter()
+            .zip(errors)
+        {
             assert!(e < 0.1, "H={horizon}: {name} gain error {e} without noise");
         }
     }
@@ -231,8 +249,8 @@ fn measure_tolerances() {
         for seed in 0..8 {
             let e = gain_errors(shared(sigma, h), seed);
             println!(
-                "H={h} sigma={sigma} seed={seed} bc {:.3} doubil {:.3} residuil {:.3}",
-                e[0], e[1], e[2]
+                "H={h} sigma={sigma} seed={seed} bc {:.3} doubil {:.3} residuil {:.3} 2sls {:.3} oracle {:.3}",
+                e[0], e[1], e[2], e[3], e[4]
             );
         }
     }

@@ -8,14 +8,14 @@ use std::path::Path;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::OnceLock;
 
-use causil::algos::Validation;
+use causil::algos::{Algo, Validation};
 use causil::env::EnvName;
 use causil::sweep::{
     self, read_results, Event, Hooks, Learner, Row, Shard, SweepConfig, SweepReport,
 };
 
 /// Cells of the tiny grid: one expert row, then 2 seeds x 2 sizes x 3 learners.
-const CELLS: usize = 13;
+const CELLS: usize = 21;
 
 /// A fresh directory of its own under cargo's scratch space for integration tests,
 /// removed when dropped.
@@ -431,17 +431,33 @@ fn plot_draws_the_size_and_sigma_panels() {
     assert_eq!(report.ran, 2 * CELLS);
     let rows = read_results(&config.results).unwrap();
     let points = sweep::summarize(&rows, None).unwrap();
-    // 2 sigmas x (expert + 2 sizes x 3 learners); the learners averaged over 2 seeds.
-    assert_eq!(points.len(), 14);
+    // 2 sigmas x (expert + 2 sizes x 5 learners); the learners averaged over 2 seeds.
+    assert_eq!(points.len(), 22);
     for p in &points {
         let n = if p.learner == Learner::Expert { 4 } else { 2 };
         assert_eq!(p.return_tcn.n, n, "{p:?}");
+        // The share of BC's bias removed, paired by seed: none for the expert, 0 for BC
+        // itself and 1 for the oracle by definition, and what the errors say otherwise.
+        match p.learner {
+            Learner::Expert => assert!(p.bias_removed.is_none()),
+            Learner::Algo(algo) => {
+                let share = p.bias_removed.expect("BC and the oracle ran on every seed");
+                assert_eq!(share.n, 2);
+                match algo {
+                    Algo::Bc => assert_eq!(share.mean, 0.0),
+                    Algo::Oracle => assert!((share.mean - 1.0).abs() < 1e-12, "{share:?}"),
+                    _ => assert!(share.mean.is_finite()),
+                }
+            }
+        }
+        assert!(p.action_error_noisy_clamped.mean.is_finite());
     }
     let out = dir.join("figures");
     let written = sweep::plot(&points, &out).unwrap();
     let panels = [
         "action-error-noisy",
         "action-error-noiseless",
+        "action-error-noisy-clamped",
         "return-tcn",
         "forward-tcn",
         "return-noiseless",
@@ -474,7 +490,7 @@ fn plot_draws_the_size_and_sigma_panels() {
         } else {
             let svg = String::from_utf8(bytes).unwrap();
             assert!(svg.starts_with("<svg"), "{}", path.display());
-            for label in ["BC", "DoubIL", "ResiduIL"] {
+            for label in ["BC", "DoubIL", "ResiduIL", "2SLS", "oracle"] {
                 assert!(svg.contains(label), "{} lacks {label}", path.display());
             }
         }

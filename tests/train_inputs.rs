@@ -29,6 +29,7 @@ fn config(algo: Algo) -> TrainConfig {
         },
         doubil: Default::default(),
         residuil: Default::default(),
+        tsls: Default::default(),
         model: None,
     }
 }

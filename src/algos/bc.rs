@@ -4,7 +4,9 @@
 
 use tch::{nn, Device, Tensor};
 
-use super::{fit, mse, seeded_init, FitConfig, FitContext, FitReport, Learner, Rows, Validation};
+use super::{
+    fit, mse, seeded_init, FitConfig, FitContext, FitReport, Learner, Rows, Select, Validation,
+};
 use crate::error::Result;
 use crate::nets::Mlp;
 use crate::optim::Adam;
@@ -70,7 +72,7 @@ pub fn train(
         train,
         val,
     };
-    let report = fit(&mut learner, train.len(), config, stage, ctx)?;
+    let report = fit(&mut learner, train.len(), config, Select::Best, stage, ctx)?;
     Ok(Trained {
         vs,
         pi: learner.pi,

@@ -40,7 +40,10 @@ use serde::{Deserialize, Serialize};
 use tch::{nn, Device, Kind, Tensor};
 
 use super::bc::{self, Trained};
-use super::{fit, matrix, mse, FitConfig, FitContext, FitReport, Learner, Rows, Validation};
+use super::{
+    fit, matrix, mse, seeded_init, FitConfig, FitContext, FitReport, Learner, Rows, Select,
+    Validation,
+};
 use crate::env::Env;
 use crate::error::{Error, Result};
 use crate::net_policy::NetPolicy;
@@ -62,6 +65,34 @@ pub struct DoubilConfig {
     /// Weight of the BC anchor in stage 2 (0: the paper's pure double-sample loss).
     #[arg(long, default_value_t = 0.1)]
     pub anchor: f64,
+    /// Weight of the conditional-variance penalty `E[Var(pi(s~) | z)]` in stage 2 (1: the
+    /// one-sample loss `E|pi(s~) - a|^2`).
+    #[arg(long, default_value_t = 0.0)]
+    pub variance: f64,
+    /// Gradient steps of stage 2 (stage 1 takes the shared `--steps`).
+    #[arg(long, default_value_t = 50_000)]
+    pub stage2_steps: usize,
+    /// Where stage 2 starts: from stage 1's BC weights, or from a fresh network.
+    #[arg(long, value_enum, default_value = "bc")]
+    pub stage2_init: Stage2Init,
+    /// Which stage-2 weights DoubIL returns.
+    #[arg(
+        id = "doubil_select",
+        long = "doubil-select",
+        value_enum,
+        default_value = "best"
+    )]
+    pub select: Select,
+}
+
+/// Where DoubIL's stage 2 starts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Stage2Init {
+    /// Stage 1's BC weights.
+    Bc,
+    /// A freshly initialised network.
+    Fresh,
 }
 
 impl Default for DoubilConfig {
@@ -69,6 +100,10 @@ impl Default for DoubilConfig {
         DoubilConfig {
             samples: 4,
             anchor: 0.1,
+            variance: 0.0,
+            stage2_steps: 50_000,
+            stage2_init: Stage2Init::Bc,
+            select: Select::Best,
         }
     }
 }
@@ -222,19 +257,16 @@ struct Stage2<'a> {
     rng: rand_chacha::ChaCha8Rng,
 }
 
-/// The samples `which` of fresh observations `fresh` (b x K x obs_dim), stacked:
-/// (b x |which|) x obs_dim, sample-minor.
-fn pick(fresh: &Tensor, which: &[i64]) -> Tensor {
-    let (b, d) = (fresh.size()[0], fresh.size()[2]);
-    fresh
-        .index_select(1, &Tensor::of_slice(which))
-        .reshape(&[b * which.len() as i64, d])
+/// The per-row mean over the samples `which` of outputs `out` (b x K x act_dim): b x act_dim.
+fn mean_over(out: &Tensor, which: &[i64]) -> Tensor {
+    out.index_select(1, &Tensor::of_slice(which))
+        .mean_dim(Some(&[1i64][..]), false, Kind::Float)
 }
 
-/// The per-row mean of `m` consecutive outputs: (b x m) x act_dim -> b x act_dim.
-fn mean_of_samples(out: &Tensor, m: i64) -> Tensor {
-    out.view([-1, m, out.size()[1]])
-        .mean_dim(Some(&[1i64][..]), false, Kind::Float)
+/// Sums over action dimensions, averages over rows: `mean_rows sum_dims x` (b x act_dim).
+fn row_mean(x: Tensor) -> Tensor {
+    x.sum_dim_intlist(Some(&[1i64][..]), false, Kind::Float)
+        .mean(Kind::Float)
 }
 
 impl Learner for Stage2<'_> {
@@ -244,30 +276,32 @@ impl Learner for Stage2<'_> {
         let mut order: Vec<i64> = (0..k).collect();
         order.shuffle(&mut self.rng);
         let (a_half, b_half) = order.split_at(order.len() / 2);
-        let m = a_half.len() as i64;
         let fresh = self.train_fresh.index_select(0, idx);
         let act = self.train.act.index_select(0, idx);
-        let factor_a =
-            tch::no_grad(|| mean_of_samples(&self.pi.forward(&pick(&fresh, a_half)), m) - &act);
-        // One forward pass for the B half and, with an anchor, the recorded observations.
-        let b_rows = pick(&fresh, b_half);
-        let n_b = b_rows.size()[0];
+        let (b, d) = (fresh.size()[0], fresh.size()[2]);
+        // One forward pass over the K fresh samples of every row and, with an anchor, the
+        // recorded observations after them.
+        let fresh_rows = fresh.reshape(&[b * k, d]);
         let input = if self.config.anchor > 0.0 {
-            Tensor::cat(&[b_rows, self.train.obs.index_select(0, idx)], 0)
+            Tensor::cat(&[fresh_rows, self.train.obs.index_select(0, idx)], 0)
         } else {
-            b_rows
+            fresh_rows
         };
         let out = self.pi.forward(&input);
-        let factor_b = mean_of_samples(&out.narrow(0, 0, n_b), m) - &act;
-        let double_sample = (factor_a * factor_b)
-            .sum_dim_intlist(Some(&[1i64][..]), false, Kind::Float)
-            .mean(Kind::Float);
-        let loss = if self.config.anchor > 0.0 {
-            let anchored = out.narrow(0, n_b, act.size()[0]);
-            double_sample + self.config.anchor * mse(&anchored, &act)
-        } else {
-            double_sample
-        };
+        let samples = out.narrow(0, 0, b * k).view([b, k, -1]);
+        // The double-sample loss: the A half's factor is held fixed, so the gradient is
+        // 2 (E^_A[pi | z] - a) . grad E^_B[pi | z], unbiased for the projected error's.
+        let factor_a = (mean_over(&samples, a_half) - &act).detach();
+        let factor_b = mean_over(&samples, b_half) - &act;
+        let mut loss = row_mean(factor_a * factor_b);
+        if self.config.variance > 0.0 {
+            // Unbiased within-row sample variance over the K samples.
+            let variance = row_mean(samples.var_dim(Some(&[1i64][..]), true, false));
+            loss = loss + self.config.variance * variance;
+        }
+        if self.config.anchor > 0.0 {
+            loss = loss + self.config.anchor * mse(&out.narrow(0, b * k, b), &act);
+        }
         self.opt.backward_step(&loss);
         Ok(loss.double_value(&[]))
     }
@@ -415,7 +449,12 @@ pub fn train(
     // Stage 2 starts from stage 1: the fit keeps the weights with the best held-out
     // projected error, so it never ends worse than BC by that measure.
     let mut pi = Mlp::new(&vs.root(), obs_dim, act_dim, &fit_config.net())?;
-    pi.import(&stage1.pi.export())?;
+    match config.stage2_init {
+        Stage2Init::Bc => pi.import(&stage1.pi.export())?,
+        Stage2Init::Fresh => {
+            seeded_init(&mut pi, seeds::derive(fit_config.seed, "doubil-stage2", 0))?
+        }
+    }
     let opt = fit_config.optimizer(&vs)?;
     let mut learner = Stage2 {
         pi,
@@ -430,7 +469,11 @@ pub fn train(
     let report = fit(
         &mut learner,
         data.train.len(),
-        fit_config,
+        &FitConfig {
+            steps: config.stage2_steps,
+            ..fit_config.clone()
+        },
+        config.select,
         "doubil-stage2",
         ctx,
     )?;

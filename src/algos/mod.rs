@@ -7,6 +7,7 @@
 pub mod bc;
 pub mod doubil;
 pub mod residuil;
+pub mod tsls;
 
 use std::io::Write;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -31,6 +32,13 @@ pub enum Algo {
     Doubil,
     /// ResiduIL: the policy/adversary IV game, offline.
     Residuil,
+    /// Two-stage least squares: the classical IV estimator, closed form, linear policy.
+    #[value(name = "2sls")]
+    #[serde(rename = "2sls")]
+    Tsls,
+    /// A reference, not a learner: the policy network fitted to the recorded clean expert
+    /// actions (what this policy class reaches on these states without confounding).
+    Oracle,
 }
 
 impl Algo {
@@ -40,6 +48,8 @@ impl Algo {
             Algo::Bc => "bc",
             Algo::Doubil => "doubil",
             Algo::Residuil => "residuil",
+            Algo::Tsls => "2sls",
+            Algo::Oracle => "oracle",
         }
     }
 }
@@ -318,7 +328,7 @@ pub struct FitReport {
     pub stage: String,
     /// Gradient steps taken.
     pub steps: usize,
-    /// Step whose weights were kept.
+    /// Step whose weights were kept (the last step for an average).
     pub best_step: usize,
     /// Validation at the kept weights.
     pub best: Validation,
@@ -352,6 +362,72 @@ impl FitContext<'_> {
     }
 }
 
+/// Which weights a fit returns.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Select {
+    /// The weights with the best held-out objective (early stopping after `patience`
+    /// validations without improvement). Right where the objective is precise (BC's
+    /// held-out error); wrong where its noise is as large as the differences it has to
+    /// rank (an IV learner's projected error), since it then returns a random early step.
+    Best,
+    /// The whole step budget, then the average of the weights over its second half
+    /// (tail or Polyak averaging): no noisy selection, and the averaging cancels the
+    /// gradient noise that drives an ill-posed objective along its flat directions.
+    Average,
+}
+
+/// Steps between two weight snapshots of [`Select::Average`].
+const AVERAGE_EVERY: usize = 10;
+
+/// A running mean of weights, layer by layer (f64 sums of f32 weights).
+struct WeightAverage {
+    sums: Vec<(Vec<f64>, Vec<f64>)>,
+    count: usize,
+}
+
+impl WeightAverage {
+    fn new() -> WeightAverage {
+        WeightAverage {
+            sums: Vec::new(),
+            count: 0,
+        }
+    }
+
+    fn add(&mut self, layers: &[crate::nets::Layer]) {
+        if self.sums.is_empty() {
+            self.sums = layers
+                .iter()
+                .map(|l| (vec![0.0; l.weight.len()], vec![0.0; l.bias.len()]))
+                .collect();
+        }
+        for ((w, b), layer) in self.sums.iter_mut().zip(layers) {
+            w.iter_mut()
+                .zip(&layer.weight)
+                .for_each(|(s, &v)| *s += v as f64);
+            b.iter_mut()
+                .zip(&layer.bias)
+                .for_each(|(s, &v)| *s += v as f64);
+        }
+        self.count += 1;
+    }
+
+    /// The mean, shaped like `like`; `None` before the first snapshot.
+    fn mean(&self, like: &[crate::nets::Layer]) -> Option<Vec<crate::nets::Layer>> {
+        (self.count > 0).then(|| {
+            let n = self.count as f64;
+            like.iter()
+                .zip(&self.sums)
+                .map(|(l, (w, b))| crate::nets::Layer {
+                    weight: w.iter().map(|s| (s / n) as f32).collect(),
+                    bias: b.iter().map(|s| (s / n) as f32).collect(),
+                    ..l.clone()
+                })
+                .collect()
+        })
+    }
+}
+
 /// Factor by which the held-out BC error may grow over its best value before a run is
 /// declared astray.
 const ASTRAY: f64 = 10.0;
@@ -366,12 +442,15 @@ struct LogRow<'a> {
     elapsed_s: f64,
 }
 
-/// The fit loop: minibatch steps, validation every `val_every` steps, the best weights
-/// (by validation objective) kept and restored at the end.
+/// The fit loop: minibatch steps, validation every `val_every` steps, and at the end the
+/// weights `select` picks: the best by validation objective, or the average over the
+/// second half of the budget. A run that diverges (non-finite loss, held-out BC error
+/// grown [`ASTRAY`]-fold) returns the best weights before that in either mode.
 pub(crate) fn fit(
     learner: &mut dyn Learner,
     n_rows: usize,
     config: &FitConfig,
+    select: Select,
     stage: &str,
     ctx: &mut FitContext<'_>,
 ) -> Result<FitReport> {
@@ -390,6 +469,8 @@ pub(crate) fn fit(
     let mut loss_sum = 0.0;
     let mut stop = Stop::Finished;
     let mut steps = 0;
+    let mut average = WeightAverage::new();
+    let average_from = config.steps / 2;
     while steps < config.steps {
         if ctx.interrupted.load(Ordering::Relaxed) {
             stop = Stop::Interrupted;
@@ -402,6 +483,9 @@ pub(crate) fn fit(
             break;
         }
         loss_sum += loss;
+        if select == Select::Average && steps > average_from && steps % AVERAGE_EVERY == 0 {
+            average.add(&learner.policy().export());
+        }
         if steps % config.val_every == 0 || steps == config.steps {
             let val = learner.validate();
             let row = LogRow {
@@ -429,20 +513,34 @@ pub(crate) fn fit(
                 since_best = 0;
             } else {
                 since_best += 1;
-                if config.patience > 0 && since_best >= config.patience {
+                if select == Select::Best && config.patience > 0 && since_best >= config.patience {
                     stop = Stop::EarlyStopped;
                     break;
                 }
             }
         }
     }
-    learner.policy().import(&best.2)?;
+    // The average of a finished (or interrupted) run; the best weights otherwise.
+    let averaged = match (select, stop) {
+        (Select::Average, Stop::Finished | Stop::Interrupted) => average.mean(&best.2),
+        _ => None,
+    };
+    let (kept_step, kept) = match averaged {
+        Some(layers) => {
+            learner.policy().import(&layers)?;
+            (steps, learner.validate())
+        }
+        None => {
+            learner.policy().import(&best.2)?;
+            (best.1, best.0)
+        }
+    };
     let wall_s = start.elapsed().as_secs_f64();
     Ok(FitReport {
         stage: stage.to_string(),
         steps,
-        best_step: best.1,
-        best: best.0,
+        best_step: kept_step,
+        best: kept,
         stop,
         wall_s,
         ms_per_step: 1e3 * wall_s / steps.max(1) as f64,

@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 use tch::{nn, Device, Kind, Tensor};
 
 use super::bc::Trained;
-use super::{fit, seeded_init, FitConfig, FitContext, Learner, Rows, Validation};
+use super::{fit, seeded_init, FitConfig, FitContext, Learner, Rows, Select, Validation};
 use crate::error::{Error, Result};
 use crate::nets::{Mlp, NetConfig};
 use crate::optim::{OAdam, OAdamConfig};
@@ -42,6 +42,17 @@ pub struct ResiduilConfig {
     /// Hidden layer widths of the adversary f.
     #[arg(long, value_delimiter = ',', default_value = "256,256")]
     pub adversary_hidden: Vec<usize>,
+    /// Gradient steps of the game (each moves both players once).
+    #[arg(long, default_value_t = 50_000)]
+    pub game_steps: usize,
+    /// Which policy weights the game returns.
+    #[arg(
+        id = "residuil_select",
+        long = "residuil-select",
+        value_enum,
+        default_value = "best"
+    )]
+    pub select: Select,
 }
 
 impl Default for ResiduilConfig {
@@ -53,6 +64,8 @@ impl Default for ResiduilConfig {
             f_norm_penalty: 1e-3,
             bc_reg: 5e-2,
             adversary_hidden: vec![256, 256],
+            game_steps: 50_000,
+            select: Select::Best,
         }
     }
 }
@@ -180,7 +193,17 @@ pub fn train(
         train,
         val,
     };
-    let report = fit(&mut game, train.len(), fit_config, "residuil", ctx)?;
+    let report = fit(
+        &mut game,
+        train.len(),
+        &FitConfig {
+            steps: config.game_steps,
+            ..fit_config.clone()
+        },
+        config.select,
+        "residuil",
+        ctx,
+    )?;
     Ok(Trained {
         vs,
         pi: game.pi,

@@ -56,7 +56,10 @@ pub struct EvalArgs {
 struct ActionError {
     file: String,
     steps: usize,
+    /// Of the raw outputs.
     mse: f64,
+    /// Of the outputs clamped to the action box.
+    mse_clamped: f64,
 }
 
 #[derive(Serialize)]
@@ -94,10 +97,12 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     for file in &args.test {
         let recording = Recording::open(file)?;
         recording.check_env(env.spec())?;
+        let error = action_error(&policy, &recording, env.spec())?;
         errors.push(ActionError {
             file: file.display().to_string(),
             steps: recording.steps(),
-            mse: action_error(&policy, &recording)?,
+            mse: error.raw,
+            mse_clamped: error.clamped,
         });
     }
     let report = EvalReport {
@@ -123,8 +128,8 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     }
     for e in &report.action_error {
         println!(
-            "  action error {:.5} on {} ({} steps)",
-            e.mse, e.file, e.steps
+            "  action error {:.5} ({:.5} clamped) on {} ({} steps)",
+            e.mse, e.mse_clamped, e.file, e.steps
         );
     }
     Ok(())

@@ -75,6 +75,8 @@ pub struct LearnerArgs {
     doubil: crate::algos::doubil::DoubilConfig,
     #[command(flatten)]
     residuil: crate::algos::residuil::ResiduilConfig,
+    #[command(flatten)]
+    tsls: crate::algos::tsls::TslsConfig,
 }
 
 impl LearnerArgs {
@@ -91,6 +93,7 @@ impl LearnerArgs {
             fit: self.fit,
             doubil: self.doubil,
             residuil: self.residuil,
+            tsls: self.tsls,
             model,
         }
     }

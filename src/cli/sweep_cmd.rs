@@ -63,6 +63,9 @@ struct RunArgs {
     /// Number of dataset seeds (0, 1, ...) [default: 4].
     #[arg(long)]
     seeds: Option<usize>,
+    /// The learners to train in each cell [default: all].
+    #[arg(long, value_enum, num_args = 1..)]
+    algos: Vec<crate::algos::Algo>,
     /// Noise scales sigma [default: 3 for half-cheetah, 2 for ant, 1 for lqg].
     #[arg(long, num_args = 1..)]
     sigma: Vec<f64>,
@@ -164,6 +167,11 @@ fn run_cells(args: RunArgs) -> anyhow::Result<()> {
             args.sizes
         },
         seeds: args.seeds.unwrap_or(base.seeds),
+        algos: if args.algos.is_empty() {
+            base.algos
+        } else {
+            args.algos
+        },
         noise_horizon: args.noise_horizon,
         noise_dims: args.noise_dims,
         learners: LearnerSettings {
@@ -171,6 +179,7 @@ fn run_cells(args: RunArgs) -> anyhow::Result<()> {
             fit: args.learner.fit,
             doubil: args.learner.doubil,
             residuil: args.learner.residuil,
+            tsls: args.learner.tsls,
         },
         eval_episodes: args.eval_episodes.unwrap_or(base.eval_episodes),
         test_episodes: args.test_episodes.unwrap_or(base.test_episodes),

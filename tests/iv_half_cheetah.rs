@@ -1,0 +1,114 @@
+//! The IV learners' defaults against BC on MuJoCo half-cheetah under the paper's noise
+//! (sigma 3, H 1, shared draws), with linear policies so that it runs in release mode in
+//! about a minute: demonstrations of the shipped expert, action error on held-out noisy
+//! expert states against the expert's clean actions. The truth is known here through the
+//! oracle (the same policy class fitted to the clean actions), so the share of BC's bias
+//! an IV learner removes, `(err_BC - err) / (err_BC - err_oracle)`, is measured directly.
+//!
+//! Measured with these settings on dataset seeds 0..4 (`measure_shares` below): see the
+//! constants in the test.
+
+use std::sync::atomic::AtomicBool;
+
+use causil::algos::{Algo, FitConfig, FitContext};
+use causil::data::Recording;
+use causil::env::EnvName;
+use causil::eval::action_error;
+use causil::noise::{NoiseConfig, NoiseDims};
+use causil::record::RecordConfig;
+use causil::sweep::record_expert;
+use causil::train::{train, TrainConfig};
+
+const NOISE: NoiseConfig = NoiseConfig {
+    sigma: 3.0,
+    horizon: 1,
+    dims: NoiseDims::Shared,
+};
+
+fn recording(dir: &std::path::Path, name: &str, episodes: usize, seed: u64) -> Recording {
+    let expert = causil::expert::load(EnvName::HalfCheetah, None).unwrap();
+    let config = RecordConfig {
+        episodes,
+        noise: NOISE,
+        seed,
+    };
+    record_expert(
+        EnvName::HalfCheetah,
+        &expert,
+        &config,
+        &dir.join(name),
+        &AtomicBool::new(false),
+    )
+    .unwrap()
+}
+
+/// Action errors on 5 held-out noisy episodes of BC, DoubIL, ResiduIL and the oracle,
+/// linear policies with the learners' defaults otherwise, trained on 20 demonstrations.
+fn errors(seed: u64) -> [f64; 4] {
+    causil::nets::init_torch(1).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let data = recording(dir.path(), "train.mcap", 20, 1000 + seed);
+    let test = recording(dir.path(), "test.mcap", 5, 99);
+    let spec = EnvName::HalfCheetah.make(None).unwrap().spec().clone();
+    [Algo::Bc, Algo::Doubil, Algo::Residuil, Algo::Oracle].map(|algo| {
+        let config = TrainConfig {
+            algo,
+            horizon: None,
+            fit: FitConfig {
+                linear: true,
+                seed,
+                ..FitConfig::default()
+            },
+            doubil: Default::default(),
+            residuil: Default::default(),
+            tsls: Default::default(),
+            model: None,
+        };
+        let outcome = train(&data, "test", &config, &mut FitContext::quiet()).unwrap();
+        action_error(&outcome.policy, &test, &spec).unwrap().raw
+    })
+}
+
+fn share(e: [f64; 4], learner: usize) -> f64 {
+    (e[0] - e[learner]) / (e[0] - e[3])
+}
+
+#[test]
+fn default_iv_learners_remove_most_of_bcs_bias() {
+    for seed in [100, 101] {
+        let e = errors(seed);
+        let (doubil, residuil) = (share(e, 1), share(e, 2));
+        println!("seed {seed}: errors {e:?}, shares DoubIL {doubil:.2} ResiduIL {residuil:.2}");
+        assert!(
+            e[0] > 5.0 * e[3],
+            "seed {seed}: BC is not biased here: {e:?}"
+        );
+        assert!(
+            doubil > 0.5,
+            "seed {seed}: DoubIL removed {doubil:.2} of BC's bias"
+        );
+        assert!(
+            residuil > 0.5,
+            "seed {seed}: ResiduIL removed {residuil:.2} of BC's bias"
+        );
+    }
+}
+
+/// Re-derives the figures above:
+/// `cargo test --release --test iv_half_cheetah -- --ignored --nocapture`.
+#[test]
+#[ignore]
+fn measure_shares() {
+    for seed in 0..4 {
+        let e = errors(seed);
+        println!(
+            "seed {seed}: BC {:.3} DoubIL {:.3} ResiduIL {:.3} oracle {:.3}; shares {:.2} {:.2}",
+            e[0],
+            e[1],
+            e[2],
+            e[3],
+            share(e, 1),
+            share(e, 2)
+        );
+    }
+}
