@@ -215,12 +215,11 @@ pub struct TrainBench {
     pub bc_ms: f64,
     /// DoubIL stage 1 (BC on the same data).
     pub doubil_stage1_ms: f64,
-    /// DoubIL stage 2 (K forward passes of the double-sample loss, plus the BC anchor's
-    /// pass over the batch's recorded observations).
+    /// DoubIL stage 2 (the K = 4 fresh samples of every row through the network with
+    /// gradient: the double-sample loss and the conditional-variance penalty).
     pub doubil_stage2_ms: f64,
-    /// DoubIL stage 2 without the anchor (`--anchor 0`): the paper's step, the same work
-    /// as its 2.8 ms (two of the K = 4 samples through the network without gradient, two
-    /// with).
+    /// DoubIL stage 2 with the paper's loss (`--variance 0`), in the same step (all K
+    /// samples with gradient, where the paper's sends two of them without).
     pub doubil_stage2_paper_ms: f64,
     /// ResiduIL (two players, OAdam).
     pub residuil_ms: f64,
@@ -314,13 +313,22 @@ pub fn train(episodes: usize, steps: usize) -> Result<TrainBench> {
         patience: 0,
         ..FitConfig::default()
     };
-    let run = |algo, doubil| -> Result<crate::train::Outcome> {
+    // The IV learners' budgets are passes over the training rows: as many as make `steps`.
+    let rows = crate::data::Dataset::new(&recording, 1)?.len() as f64 * (1.0 - fit.val_fraction);
+    let epochs = ((steps * fit.batch) as f64 / rows).ceil().max(1.0) as usize;
+    let run = |algo, doubil: DoubilConfig| -> Result<crate::train::Outcome> {
         let config = TrainConfig {
             algo,
             horizon: None,
             fit: fit.clone(),
-            doubil,
-            residuil: Default::default(),
+            doubil: DoubilConfig {
+                stage2_epochs: epochs,
+                ..doubil
+            },
+            residuil: crate::algos::residuil::ResiduilConfig {
+                game_epochs: epochs,
+                ..Default::default()
+            },
             tsls: Default::default(),
             model: None,
         };
@@ -331,12 +339,12 @@ pub fn train(episodes: usize, steps: usize) -> Result<TrainBench> {
     stage_s.push(("bc".to_string(), bc.wall_s));
     let doubil = run(Algo::Doubil, DoubilConfig::default())?;
     stage_s.push(("doubil".to_string(), doubil.wall_s));
-    let unanchored = DoubilConfig {
-        anchor: 0.0,
+    let paper_loss = DoubilConfig {
+        variance: 0.0,
         ..DoubilConfig::default()
     };
-    let doubil_paper = run(Algo::Doubil, unanchored)?;
-    stage_s.push(("doubil --anchor 0".to_string(), doubil_paper.wall_s));
+    let doubil_paper = run(Algo::Doubil, paper_loss)?;
+    stage_s.push(("doubil --variance 0".to_string(), doubil_paper.wall_s));
     let residuil = run(Algo::Residuil, DoubilConfig::default())?;
     stage_s.push(("residuil".to_string(), residuil.wall_s));
 

@@ -1,12 +1,15 @@
 //! The one-command demonstration: record confounded demonstrations with the shipped
-//! expert, train BC, DoubIL and ResiduIL on them, evaluate all three against the expert,
-//! and print one comparison table. It is one cell of the sweep's pipeline and uses its
+//! expert, train BC, DoubIL, ResiduIL, 2SLS and the oracle (the same network fitted to the
+//! clean expert actions) on them, evaluate all against the expert, and print one
+//! comparison table with the share of BC's bias each removes. It is one cell of the sweep's pipeline and uses its
 //! pieces ([`crate::sweep::record_expert`], [`crate::sweep::score`]).
 
 use std::path::PathBuf;
 use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
+
+use clap::ValueEnum;
 
 use crate::algos::{Algo, FitConfig, FitContext};
 use crate::env::{short_hash, EnvName, Reward};
@@ -28,7 +31,8 @@ pub struct DemoConfig {
     pub test_episodes: usize,
     /// The confounding noise of the demonstrations and of the TCN evaluation.
     pub noise: NoiseConfig,
-    /// Gradient steps of every fit.
+    /// Gradient steps of BC, the oracle and DoubIL's stage 1 (early-stopped); the IV
+    /// learners' own budgets are their defaults' passes over the data.
     pub steps: usize,
     /// Evaluation episodes per learner and noise setting.
     pub eval_episodes: usize,
@@ -39,16 +43,16 @@ pub struct DemoConfig {
 }
 
 impl DemoConfig {
-    /// The shipped defaults: half-cheetah, 20 demonstrations at sigma 1 (where the
-    /// expert still runs under the noise), 20k steps per fit; about five minutes on two
-    /// cores.
+    /// The shipped defaults: half-cheetah, 20 demonstrations at the paper's sigma 3 (where
+    /// the confounding is plain: BC's action error is several times the zero policy's),
+    /// 20k steps per fit at most; a few minutes on two cores.
     pub fn standard(out_dir: PathBuf) -> DemoConfig {
         DemoConfig {
             env: EnvName::HalfCheetah,
             episodes: 20,
             test_episodes: 5,
             noise: NoiseConfig {
-                sigma: 1.0,
+                sigma: 3.0,
                 horizon: 1,
                 dims: NoiseDims::Shared,
             },
@@ -74,7 +78,7 @@ impl DemoConfig {
 /// One row of the comparison table.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DemoRow {
-    /// "expert", "bc", "doubil" or "residuil".
+    /// "expert", "bc", "doubil", "residuil", "2sls" or "oracle".
     pub name: String,
     /// Mean return under the TCN noise.
     pub return_tcn: f64,
@@ -88,6 +92,11 @@ pub struct DemoRow {
     pub action_error_noisy: f64,
     /// Action error on the noiseless test states.
     pub action_error_noiseless: f64,
+    /// Action error of the outputs clamped to the action box, on the noisy test states.
+    pub action_error_noisy_clamped: f64,
+    /// Share of BC's bias removed on the noisy test states, `(err_BC - err) / (err_BC -
+    /// err_oracle)` (none for the expert).
+    pub bias_removed: Option<f64>,
     /// Training wall time in seconds (0 for the expert).
     pub train_s: f64,
 }
@@ -149,7 +158,7 @@ pub fn run(
         short_hash(&std::fs::read(&train_path).map_err(|e| crate::Error::io(&train_path, e))?);
 
     let mut learned: Vec<(String, Box<dyn Policy>, f64)> = Vec::new();
-    for algo in [Algo::Bc, Algo::Doubil, Algo::Residuil] {
+    for &algo in Algo::value_variants() {
         status(&format!("training {}", algo.as_str()));
         let train_config = TrainConfig {
             algo,
@@ -201,8 +210,20 @@ pub fn run(
             terms_noiseless: scores.noiseless.terms,
             action_error_noisy: scores.action_error_noisy,
             action_error_noiseless: scores.action_error_noiseless,
+            action_error_noisy_clamped: scores.action_error_noisy_clamped,
+            bias_removed: None,
             train_s,
         });
+    }
+    let error_of = |name: &str| {
+        rows.iter()
+            .find(|r| r.name == name)
+            .map(|r| r.action_error_noisy)
+    };
+    if let (Some(bc), Some(oracle)) = (error_of("bc"), error_of("oracle")) {
+        for row in rows.iter_mut().filter(|r| r.name != "expert") {
+            row.bias_removed = Some((bc - row.action_error_noisy) / (bc - oracle));
+        }
     }
     Ok(DemoReport {
         config: config.clone(),
@@ -223,27 +244,31 @@ impl std::fmt::Display for DemoReport {
         )?;
         writeln!(
             f,
-            "{:<9} {:>12} {:>12} {:>12} {:>12} {:>12} {:>12} {:>9}",
+            "{:<9} {:>11} {:>11} {:>12} {:>10} {:>10} {:>10} {:>10} {:>9} {:>8}",
             "",
             "return tcn",
             "forward tcn",
             "return clean",
             "fwd clean",
             "err noisy",
+            "clamped",
             "err clean",
+            "bias gone",
             "train s"
         )?;
         for r in &self.rows {
             writeln!(
                 f,
-                "{:<9} {:>12.1} {:>12.1} {:>12.1} {:>12.1} {:>12.4} {:>12.4} {:>9.1}",
+                "{:<9} {:>11.1} {:>11.1} {:>12.1} {:>10.1} {:>10.4} {:>10.4} {:>10.4} {:>9} {:>8.1}",
                 r.name,
                 r.return_tcn,
                 r.terms_tcn.forward,
                 r.return_noiseless,
                 r.terms_noiseless.forward,
                 r.action_error_noisy,
+                r.action_error_noisy_clamped,
                 r.action_error_noiseless,
+                r.bias_removed.map_or("-".into(), |b| format!("{:.2}", b)),
                 r.train_s
             )?;
         }

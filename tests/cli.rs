@@ -98,7 +98,7 @@ fn ctrl_c_during_record_keeps_the_complete_episodes() {
 }
 
 #[test]
-fn the_quick_demo_compares_all_three_learners() {
+fn the_quick_demo_compares_every_learner() {
     let dir = tempfile::tempdir().unwrap();
     let out = causil()
         .args(["demo", "--quick", "--json", "--out-dir"])
@@ -113,13 +113,17 @@ fn the_quick_demo_compares_all_three_learners() {
     let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let rows = report["rows"].as_array().unwrap();
     let names: Vec<&str> = rows.iter().map(|r| r["name"].as_str().unwrap()).collect();
-    assert_eq!(names, ["expert", "bc", "doubil", "residuil"]);
+    assert_eq!(
+        names,
+        ["expert", "bc", "doubil", "residuil", "2sls", "oracle"]
+    );
     for row in rows {
         for field in [
             "return_tcn",
             "return_noiseless",
             "action_error_noisy",
             "action_error_noiseless",
+            "action_error_noisy_clamped",
         ] {
             let v = row[field].as_f64().unwrap_or(f64::NAN);
             assert!(v.is_finite(), "{}: {field} = {v}", row["name"]);
@@ -127,5 +131,9 @@ fn the_quick_demo_compares_all_three_learners() {
     }
     // The expert matches itself (up to the rounding of batched against single inference).
     assert!(rows[0]["action_error_noisy"].as_f64().unwrap() < 1e-9);
+    // The share of BC's bias removed: none for the expert, 0 for BC, 1 for the oracle.
+    assert!(rows[0]["bias_removed"].is_null());
+    assert_eq!(rows[1]["bias_removed"].as_f64(), Some(0.0));
+    assert!((rows[5]["bias_removed"].as_f64().unwrap() - 1.0).abs() < 1e-12);
     assert!(report["total_s"].as_f64().unwrap() > 0.0);
 }

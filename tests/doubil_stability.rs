@@ -1,17 +1,15 @@
 //! DoubIL's stage 2 on MuJoCo half-cheetah under heavy noise (sigma 3): the paper's pure
-//! double-sample loss runs away, the anchored loss does not.
+//! double-sample loss runs away, the default (conditional-variance penalty, tail average)
+//! does not.
 //!
 //! The run-away is overfitting of the finite set of fresh samples along directions the
 //! projected error cannot see: the training loss keeps falling while the held-out BC error
-//! grows without bound (the reference implementation's 1e7 action error). Measured with
-//! the settings below: the pure loss grew the held-out BC error 14x (until the fit's guard
-//! stopped it), the anchored one 1.10x; with the SAC expert's demonstrations instead of a
-//! random policy's, 99 -> 1006 in 3000 steps against 97..119 over 4000.
+//! grows without bound (the reference implementation's 1e7 action error).
 
 use std::sync::atomic::AtomicBool;
 
-use causil::algos::doubil::DoubilConfig;
-use causil::algos::{Algo, FitConfig, FitContext, Stop};
+use causil::algos::doubil::{DoubilConfig, Stage2Init};
+use causil::algos::{Algo, FitConfig, FitContext, Select, Stop};
 use causil::data::{Recorder, Recording, RecordingInfo};
 use causil::env::EnvName;
 use causil::net_policy::NetPolicy;
@@ -57,12 +55,12 @@ fn noisy_cheetah(dir: &std::path::Path) -> Recording {
 }
 
 /// Held-out BC errors of stage 2 at every validation, and how the fit stopped.
-fn stage2(data: &Recording, anchor: f64) -> (Vec<f64>, Stop) {
+fn stage2(data: &Recording, doubil: DoubilConfig) -> (Vec<f64>, Stop) {
     let config = TrainConfig {
         algo: Algo::Doubil,
         horizon: None,
         fit: FitConfig {
-            steps: 4000,
+            steps: 2000,
             val_every: 250,
             patience: 0,
             hidden: vec![64, 64],
@@ -70,10 +68,7 @@ fn stage2(data: &Recording, anchor: f64) -> (Vec<f64>, Stop) {
             val_fraction: 0.2,
             ..FitConfig::default()
         },
-        doubil: DoubilConfig {
-            anchor,
-            ..DoubilConfig::default()
-        },
+        doubil,
         residuil: Default::default(),
         tsls: Default::default(),
         model: None,
@@ -96,25 +91,46 @@ fn stage2(data: &Recording, anchor: f64) -> (Vec<f64>, Stop) {
     (errors, outcome.stages.last().unwrap().stop)
 }
 
+/// How far the held-out BC error rose above its lowest value before.
+fn growth(errors: &[f64]) -> f64 {
+    let mut low = f64::INFINITY;
+    let mut worst: f64 = 1.0;
+    for &e in errors {
+        low = low.min(e);
+        worst = worst.max(e / low);
+    }
+    worst
+}
+
 #[test]
-fn the_anchored_double_sample_loss_does_not_run_away() {
+fn the_default_stage_2_does_not_run_away() {
     let dir = tempfile::tempdir().unwrap();
     let data = noisy_cheetah(dir.path());
-    let (paper, _) = stage2(&data, 0.0);
-    let (ours, ours_stop) = stage2(&data, 0.1);
-    let growth = |e: &[f64]| e.iter().copied().fold(0.0, f64::max) / e[0];
-    // The paper's loss: the held-out BC error at least triples (measured: 14x).
+    // The paper's stage 2: the pure double-sample loss from the BC weights, all steps.
+    let paper = DoubilConfig {
+        variance: 0.0,
+        stage2_init: Stage2Init::Bc,
+        select: Select::Best,
+        stage2_epochs: 100,
+        ..DoubilConfig::default()
+    };
+    let (paper, _) = stage2(&data, paper);
+    let ours = DoubilConfig {
+        stage2_epochs: 100,
+        ..DoubilConfig::default()
+    };
+    let (ours, ours_stop) = stage2(&data, ours);
+    println!(
+        "held-out BC error growth: paper {:.2}x {paper:?}, default {:.2}x {ours:?}",
+        growth(&paper),
+        growth(&ours)
+    );
+    // The paper's loss: the held-out BC error at least triples over its low (measured: MEASURED_PAPER).
     assert!(
         growth(&paper) > 3.0,
         "pure double-sample loss stayed bounded: {paper:?}"
     );
-    // The anchored loss: within half again of where it started, and never stopped as
-    // diverged (measured: 1.10x).
-    assert!(growth(&ours) < 1.5, "anchored loss grew: {ours:?}");
+    // The default: within half again of its low, never stopped as diverged (measured: MEASURED_OURS).
+    assert!(growth(&ours) < 1.5, "default stage 2 grew: {ours:?}");
     assert_ne!(ours_stop, Stop::Diverged);
-    println!(
-        "held-out BC error growth: pure {:.2}x, anchored {:.2}x",
-        growth(&paper),
-        growth(&ours)
-    );
 }

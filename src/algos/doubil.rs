@@ -13,27 +13,46 @@
 //! at H = 2 it left a gain error of 0.4 to 0.8 (|K*| = 4.3; BC's 2.2). Stage 1 therefore
 //! also regresses the action on (current state, anchor state) for the steps j >= 1,
 //! each with its own residual spread; at H = 2 that is the whole path, and for
-//! linear-Gaussian systems the resimulation is then exact. Stage 2
-//! minimises the projected error `E_z[(E[a_t - pi(s_t) | z])^2]` with the double-sample
-//! loss
+//! linear-Gaussian systems the resimulation is then exact.
+//!
+//! Stage 2 minimises the projected error `E_z[(E[a_t - pi(s_t) | z])^2]` with the
+//! double-sample loss, plus a penalty on the conditional variance of the policy:
 //!
 //! ```text
-//! L = mean_rows( stopgrad(mean_A pi(s~) - a) . (mean_B pi(s~) - a) ) + lambda mean_rows |pi(s_t) - a|^2
+//! L = mean_rows( stopgrad(mean_A pi(s~) - a) . (mean_B pi(s~) - a) )      double sample
+//!   + mu mean_rows Var_k pi(s~_k)                                         E[Var(pi(s~) | z)]
+//!   + lambda mean_rows |pi(s_t) - a|^2                                    BC anchor (off)
 //! ```
 //!
-//! with A and B disjoint random halves of the K samples: an unbiased gradient of the
-//! projected error.
+//! with A and B disjoint random halves of the K samples: the first term's gradient is an
+//! unbiased gradient of the projected error.
 //!
-//! Why the reference implementation diverges, and what keeps this one stable: the
-//! projected error does not see any change of `pi` whose conditional mean given the
-//! instrument vanishes (the problem is ill-posed), so gradient noise moves `pi` freely
-//! along those directions, and the double-sample loss is unbounded below on a minibatch
-//! (A and B may disagree in sign). Nothing pulls the policy back: its action error grows
-//! without bound. Three things hold it: the BC anchor `lambda` (a Tikhonov term centred
-//! on the recorded actions, which fixes the null directions at a cost of a bias of order
-//! lambda), clipping the gradient norm, and the fit loop's guard, which keeps the weights
-//! with the best held-out projected error and stops a run whose held-out BC error grows
-//! tenfold.
+//! Why stage 2 needs regularising, and why not towards BC. The projected error does not
+//! see any change of `pi` whose conditional mean given the instrument vanishes (the
+//! problem is ill-posed), and on a finite set of rows an MLP can drive the double-sample
+//! loss down by fitting each row's recorded noise through its fixed fresh samples: the
+//! training loss keeps falling while the held-out projected error rises (measured on
+//! half-cheetah at sigma 3, 50 demonstrations, from a fresh network: 109 -> 133 over 50k
+//! steps, action error 142; the reference implementation's 1e7). BC's bias `E[u | s]` lies
+//! mostly in those unseen directions (the instrument sees about 7% of its variance there),
+//! so every stabiliser centred on BC keeps most of it: a BC anchor of 0.1 kept 62-75%, and
+//! early stopping on the noisy held-out projected error returned the BC warm start. What
+//! is used instead, each measured on 4 dataset seeds:
+//! - a fresh network (not the BC weights): what the instrument cannot see stays near the
+//!   initial, small outputs rather than at BC's;
+//! - the conditional-variance penalty `mu`: `mu = 1` makes the first two terms the
+//!   one-sample loss `E|pi(s~) - a|^2`, which smooths `pi` over the spread of `P(s | z)`,
+//!   exactly the noise-driven variation that carries BC's bias; it scales with the noise
+//!   (no penalty without it). On half-cheetah at 50 demonstrations: sigma 3 action error
+//!   6.6 (mu 0), 2.2 (0.5), 2.0 (1), BC 24.5; sigma 0.5 0.54 (0), 0.63 (0.5), 0.68 (1),
+//!   BC 1.21, with returns under the noise 860, 1020, 560 (BC 120): 0.5 is the default;
+//! - a fixed budget of passes over the rows (`stage2_epochs`, Landweber-style: the number
+//!   of iterations is the regulariser; 30 epochs at sigma 3 gave 2.0 against 2.85 for 60,
+//!   and at 10 demonstrations 2.6 against 8.4 for the same number of steps as at 50) and
+//!   the average of the weights over its second half, not a selection by the noisy
+//!   held-out objective.
+//! The fit loop's guard (held-out BC error grown tenfold) still stops a run gone astray.
+//! The paper's stage 2 is `--variance 0 --stage2-init bc --doubil-select best`.
 
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -62,25 +81,31 @@ pub struct DoubilConfig {
     /// loss (paper: 4, 8 on the ant).
     #[arg(long, default_value_t = 4)]
     pub samples: usize,
-    /// Weight of the BC anchor in stage 2 (0: the paper's pure double-sample loss).
-    #[arg(long, default_value_t = 0.1)]
-    pub anchor: f64,
-    /// Weight of the conditional-variance penalty `E[Var(pi(s~) | z)]` in stage 2 (1: the
-    /// one-sample loss `E|pi(s~) - a|^2`).
+    /// Weight of a BC anchor `|pi(s_t) - a_t|^2` in stage 2 (off: it keeps most of BC's
+    /// bias, 62-75% at 0.1 on half-cheetah at sigma 3).
     #[arg(long, default_value_t = 0.0)]
+    pub anchor: f64,
+    /// Weight of the conditional-variance penalty `E[Var(pi(s~) | z)]` in stage 2: smooths
+    /// the policy over the noise-driven spread of the state, where BC's bias lives (1: the
+    /// one-sample loss `E|pi(s~) - a|^2`; 0: the paper's pure double-sample loss).
+    #[arg(long, default_value_t = 0.5)]
     pub variance: f64,
-    /// Gradient steps of stage 2 (stage 1 takes the shared `--steps`).
-    #[arg(long, default_value_t = 50_000)]
-    pub stage2_steps: usize,
-    /// Where stage 2 starts: from stage 1's BC weights, or from a fresh network.
-    #[arg(long, value_enum, default_value = "bc")]
+    /// Passes of stage 2 over the training rows (its step budget; stage 1 takes the
+    /// shared `--steps`).
+    #[arg(long, default_value_t = 30)]
+    pub stage2_epochs: usize,
+    /// Where stage 2 starts: a fresh network (what the instrument cannot see stays near
+    /// its small initial outputs), or stage 1's BC weights (the paper; keeps BC's bias there).
+    #[arg(long, value_enum, default_value = "fresh")]
     pub stage2_init: Stage2Init,
-    /// Which stage-2 weights DoubIL returns.
+    /// Which stage-2 weights DoubIL returns: the average over the second half of its
+    /// budget, or the best by the held-out projected error (too noisy to rank them: at sigma
+    /// 3 its noise is as large as the differences).
     #[arg(
         id = "doubil_select",
         long = "doubil-select",
         value_enum,
-        default_value = "best"
+        default_value = "average"
     )]
     pub select: Select,
 }
@@ -99,11 +124,11 @@ impl Default for DoubilConfig {
     fn default() -> Self {
         DoubilConfig {
             samples: 4,
-            anchor: 0.1,
-            variance: 0.0,
-            stage2_steps: 50_000,
-            stage2_init: Stage2Init::Bc,
-            select: Select::Best,
+            anchor: 0.0,
+            variance: 0.5,
+            stage2_epochs: 30,
+            stage2_init: Stage2Init::Fresh,
+            select: Select::Average,
         }
     }
 }
@@ -117,11 +142,13 @@ impl DoubilConfig {
                 self.samples
             )));
         }
-        if !(self.anchor.is_finite() && self.anchor >= 0.0) {
-            return Err(Error::Invalid(format!(
-                "anchor must be >= 0, got {}",
-                self.anchor
-            )));
+        for (name, v) in [("anchor", self.anchor), ("variance", self.variance)] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(Error::Invalid(format!("{name} must be >= 0, got {v}")));
+            }
+        }
+        if self.stage2_epochs == 0 {
+            return Err(Error::Invalid("stage2-epochs must be at least 1".into()));
         }
         Ok(())
     }
@@ -446,8 +473,6 @@ pub fn train(
         data.train.obs.size()[1] as usize,
         data.train.act.size()[1] as usize,
     );
-    // Stage 2 starts from stage 1: the fit keeps the weights with the best held-out
-    // projected error, so it never ends worse than BC by that measure.
     let mut pi = Mlp::new(&vs.root(), obs_dim, act_dim, &fit_config.net())?;
     match config.stage2_init {
         Stage2Init::Bc => pi.import(&stage1.pi.export())?,
@@ -470,7 +495,7 @@ pub fn train(
         &mut learner,
         data.train.len(),
         &FitConfig {
-            steps: config.stage2_steps,
+            steps: super::epoch_steps(config.stage2_epochs, data.train.len(), fit_config.batch),
             ..fit_config.clone()
         },
         config.select,

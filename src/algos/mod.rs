@@ -249,6 +249,11 @@ pub(crate) fn projected_error(z: &Tensor, r: &Tensor) -> f64 {
         .double_value(&[])
 }
 
+/// The gradient steps of `epochs` passes over `rows` rows in minibatches of `batch`.
+pub(crate) fn epoch_steps(epochs: usize, rows: usize, batch: usize) -> usize {
+    (epochs * rows).div_ceil(batch.max(1)).max(1)
+}
+
 /// Draws minibatch indices from a seeded stream (so runs repeat whatever else uses
 /// torch's global generator).
 pub(crate) struct Minibatches {

@@ -7,8 +7,17 @@
 //! For a fixed `pi` the best adversary is `f(z) = E[a_t - pi(s_t) | z]`, and the game's
 //! value is then the projected error `E_z[|E[a_t - pi(s_t) | z]|^2]`. Both players are
 //! MLPs; the game is solved with optimistic Adam (simultaneous gradient descent-ascent
-//! cycles on such games). As in the paper, the policy's loss may carry a small BC term
-//! and the adversary a penalty on the norm of its outputs.
+//! cycles on such games). As in the paper, the adversary carries a penalty on the norm of
+//! its outputs, and the policy's loss may carry a BC term (off by default).
+//!
+//! Regularisation, as for DoubIL's stage 2 (see there for why not towards BC): the policy
+//! starts from a fresh network, the game runs a fixed budget of passes over the rows
+//! (`game_epochs`) and returns the average of the policy's weights over the second half.
+//! Measured on half-cheetah at 50 demonstrations (4 dataset seeds): at sigma 3 the
+//! action error is 2.7 after 30 epochs against 4.4 after 60 and 13-16 after 140 (BC
+//! 24.5); at sigma 0.5, 0.91 (30), 0.84 (60), 1.01 (15), BC 1.21. The paper's BC term of
+//! 0.05 pulls the policy towards BC's biased `E[a | s]`; its selection, the best held-out
+//! projected error (`--residuil-select best`), is as noisy as DoubIL's.
 
 use serde::{Deserialize, Serialize};
 use tch::{nn, Device, Kind, Tensor};
@@ -20,8 +29,8 @@ use crate::nets::{Mlp, NetConfig};
 use crate::optim::{OAdam, OAdamConfig};
 use crate::seeds;
 
-/// ResiduIL's own settings; from the shared [`FitConfig`] it takes the steps, batch,
-/// policy shape, validation and seed, but not the Adam learning rate or weight decay.
+/// ResiduIL's own settings; from the shared [`FitConfig`] it takes the batch, policy
+/// shape, validation and seed, but not the steps, Adam learning rate or weight decay.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, clap::Args)]
 pub struct ResiduilConfig {
     /// OAdam learning rate of both players (paper: 5e-5).
@@ -36,21 +45,24 @@ pub struct ResiduilConfig {
     /// Penalty on the norm of the adversary's outputs over a minibatch (paper: 1e-3).
     #[arg(long, default_value_t = 1e-3)]
     pub f_norm_penalty: f64,
-    /// Weight of a BC term in the policy's loss (paper: 5e-2, 0 on the legged robots).
-    #[arg(long, default_value_t = 5e-2)]
+    /// Weight of a BC term in the policy's loss (paper: 5e-2, 0 on the legged robots; off:
+    /// it pulls the policy towards BC's biased E[a | s]).
+    #[arg(long, default_value_t = 0.0)]
     pub bc_reg: f64,
     /// Hidden layer widths of the adversary f.
     #[arg(long, value_delimiter = ',', default_value = "256,256")]
     pub adversary_hidden: Vec<usize>,
-    /// Gradient steps of the game (each moves both players once).
-    #[arg(long, default_value_t = 50_000)]
-    pub game_steps: usize,
-    /// Which policy weights the game returns.
+    /// Passes of the game over the training rows (its step budget; each step moves both
+    /// players once).
+    #[arg(long, default_value_t = 30)]
+    pub game_epochs: usize,
+    /// Which policy weights the game returns: the average over the second half of its
+    /// budget, or the best by the held-out projected error (noisy; the paper has none).
     #[arg(
         id = "residuil_select",
         long = "residuil-select",
         value_enum,
-        default_value = "best"
+        default_value = "average"
     )]
     pub select: Select,
 }
@@ -62,10 +74,10 @@ impl Default for ResiduilConfig {
             game_beta1: 0.0,
             game_beta2: 0.01,
             f_norm_penalty: 1e-3,
-            bc_reg: 5e-2,
+            bc_reg: 0.0,
             adversary_hidden: vec![256, 256],
-            game_steps: 50_000,
-            select: Select::Best,
+            game_epochs: 30,
+            select: Select::Average,
         }
     }
 }
@@ -82,6 +94,9 @@ impl ResiduilConfig {
     /// Checks the settings.
     pub fn validate(&self) -> Result<()> {
         self.oadam().check()?;
+        if self.game_epochs == 0 {
+            return Err(Error::Invalid("game-epochs must be at least 1".into()));
+        }
         for (name, v) in [
             ("f-norm-penalty", self.f_norm_penalty),
             ("bc-reg", self.bc_reg),
@@ -197,7 +212,7 @@ pub fn train(
         &mut game,
         train.len(),
         &FitConfig {
-            steps: config.game_steps,
+            steps: super::epoch_steps(config.game_epochs, train.len(), fit_config.batch),
             ..fit_config.clone()
         },
         config.select,

@@ -10,10 +10,11 @@ use crate::algos::FitContext;
 use crate::demo::{run, DemoConfig};
 use crate::env::EnvName;
 
-/// Records confounded half-cheetah demonstrations with the shipped expert, trains BC,
-/// DoubIL and ResiduIL, evaluates them, and prints one comparison table (returns under
-/// TCN and without noise, action error against the expert, wall time per stage). The
-/// defaults finish in about five minutes on two cores.
+/// Records confounded half-cheetah demonstrations with the shipped expert (20 at the
+/// paper's sigma 3), trains BC, DoubIL, ResiduIL, 2SLS and the oracle (the network fitted
+/// to the clean expert actions: the best this policy class does on these states), evaluates
+/// them, and prints one comparison table (returns under TCN and without noise, action error
+/// against the expert raw and clamped, the share of BC's bias removed, wall time).
 #[derive(Args)]
 pub struct DemoArgs {
     /// A reduced run (a few episodes, short fits) that checks the pipeline in seconds.
@@ -28,7 +29,7 @@ pub struct DemoArgs {
     /// Confounding noise scale.
     #[arg(long)]
     sigma: Option<f64>,
-    /// Gradient steps per fit.
+    /// Gradient steps of BC, the oracle and DoubIL's stage 1 (at most; early-stopped).
     #[arg(long)]
     steps: Option<usize>,
     /// Evaluation episodes per learner and noise setting.

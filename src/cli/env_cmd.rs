@@ -333,7 +333,7 @@ pub fn bench(cmd: BenchCommand) -> anyhow::Result<()> {
             );
             println!("  doubil stage 1   {:.3} ms/step", r.doubil_stage1_ms);
             println!(
-                "  doubil stage 2   {:.3} ms/step with the BC anchor ({:.2}x the paper's 2.8 ms, which has none); --anchor 0: {:.3} ms/step ({:.2}x)",
+                "  doubil stage 2   {:.3} ms/step with the variance penalty ({:.2}x the paper's 2.8 ms, which has none); --variance 0: {:.3} ms/step ({:.2}x)",
                 r.doubil_stage2_ms, r.speedup_doubil_stage2, r.doubil_stage2_paper_ms, r.speedup_doubil_stage2_paper
             );
             println!(

@@ -178,3 +178,39 @@ pub fn main() -> ExitCode {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+
+    use super::LearnerArgs;
+    use crate::algos::doubil::DoubilConfig;
+    use crate::algos::residuil::ResiduilConfig;
+    use crate::algos::tsls::TslsConfig;
+    use crate::algos::FitConfig;
+
+    #[derive(Parser)]
+    struct Probe {
+        #[command(flatten)]
+        learner: LearnerArgs,
+    }
+
+    #[derive(Parser)]
+    struct SacProbe {
+        #[command(flatten)]
+        sac: crate::expert::sac::SacConfig,
+    }
+
+    /// The defaults are written twice, in the clap attributes (what `train` and `sweep`
+    /// parse) and in `impl Default` (what the library and the demo use): they must agree.
+    #[test]
+    fn parsing_no_flags_gives_every_configs_default() {
+        let parsed = Probe::parse_from(["probe"]).learner;
+        assert_eq!(parsed.fit, FitConfig::default());
+        assert_eq!(parsed.doubil, DoubilConfig::default());
+        assert_eq!(parsed.residuil, ResiduilConfig::default());
+        assert_eq!(parsed.tsls, TslsConfig::default());
+        let sac = SacProbe::parse_from(["probe"]).sac;
+        assert_eq!(sac, crate::expert::sac::SacConfig::default());
+    }
+}

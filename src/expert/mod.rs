@@ -39,8 +39,8 @@ pub fn load(env: EnvName, path: Option<&Path>) -> Result<Expert> {
             hash,
         });
     }
-    let path = match path {
-        Some(p) => p.to_path_buf(),
+    let (path, description) = match path {
+        Some(p) => (p.to_path_buf(), p.display().to_string()),
         None => {
             let p = shipped_path(env);
             if !p.is_file() {
@@ -51,7 +51,10 @@ pub fn load(env: EnvName, path: Option<&Path>) -> Result<Expert> {
                     ),
                 ));
             }
-            p
+            // Named relative to the project, so that no file written with it holds a path
+            // of this machine; its hash identifies it.
+            let name = format!("models/experts/{}.policy", env.as_str());
+            (p, name)
         }
     };
     let bytes = std::fs::read(&path).map_err(|e| Error::io(&path, e))?;
@@ -60,7 +63,7 @@ pub fn load(env: EnvName, path: Option<&Path>) -> Result<Expert> {
         .map_err(|e| Error::file(&path, e.to_string()))?;
     Ok(Expert {
         policy: Box::new(policy),
-        description: path.display().to_string(),
+        description,
         hash: short_hash(&bytes),
     })
 }
