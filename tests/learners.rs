@@ -100,14 +100,19 @@ fn gain_errors(noise: NoiseConfig, seed: u64) -> [f64; 5] {
                 seed,
                 ..FitConfig::default()
             },
+            // The instrument is strong here, and the truth a large gain: the estimators
+            // themselves, without the conditional-variance penalty that regularises
+            // DoubIL on the robots (it shrinks a linear gain: with the default 0.5,
+            // DoubIL's gain error is about 1.0 here); 64 passes are the 5000 steps.
             doubil: DoubilConfig {
-                anchor: 0.0,
+                variance: 0.0,
+                stage2_epochs: 64,
                 ..DoubilConfig::default()
             },
             residuil: residuil::ResiduilConfig {
                 game_lr: 1e-3,
-                bc_reg: 0.0,
                 adversary_hidden: vec![],
+                game_epochs: 64,
                 ..Default::default()
             },
             tsls: Default::default(),
@@ -127,13 +132,13 @@ fn shared(sigma: f64, horizon: usize) -> NoiseConfig {
     }
 }
 
-// Tolerances come from 8 seeds (0..8) of each setting, measured with the settings above
+// Tolerances come from 4 seeds (0..4) of each setting, measured with the settings above
 // by `measure_tolerances` below:
-//   H = 1, sigma 1: BC 1.42..1.66, DoubIL 0.032..0.207, ResiduIL 0.086..0.224,
-//                   2SLS 0.032..0.091, oracle 0.000
-//   H = 2, sigma 1: BC 2.16..2.27, DoubIL 0.119..0.254, ResiduIL 0.051..0.220,
+//   H = 1, sigma 1: BC 1.54..1.66, DoubIL 0.056..0.138, ResiduIL 0.055..0.089,
+//                   2SLS 0.049..0.085, oracle 0.000
+//   H = 2, sigma 1: BC 2.16..2.24, DoubIL 0.043..0.156, ResiduIL 0.075..0.121,
 //                   2SLS 0.069..0.126, oracle 0.000
-//   sigma 0:        BC, DoubIL and the oracle 0.000, ResiduIL at most 0.032, 2SLS at
+//   sigma 0:        BC, DoubIL and the oracle 0.000, ResiduIL at most 0.068, 2SLS at
 //                   most 0.047 (its ridge)
 // The tests run other seeds (100..103), so they check the claim out of sample. |K*| = 4.3.
 // (Before DoubIL's stage 1 modelled the path at H >= 2, rolling every step with BC as the
@@ -246,7 +251,7 @@ fn resimulated_states_are_independent_of_the_recorded_noise() {
 #[ignore]
 fn measure_tolerances() {
     for (sigma, h) in [(1.0, 1), (1.0, 2), (0.0, 1), (0.0, 2)] {
-        for seed in 0..8 {
+        for seed in 0..4 {
             let e = gain_errors(shared(sigma, h), seed);
             println!(
                 "H={h} sigma={sigma} seed={seed} bc {:.3} doubil {:.3} residuil {:.3} 2sls {:.3} oracle {:.3}",

@@ -51,6 +51,7 @@
 //!   and at 10 demonstrations 2.6 against 8.4 for the same number of steps as at 50) and
 //!   the average of the weights over its second half, not a selection by the noisy
 //!   held-out objective.
+//!
 //! The fit loop's guard (held-out BC error grown tenfold) still stops a run gone astray.
 //! The paper's stage 2 is `--variance 0 --stage2-init bc --doubil-select best`.
 
@@ -324,10 +325,10 @@ impl Learner for Stage2<'_> {
         if self.config.variance > 0.0 {
             // Unbiased within-row sample variance over the K samples.
             let variance = row_mean(samples.var_dim(Some(&[1i64][..]), true, false));
-            loss = loss + self.config.variance * variance;
+            loss += self.config.variance * variance;
         }
         if self.config.anchor > 0.0 {
-            loss = loss + self.config.anchor * mse(&out.narrow(0, b * k, b), &act);
+            loss += self.config.anchor * mse(&out.narrow(0, b * k, b), &act);
         }
         self.opt.backward_step(&loss);
         Ok(loss.double_value(&[]))
