@@ -125,12 +125,14 @@ fn the_default_stage_2_does_not_run_away() {
         growth(&paper),
         growth(&ours)
     );
-    // The paper's loss: the held-out BC error at least triples over its low (measured: MEASURED_PAPER).
+    // The paper's loss: the held-out BC error at least triples over its low (measured:
+    // 14x, until the fit loop's guard stopped it).
     assert!(
         growth(&paper) > 3.0,
         "pure double-sample loss stayed bounded: {paper:?}"
     );
-    // The default: within half again of its low, never stopped as diverged (measured: MEASURED_OURS).
+    // The default: within half again of its low, never stopped as diverged (measured:
+    // 1.14x over 3750 steps).
     assert!(growth(&ours) < 1.5, "default stage 2 grew: {ours:?}");
     assert_ne!(ours_stop, Stop::Diverged);
 }

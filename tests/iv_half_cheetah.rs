@@ -5,8 +5,10 @@
 //! oracle (the same policy class fitted to the clean actions), so the share of BC's bias
 //! an IV learner removes, `(err_BC - err) / (err_BC - err_oracle)`, is measured directly.
 //!
-//! Measured with these settings on dataset seeds 0..4 (`measure_shares` below): see the
-//! constants in the test.
+//! Measured with these settings on dataset seeds 0..4 (`measure_shares` below): BC
+//! 20.3-21.8, DoubIL 1.88-2.46, ResiduIL 2.66-3.82, oracle 1.66-1.92; shares of BC's bias
+//! removed DoubIL 0.97-0.99, ResiduIL 0.90-0.95. The test asks for more than half on
+//! other seeds (100, 101), and for BC to be biased at all (more than 5x the oracle).
 
 use std::sync::atomic::AtomicBool;
 
