@@ -32,10 +32,11 @@ fn run(noise: NoiseConfig, seed: u64) -> DetectReport {
                 ..FitConfig::default()
             },
             doubil: Default::default(),
+            // About the 4000 steps of BC on each half's 3.2k rows.
             residuil: ResiduilConfig {
                 game_lr: 1e-3,
-                bc_reg: 0.0,
                 adversary_hidden: vec![],
+                game_epochs: 300,
                 ..Default::default()
             },
             tsls: Default::default(),
@@ -55,7 +56,8 @@ fn noise(sigma: f64, horizon: usize) -> NoiseConfig {
 
 // Measured by `measure_false_alarms` (seeds 10..20, these settings): no false alarm in
 // 20 unconfounded recordings (10 with sigma 0, 10 with independent noise and no
-// carry-over), 8 detections in 10 confounded ones. The tests run seeds 0..3.
+// carry-over), 7 detections in 10 confounded ones (8 before ResiduIL's budget became
+// passes over the rows). The tests run seeds 0..3.
 
 #[test]
 fn flags_confounded_data() {

@@ -43,13 +43,13 @@ enum Command {
     Record(record_cmd::RecordArgs),
     /// Summarise a recording.
     Inspect(record_cmd::InspectArgs),
-    /// Train BC, DoubIL or ResiduIL on a recording.
+    /// Train BC, DoubIL, ResiduIL, 2SLS or the oracle on a recording.
     Train(Box<train_cmd::TrainArgs>),
     /// Evaluate a policy: returns with and without noise, action error on test files.
     Eval(eval_cmd::EvalArgs),
     /// Test a recording for temporally correlated noise, and say where it acts.
     Detect(Box<detect_cmd::DetectArgs>),
-    /// The whole method on shipped defaults: record, train all three learners, evaluate.
+    /// The whole method on shipped defaults: record, train every learner, evaluate.
     Demo(demo_cmd::DemoArgs),
     /// LQG ill-posedness bound kappa against the confounding horizon H (paper Fig. 7).
     Kappa(kappa_cmd::KappaArgs),

@@ -15,9 +15,9 @@ use crate::noise::NoiseDims;
 use crate::sweep::{self, Event, Hooks, LearnerSettings, Shard, SweepConfig};
 
 /// Runs the paper's experiment: for every noise scale, dataset seed, data size and learner
-/// (BC, DoubIL, ResiduIL), train on recorded expert demonstrations and evaluate (returns
-/// under TCN and without noise, action error against the expert on held-out noisy and
-/// noiseless rollouts); one JSON line per cell in the results file, plus one per sigma for
+/// (BC, DoubIL, ResiduIL, 2SLS and the oracle by default; `--algos` picks), train on
+/// recorded expert demonstrations and evaluate (returns under TCN and without noise, action
+/// error against the expert on held-out noisy and noiseless rollouts); one JSON line per cell in the results file, plus one per sigma for
 /// the expert. A rerun skips the cells the file holds, so a sweep can be stopped at any
 /// point (Ctrl-C stops after the current cell; a second Ctrl-C quits at once, losing only
 /// that cell) and resumed. `--shard i/N` runs every N-th cell, e.g. as a SLURM job array

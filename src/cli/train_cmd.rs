@@ -15,7 +15,8 @@ use crate::data::Recording;
 use crate::env::short_hash;
 use crate::train::train;
 
-/// Trains BC, DoubIL or ResiduIL on an MCAP recording and writes a policy file.
+/// Trains BC, DoubIL, ResiduIL, 2SLS or the oracle (the network fitted to the clean expert
+/// actions, a reference) on an MCAP recording and writes a policy file.
 #[derive(Args)]
 pub struct TrainArgs {
     /// The learner.
