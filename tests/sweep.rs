@@ -112,7 +112,7 @@ fn sweep_writes_exactly_the_grid_with_finite_numbers() {
     let mut expected = BTreeSet::new();
     for seed in 0..2u64 {
         for size in [4usize, 6] {
-            for learner in ["bc", "doubil", "residuil"] {
+            for learner in ["bc", "doubil", "residuil", "2sls", "oracle"] {
                 expected.insert((learner.to_string(), Some(size), Some(seed)));
             }
         }
@@ -321,7 +321,10 @@ fn a_torn_last_line_is_dropped_and_its_cell_rerun() {
     );
     std::fs::write(&config.results, torn).unwrap();
     let err = read_results(&config.results).unwrap_err().to_string();
-    assert!(err.contains("line 13 is incomplete"), "{err}");
+    assert!(
+        err.contains(&format!("line {CELLS} is incomplete")),
+        "{err}"
+    );
     let (report, _) = run(&config);
     assert_eq!((report.ran, report.plan.finished), (1, CELLS - 1));
     let rows = read_results(&config.results).unwrap();
@@ -340,7 +343,7 @@ fn shards_merged_equal_the_unsharded_sweep() {
         config.results = dir.join(format!("shard{index}.jsonl"));
         config.shard = format!("{index}/2").parse::<Shard>().unwrap();
         let (report, _) = run(&config);
-        assert_eq!(report.plan.in_shard, if index == 0 { 7 } else { 6 });
+        assert_eq!(report.plan.in_shard, if index == 0 { 11 } else { 10 });
         shard_ids.push(ids(&read_results(&config.results).unwrap()));
         files.push(config.results);
     }
@@ -361,7 +364,7 @@ fn shards_merged_equal_the_unsharded_sweep() {
     assert!(err.contains("already exists"), "{err}");
     let inputs = [merged.clone(), r.config.results.clone(), files[1].clone()];
     let report = sweep::merge(&inputs, &merged, true).unwrap();
-    assert_eq!((report.written, report.duplicates), (CELLS, CELLS + 6));
+    assert_eq!((report.written, report.duplicates), (CELLS, CELLS + 10));
     assert_eq!(ids(&read_results(&merged).unwrap()), ids(&r.rows));
 }
 
