@@ -37,7 +37,7 @@
 //! mostly in those unseen directions (the instrument sees about 7% of its variance there),
 //! so every stabiliser centred on BC keeps most of it: a BC anchor of 0.1 kept 62-75%, and
 //! early stopping on the noisy held-out projected error returned the BC warm start. What
-//! is used instead, each measured on 4 dataset seeds:
+//! is used instead, each measured on 2-4 dataset seeds:
 //! - a fresh network (not the BC weights): what the instrument cannot see stays near the
 //!   initial, small outputs rather than at BC's;
 //! - the conditional-variance penalty `mu`: `mu = 1` makes the first two terms the
