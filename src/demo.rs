@@ -1,19 +1,19 @@
 //! The one-command demonstration: record confounded demonstrations with the shipped
 //! expert, train BC, DoubIL, ResiduIL, 2SLS and the oracle (the same network fitted to the
 //! clean expert actions) on them, evaluate all against the expert, and print one
-//! comparison table with the share of BC's bias each removes. It is one cell of the sweep's pipeline and uses its
-//! pieces ([`crate::sweep::record_expert`], [`crate::sweep::score`]).
+//! comparison table with the share of BC's bias each removes. It is one cell of the
+//! sweep's pipeline and uses its pieces ([`crate::sweep::record_expert`], [`crate::sweep::score`]).
 
 use std::path::PathBuf;
 use std::time::Instant;
 
-use serde::{Deserialize, Serialize};
-
 use clap::ValueEnum;
+use serde::{Deserialize, Serialize};
 
 use crate::algos::{Algo, FitConfig, FitContext};
 use crate::env::{short_hash, EnvName, Reward};
 use crate::error::Result;
+use crate::eval::bias_removed;
 use crate::noise::{NoiseConfig, NoiseDims};
 use crate::policy::Policy;
 use crate::record::RecordConfig;
@@ -222,7 +222,7 @@ pub fn run(
     };
     if let (Some(bc), Some(oracle)) = (error_of("bc"), error_of("oracle")) {
         for row in rows.iter_mut().filter(|r| r.name != "expert") {
-            row.bias_removed = Some((bc - row.action_error_noisy) / (bc - oracle));
+            row.bias_removed = Some(bias_removed(bc, row.action_error_noisy, oracle));
         }
     }
     Ok(DemoReport {

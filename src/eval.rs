@@ -106,6 +106,12 @@ pub fn action_error(
     })
 }
 
+/// The share of BC's bias a learner removes, `(err_BC - err) / (err_BC - err_oracle)`: 0 for
+/// BC itself, 1 for the oracle (the policy class fitted to the clean expert actions).
+pub fn bias_removed(err_bc: f64, err: f64, err_oracle: f64) -> f64 {
+    (err_bc - err) / (err_bc - err_oracle)
+}
+
 /// Mean and standard error of the mean (sample standard deviation over `sqrt(n)`; 0 for
 /// a single value, NaN for none).
 pub fn mean_se(values: &[f64]) -> (f64, f64) {

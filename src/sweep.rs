@@ -30,7 +30,7 @@ use crate::algos::{Algo, FitConfig, FitContext, FitReport, Stop, Validation};
 use crate::data::{Recorder, Recording, RecordingInfo};
 use crate::env::{short_hash, Env, EnvName, Reward};
 use crate::error::{Error, Result};
-use crate::eval::{action_error, evaluate, mean_se, EvalConfig};
+use crate::eval::{action_error, bias_removed, evaluate, mean_se, EvalConfig};
 use crate::expert::Expert;
 use crate::noise::{NoiseConfig, NoiseDims};
 use crate::plot::{LinePlot, Series};
@@ -1563,7 +1563,7 @@ pub fn summarize(rows: &[Row], train_hash: Option<&str>) -> Result<Vec<Point>> {
                         .map(|r| {
                             let bc = error_of(r, Learner::Algo(Algo::Bc))?;
                             let oracle = error_of(r, Learner::Algo(Algo::Oracle))?;
-                            Some((bc - r.scores.action_error_noisy) / (bc - oracle))
+                            Some(bias_removed(bc, r.scores.action_error_noisy, oracle))
                         })
                         .collect()
                 })

@@ -72,7 +72,7 @@ fn errors(seed: u64) -> [f64; 4] {
 }
 
 fn share(e: [f64; 4], learner: usize) -> f64 {
-    (e[0] - e[learner]) / (e[0] - e[3])
+    causil::eval::bias_removed(e[0], e[learner], e[3])
 }
 
 #[test]

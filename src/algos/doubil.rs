@@ -495,10 +495,7 @@ pub fn train(
     let report = fit(
         &mut learner,
         data.train.len(),
-        &FitConfig {
-            steps: super::epoch_steps(config.stage2_epochs, data.train.len(), fit_config.batch),
-            ..fit_config.clone()
-        },
+        &fit_config.for_epochs(config.stage2_epochs, data.train.len()),
         config.select,
         "doubil-stage2",
         ctx,

@@ -158,6 +158,15 @@ impl FitConfig {
         }
     }
 
+    /// These settings with a budget of `epochs` passes over `rows` rows instead of `steps`
+    /// (how the IV learners' budgets are given).
+    pub(crate) fn for_epochs(&self, epochs: usize, rows: usize) -> FitConfig {
+        FitConfig {
+            steps: (epochs * rows).div_ceil(self.batch.max(1)).max(1),
+            ..self.clone()
+        }
+    }
+
     /// An Adam optimiser over `vs` with these settings.
     pub(crate) fn optimizer(&self, vs: &nn::VarStore) -> Result<Adam> {
         Adam::new(
@@ -247,11 +256,6 @@ pub(crate) fn projected_error(z: &Tensor, r: &Tensor) -> f64 {
         .sum_dim_intlist(Some(&[1i64][..]), false, Kind::Double)
         .mean(Kind::Double)
         .double_value(&[])
-}
-
-/// The gradient steps of `epochs` passes over `rows` rows in minibatches of `batch`.
-pub(crate) fn epoch_steps(epochs: usize, rows: usize, batch: usize) -> usize {
-    (epochs * rows).div_ceil(batch.max(1)).max(1)
 }
 
 /// Draws minibatch indices from a seeded stream (so runs repeat whatever else uses

@@ -211,10 +211,7 @@ pub fn train(
     let report = fit(
         &mut game,
         train.len(),
-        &FitConfig {
-            steps: super::epoch_steps(config.game_epochs, train.len(), fit_config.batch),
-            ..fit_config.clone()
-        },
+        &fit_config.for_epochs(config.game_epochs, train.len()),
         config.select,
         "residuil",
         ctx,

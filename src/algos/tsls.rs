@@ -15,7 +15,7 @@
 //! regulariser, pulling `beta` towards zero, not towards BC. No optimiser, no minibatches:
 //! the same data give the same policy.
 
-use nalgebra::{DMatrix, DVector};
+use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
 use tch::{nn, Device, Tensor};
 
@@ -102,7 +102,6 @@ pub fn train(
     // Stage 2: the actions on the projected observations.
     let beta = ridge_solve(&x_hat, &a, ridge)?; // (d+1) x act_dim
     let obs_dim = x.ncols() - 1;
-    let bias = DVector::from_iterator(act_dim, beta.row(0).iter().copied());
     let layer = Layer {
         in_dim: obs_dim,
         out_dim: act_dim,
@@ -111,7 +110,7 @@ pub fn train(
             .flat_map(|o| (0..obs_dim).map(move |i| (o, i)))
             .map(|(o, i)| beta[(i + 1, o)] as f32)
             .collect(),
-        bias: bias.iter().map(|&b| b as f32).collect(),
+        bias: beta.row(0).iter().map(|&b| b as f32).collect(),
     };
     let vs = nn::VarStore::new(Device::Cpu);
     let net = NetConfig {
