@@ -7,8 +7,9 @@ use std::sync::atomic::AtomicBool;
 use causil::env::{Env, EnvName, EnvSpec, Reward, Step};
 use causil::eval::{evaluate, EvalConfig};
 use causil::expert::sac::{self, Finish, Sac, SacConfig};
-use causil::noise::NoiseConfig;
+use causil::noise::{NoiseConfig, NoiseDims, Tcn};
 use causil::policy::{Policy, RandomPolicy};
+use causil::rollout::episode_seeds;
 use causil::sim::SimState;
 use rand::{Rng, SeedableRng};
 
@@ -27,6 +28,11 @@ const DT: f64 = 0.1;
 
 impl PointMass {
     fn new() -> PointMass {
+        PointMass::with_ctrl_cost(0.0)
+    }
+
+    /// The point mass charged `-w a^2` per step as well.
+    fn with_ctrl_cost(w: f64) -> PointMass {
         PointMass {
             spec: EnvSpec {
                 name: EnvName::Lqg,
@@ -38,6 +44,7 @@ impl PointMass {
                 act_high: vec![1.0],
                 max_steps: 20,
                 model_hash: "test-point-mass".into(),
+                ctrl_cost: w,
             },
             x: 0.0,
             t: 0,
@@ -64,6 +71,7 @@ impl Env for PointMass {
             obs: vec![self.x],
             reward: Reward {
                 forward: -self.x * self.x,
+                control: self.spec.control_reward(action),
                 ..Reward::default()
             },
             terminated: false,
@@ -166,19 +174,15 @@ fn sac_solves_the_point_mass() {
     );
 }
 
-/// N steps straight, against N/2 steps, a checkpoint, a fresh learner loaded from the run
-/// directory, and N/2 more: the same step count, replay buffer, RNG position and weights.
-/// The weights equal exactly right after loading; after the second half they are compared
-/// exactly too (single-threaded CPU torch is deterministic; a tolerance would hide a
-/// resume that drops optimiser state, which shifts weights by far more than rounding).
-#[test]
-fn resumed_run_continues_like_a_straight_one() {
+/// N steps straight, against `split` steps, a checkpoint, a fresh learner loaded from the
+/// run directory, and the rest: the same step count, replay buffer, RNG position and
+/// weights. The weights equal exactly right after loading; after the second half they are
+/// compared exactly too (single-threaded CPU torch is deterministic; a tolerance would
+/// hide a resume that drops optimiser state, which shifts weights by far more than
+/// rounding).
+fn check_resume(config: SacConfig, split: usize) {
     causil::nets::init_torch(1).unwrap();
-    let n = 1200;
-    let config = SacConfig {
-        warmup: 400,
-        ..small_config(n, 5)
-    };
+    let n = config.steps;
     let mut straight = Sac::new(Box::new(PointMass::new()), config.clone()).unwrap();
     while straight.steps() < n {
         straight.step().unwrap();
@@ -186,7 +190,7 @@ fn resumed_run_continues_like_a_straight_one() {
 
     let dir = tempfile::tempdir().unwrap();
     let mut first = Sac::new(Box::new(PointMass::new()), config).unwrap();
-    while first.steps() < n / 2 {
+    while first.steps() < split {
         first.step().unwrap();
     }
     let record = sac::RunRecord {
@@ -197,7 +201,7 @@ fn resumed_run_continues_like_a_straight_one() {
     first.save_checkpoint(dir.path(), &record).unwrap();
     let (mut resumed, loaded_record) = Sac::load(Box::new(PointMass::new()), dir.path()).unwrap();
     assert_eq!(loaded_record, record);
-    assert_eq!(resumed.steps(), n / 2);
+    assert_eq!(resumed.steps(), split);
     assert_eq!(resumed.updates(), first.updates());
     assert_eq!(resumed.rng_position(), first.rng_position());
     assert!(
@@ -222,6 +226,82 @@ fn resumed_run_continues_like_a_straight_one() {
     for (name, values) in &a {
         assert!(values == &b[name], "{name} differs from the straight run's");
     }
+}
+
+#[test]
+fn resumed_run_continues_like_a_straight_one() {
+    let config = SacConfig {
+        warmup: 400,
+        ..small_config(1200, 5)
+    };
+    check_resume(config, 600);
+}
+
+/// With TCN noise in the loop, checkpointed 7 steps into an episode (episodes are 20
+/// steps): the resumed noise process must continue where it was, or the replay buffers
+/// part.
+#[test]
+fn resumed_noisy_run_continues_like_a_straight_one() {
+    let config = SacConfig {
+        warmup: 400,
+        noise: NoiseConfig {
+            sigma: 0.5,
+            horizon: 1,
+            dims: NoiseDims::Shared,
+        },
+        ..small_config(1200, 5)
+    };
+    check_resume(config, 607);
+}
+
+/// With noise in the loop, every transition of the buffer is the point mass moved by the
+/// clamped `y + n_t`, with `n_t` the TCN process seeded by the episode (as a recording's),
+/// and its reward charges the control cost of the commanded `y` only.
+#[test]
+fn noise_is_part_of_the_environment() {
+    let noise = NoiseConfig {
+        sigma: 0.7,
+        horizon: 1,
+        dims: NoiseDims::Shared,
+    };
+    let seed = 9;
+    let w = 0.1;
+    let config = SacConfig {
+        warmup: 100,
+        noise,
+        ..small_config(100, seed)
+    };
+    let mut sac = Sac::new(Box::new(PointMass::with_ctrl_cost(w)), config).unwrap();
+    while sac.steps() < 100 {
+        sac.step().unwrap();
+    }
+    let mut moved_by_noise = 0;
+    for episode in 0..5u64 {
+        let mut tcn = Tcn::new(noise, 1);
+        tcn.reset(episode_seeds(seed, episode).1);
+        for t in 0..20 {
+            let (s, y, r, s_next, _) = sac.replay().transition(episode as usize * 20 + t);
+            let (x, y, x_next) = (f64::from(s[0]), f64::from(y[0]), f64::from(s_next[0]));
+            let n = tcn.sample()[0];
+            let expected = x + 0.25 * (y + n).clamp(-1.0, 1.0);
+            assert!(
+                (x_next - expected).abs() < 1e-5,
+                "episode {episode} step {t}: x' {x_next}, expected {expected}"
+            );
+            let reward = -x_next * x_next - w * y * y;
+            assert!(
+                (f64::from(r) - reward).abs() < 1e-4,
+                "reward {r} vs {reward}"
+            );
+            if (x + 0.25 * y.clamp(-1.0, 1.0) - x_next).abs() > 1e-3 {
+                moved_by_noise += 1;
+            }
+        }
+    }
+    assert!(
+        moved_by_noise > 80,
+        "the noise moved only {moved_by_noise} of 100 steps"
+    );
 }
 
 /// The whole `train` loop on the point mass: it logs episodes, training statistics and

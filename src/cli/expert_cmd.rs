@@ -18,7 +18,8 @@ const SB3_STEPS_PER_S: f64 = 84.0;
 /// The `expert` subcommands.
 #[derive(Subcommand)]
 pub enum ExpertCommand {
-    /// Trains an expert with soft actor-critic on the noiseless robot (resumable).
+    /// Trains an expert with soft actor-critic, on the noiseless robot or with TCN noise
+    /// in the loop (--noise tcn; resumable).
     Train(Box<TrainArgs>),
     /// SAC throughput: env and gradient steps per second, and where the time goes.
     Bench(BenchArgs),
@@ -51,9 +52,26 @@ pub struct TrainArgs {
     threads: usize,
     #[command(flatten)]
     sac: SacConfig,
+    /// Noise the environment adds to the expert's actions while it trains: none (the
+    /// noiseless robot), or the TCN process (--sigma, --noise-horizon, --noise-dims), so
+    /// that the expert learns to keep going under it. Evaluations then run both noiseless
+    /// and under this noise, and the best policy is chosen under the noise.
+    #[arg(long, value_enum, default_value = "none")]
+    noise: TrainNoise,
+    #[command(flatten)]
+    noise_args: super::NoiseArgs,
     /// Print a JSON report.
     #[arg(long)]
     json: bool,
+}
+
+/// The noise of `expert train --noise`.
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum TrainNoise {
+    /// The noiseless robot.
+    None,
+    /// The TCN process in the loop.
+    Tcn,
 }
 
 /// Arguments of `expert bench`.
@@ -148,7 +166,22 @@ fn train(args: TrainArgs) -> anyhow::Result<()> {
             args.output.display()
         );
     }
-    args.sac.validate()?;
+    let mut config = args.sac.clone();
+    config.noise = match args.noise {
+        TrainNoise::None => {
+            if args.noise_args.sigma.is_some() {
+                anyhow::bail!("--sigma sets the training noise: pass --noise tcn with it");
+            }
+            crate::noise::NoiseConfig::none()
+        }
+        TrainNoise::Tcn => args.noise_args.config(args.env)?,
+    };
+    if args.resume && args.noise == TrainNoise::Tcn {
+        eprintln!(
+            "--resume continues with the run's stored noise; --noise and --sigma are ignored"
+        );
+    }
+    config.validate()?;
     crate::nets::init_torch(args.threads)?;
     let run_dir = args
         .run_dir
@@ -156,22 +189,15 @@ fn train(args: TrainArgs) -> anyhow::Result<()> {
         .unwrap_or_else(|| sac::default_run_dir(args.env, args.sac.seed));
     let env = args.env.make(args.model.as_deref())?;
     let bar = progress(args.sac.steps as u64, &format!("sac {}", args.env));
-    let outcome = sac::train(
-        env,
-        args.sac.clone(),
-        &run_dir,
-        args.resume,
-        interrupt_flag(),
-        &|p| {
-            bar.set_position(p.step as u64);
-            let ret = p.recent_return.map_or("-".into(), |r| format!("{r:.0}"));
-            let eval = p
-                .last_eval
-                .map_or("-".into(), |(r, s)| format!("{r:.0} @{}k", s / 1000));
-            let alpha = p.alpha.map_or("-".into(), |a| format!("{a:.3}"));
-            bar.set_message(format!("return {ret} eval {eval} alpha {alpha}"));
-        },
-    )?;
+    let outcome = sac::train(env, config, &run_dir, args.resume, interrupt_flag(), &|p| {
+        bar.set_position(p.step as u64);
+        let ret = p.recent_return.map_or("-".into(), |r| format!("{r:.0}"));
+        let eval = p
+            .last_eval
+            .map_or("-".into(), |(r, s)| format!("{r:.0} @{}k", s / 1000));
+        let alpha = p.alpha.map_or("-".into(), |a| format!("{a:.3}"));
+        bar.set_message(format!("return {ret} eval {eval} alpha {alpha}"));
+    })?;
     bar.finish_and_clear();
     if outcome.finish == Finish::Interrupted {
         eprintln!(

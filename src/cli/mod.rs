@@ -105,7 +105,7 @@ pub struct NoiseArgs {
     /// Standard deviation of each noise draw (default: 3 for half-cheetah, 2 for ant, 1
     /// for lqg, as in the paper).
     #[arg(long)]
-    sigma: Option<f64>,
+    pub(crate) sigma: Option<f64>,
     /// How many past draws each step's noise carries (H): a_t = pi(s_t) + u_t + ... + u_{t-H}.
     #[arg(long = "noise-horizon", visible_alias = "horizon", default_value_t = 1)]
     horizon: usize,

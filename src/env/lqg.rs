@@ -111,6 +111,7 @@ impl Lqg {
             act_high: vec![ACTION_BOUND],
             max_steps: config.max_steps,
             model_hash: hash,
+            ctrl_cost: config.r,
         };
         Lqg {
             config,

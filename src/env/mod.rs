@@ -107,9 +107,16 @@ pub struct EnvSpec {
     pub max_steps: usize,
     /// Hash of the model definition (SHA-256 of the MJCF text, or of the LQG constants).
     pub model_hash: String,
+    /// Weight w of the reward's control term `-w |clamp(a)|^2`.
+    pub ctrl_cost: f64,
 }
 
 impl EnvSpec {
+    /// The reward's control term for an action: `-w |clamp(a)|^2`.
+    pub fn control_reward(&self, action: &[f64]) -> f64 {
+        -self.ctrl_cost * self.clamp(action).iter().map(|a| a * a).sum::<f64>()
+    }
+
     /// Clamps an action into the action box, as the actuators see it.
     pub fn clamp(&self, action: &[f64]) -> Vec<f64> {
         action

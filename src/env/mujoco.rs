@@ -85,6 +85,7 @@ impl<R: Robot> MjEnv<R> {
             act_high,
             max_steps: MAX_STEPS,
             model_hash,
+            ctrl_cost: R::CTRL_COST,
         };
         let mut env = MjEnv {
             data: Data::new(&model)?,
@@ -168,7 +169,7 @@ impl<R: Robot> Env for MjEnv<R> {
         self.steps += 1;
         let (mut reward, terminated) = R::health(&self.data);
         reward.forward = (x_after - x_before) / self.spec.dt;
-        reward.control = -R::CTRL_COST * clamped.iter().map(|a| a * a).sum::<f64>();
+        reward.control = self.spec.control_reward(&clamped);
         Ok(Step {
             obs: self.observe(),
             reward,

@@ -1,5 +1,9 @@
 //! Soft actor-critic (Haarnoja et al. 2018, with the automatic temperature of "SAC:
-//! Algorithms and Applications"), which trains the shipped experts on the noiseless robots.
+//! Algorithms and Applications"), which trains the shipped experts, on the noiseless robots
+//! or with the TCN process in the loop (`noise`): then the environment executes the
+//! clamped `scale(y) + n_t`, the noise being part of the environment's dynamics (reset
+//! and seeded with each episode, like the robot), the buffer holds the actor's `y`, and
+//! the reward's control term is that of the commanded `scale(y)` (see [`Sac::step`]).
 //!
 //! Per env step, after `warmup` uniform random steps, one gradient step on a minibatch of
 //! `B` transitions `(s, y, r, s', d)` drawn uniformly from the replay buffer (`y` is the
@@ -39,7 +43,7 @@ use crate::error::{Error, Result};
 use crate::eval::{evaluate, EvalConfig};
 use crate::net_policy::NetPolicy;
 use crate::nets::{ActionScale, Layer, Mlp, NetConfig, Normalizer, Output};
-use crate::noise::NoiseConfig;
+use crate::noise::{NoiseConfig, Tcn};
 use crate::optim::{Adam, OAdamConfig};
 use crate::policy::Policy;
 use crate::policy_file::PolicyMeta;
@@ -94,10 +98,11 @@ pub struct SacConfig {
     /// Evaluate the deterministic policy every this many env steps (0: only at the end).
     #[arg(long, default_value_t = 20_000)]
     pub eval_every: usize,
-    /// Noiseless episodes per evaluation.
+    /// Episodes per evaluation (noiseless, and as many under the training noise if any).
     #[arg(long, default_value_t = 10)]
     pub eval_episodes: usize,
-    /// Stop once an evaluation's mean return reaches this (default: train to the budget).
+    /// Stop once an evaluation's mean return reaches this (under the training noise when
+    /// there is one; default: train to the budget).
     #[arg(long)]
     pub target_return: Option<f64>,
     /// Write a checkpoint into the run directory every this many minutes (and at the end
@@ -107,6 +112,11 @@ pub struct SacConfig {
     /// Log training statistics every this many env steps.
     #[arg(long, default_value_t = 1000)]
     pub log_every: usize,
+    /// The TCN noise the environment adds to every action (none: the noiseless robot);
+    /// set from `expert train --noise tcn --sigma ...`.
+    #[arg(skip = NoiseConfig::none())]
+    #[serde(default = "NoiseConfig::none")]
+    pub noise: NoiseConfig,
 }
 
 impl Default for SacConfig {
@@ -128,6 +138,7 @@ impl Default for SacConfig {
             target_return: None,
             checkpoint_minutes: 5.0,
             log_every: 1000,
+            noise: NoiseConfig::none(),
         }
     }
 }
@@ -171,6 +182,8 @@ impl SacConfig {
             )
         } else if self.log_every == 0 {
             "log at least every 1 step (--log-every >= 1)".into()
+        } else if let Err(e) = self.noise.validate() {
+            e.to_string()
         } else {
             return Ok(());
         };
@@ -270,6 +283,18 @@ impl Replay {
             self.done[i] = f32::from(u8::from(done));
         }
         self.pos = (self.pos + 1) % self.capacity;
+    }
+
+    /// Row `i`: `(s, y, r, s', done)`.
+    pub fn transition(&self, i: usize) -> (&[f32], &[f32], f32, &[f32], bool) {
+        let (o, a) = (self.obs_dim, self.act_dim);
+        (
+            &self.obs[i * o..(i + 1) * o],
+            &self.act[i * a..(i + 1) * a],
+            self.reward[i],
+            &self.next_obs[i * o..(i + 1) * o],
+            self.done[i] > 0.5,
+        )
     }
 
     /// Copies the rows `idx` into `batch` (cleared first).
@@ -575,6 +600,8 @@ pub struct Sac {
     alpha_opt: Adam,
     replay: Replay,
     rng: ChaCha8Rng,
+    /// The environment's action noise (`config.noise`), reset with each episode.
+    tcn: Tcn,
     step: usize,
     updates: usize,
     episode: Episode,
@@ -633,8 +660,12 @@ impl Sac {
                 .root()
                 .var("log_alpha", &[1], nn::Init::Const(config.init_alpha.ln()));
         let adam = OAdamConfig::adam(config.lr);
-        let obs = env.reset(episode_seeds(config.seed, 0).0)?;
+        let (reset_seed, noise_seed) = episode_seeds(config.seed, 0);
+        let obs = env.reset(reset_seed)?;
+        let mut tcn = Tcn::new(config.noise, a);
+        tcn.reset(noise_seed);
         Ok(Sac {
+            tcn,
             actor_opt: Adam::new(&actor_vs, adam)?,
             critic_opt: Adam::new(&critic_vs, adam)?,
             alpha_opt: Adam::new(&alpha_vs, adam)?,
@@ -747,16 +778,21 @@ impl Sac {
         ))
     }
 
-    /// Evaluates the deterministic policy over `episodes` noiseless episodes seeded by
-    /// `seed` (in forks of the env; the training episode is untouched).
-    pub fn evaluate(&self, episodes: usize, seed: u64) -> Result<Vec<EpisodeSummary>> {
+    /// Evaluates the deterministic policy over `episodes` episodes under `noise`, seeded
+    /// by `seed` (in forks of the env; the training episode is untouched).
+    pub fn evaluate(
+        &self,
+        episodes: usize,
+        noise: NoiseConfig,
+        seed: u64,
+    ) -> Result<Vec<EpisodeSummary>> {
         let policy = self.policy()?;
         evaluate(
             self.env.as_ref(),
             &policy,
             &EvalConfig {
                 episodes,
-                noise: NoiseConfig::none(),
+                noise,
                 seed,
             },
         )
@@ -840,12 +876,23 @@ impl Sac {
         let t0 = Instant::now();
         let y = self.explore();
         let t1 = Instant::now();
-        let action: Vec<f64> = y
+        let commanded: Vec<f64> = y
             .iter()
             .zip(self.scale.offset.iter().zip(&self.scale.scale))
             .map(|(&y, (o, s))| o + s * f64::from(y))
             .collect();
-        let step = self.env.step(&action)?;
+        let step = if self.config.noise.sigma > 0.0 {
+            let noise = self.tcn.sample();
+            let executed: Vec<f64> = commanded.iter().zip(&noise).map(|(a, n)| a + n).collect();
+            let mut step = self.env.step(&executed)?;
+            // The learner pays the control cost of what it commands, not of the noise: the
+            // wind's energy is not the pilot's. Charged for the noise (about 3.2 per step
+            // for the ant at sigma 2, against a healthy bonus of 1) SAC learns to fall.
+            step.reward.control = self.spec.control_reward(&commanded);
+            step
+        } else {
+            self.env.step(&commanded)?
+        };
         let reward = step.reward.total();
         if !reward.is_finite() {
             return Err(Error::Diverged(format!(
@@ -870,9 +917,9 @@ impl Sac {
             ep.index += 1;
             ep.t = 0;
             ep.reward = Reward::default();
-            ep.obs = self
-                .env
-                .reset(episode_seeds(self.config.seed, ep.index).0)?;
+            let (reset_seed, noise_seed) = episode_seeds(self.config.seed, ep.index);
+            ep.obs = self.env.reset(reset_seed)?;
+            self.tcn.reset(noise_seed);
         }
         let t2 = Instant::now();
         self.timings.act_s += (t1 - t0).as_secs_f64();
@@ -1127,9 +1174,15 @@ impl Sac {
                 state.episode.obs.len()
             )));
         }
-        sac.env
-            .reset(episode_seeds(sac.config.seed, state.episode.index).0)?;
+        let (reset_seed, noise_seed) = episode_seeds(sac.config.seed, state.episode.index);
+        sac.env.reset(reset_seed)?;
         sac.env.restore(&state.sim)?;
+        // The noise process is a function of the episode's seed and step: replaying its
+        // first t draws puts it where the checkpoint left it.
+        sac.tcn.reset(noise_seed);
+        for _ in 0..state.episode.t {
+            sac.tcn.sample();
+        }
         sac.episode = state.episode;
         sac.step = state.step;
         sac.updates = state.updates;
@@ -1352,25 +1405,38 @@ pub fn train(
     })
 }
 
-/// Evaluates `sac`'s deterministic policy on the run's evaluation episodes, logs the
-/// result and returns the mean return.
+/// Evaluates `sac`'s deterministic policy on the run's evaluation episodes, noiseless
+/// and, for a run with noise, under its training noise; logs both and returns the mean
+/// return that selects the best policy and meets the target: under the training noise
+/// when there is one (what the expert is trained for), else noiseless.
 fn evaluate_and_log(sac: &Sac, log: &mut BufWriter<fs::File>, log_path: &Path) -> Result<f64> {
     let config = sac.config();
-    let summaries = sac.evaluate(config.eval_episodes, eval_seed(config.seed))?;
-    let returns: Vec<f64> = summaries.iter().map(|s| s.ret()).collect();
-    let mean = returns.iter().sum::<f64>() / returns.len() as f64;
-    let mut reward = Reward::default();
-    summaries.iter().for_each(|s| reward.accumulate(&s.reward));
-    log_line(
-        log,
-        log_path,
-        &serde_json::json!({
-            "kind": "eval", "step": sac.steps(), "mean_return": mean, "returns": returns,
-            "mean_length": summaries.iter().map(|s| s.steps as f64).sum::<f64>() / returns.len() as f64,
+    let summary = |noise: NoiseConfig| -> Result<(f64, serde_json::Value)> {
+        let episodes = sac.evaluate(config.eval_episodes, noise, eval_seed(config.seed))?;
+        let n = episodes.len() as f64;
+        let returns: Vec<f64> = episodes.iter().map(|s| s.ret()).collect();
+        let mean = returns.iter().sum::<f64>() / n;
+        let mut reward = Reward::default();
+        episodes.iter().for_each(|s| reward.accumulate(&s.reward));
+        let json = serde_json::json!({
+            "mean_return": mean, "returns": returns,
+            "mean_length": episodes.iter().map(|s| s.steps as f64).sum::<f64>() / n,
             "reward_sum": reward,
-        }),
-    )?;
-    Ok(mean)
+        });
+        Ok((mean, json))
+    };
+    let (clean_mean, mut line) = summary(NoiseConfig::none())?;
+    let mut selected = clean_mean;
+    if config.noise.sigma > 0.0 {
+        let (noisy_mean, noisy) = summary(config.noise)?;
+        line["noisy"] = noisy;
+        selected = noisy_mean;
+    }
+    line["kind"] = "eval".into();
+    line["step"] = sac.steps().into();
+    line["selected_return"] = selected.into();
+    log_line(log, log_path, &line)?;
+    Ok(selected)
 }
 
 /// Flushes the log and writes a checkpoint recording the log's length.
