@@ -263,7 +263,7 @@ pub fn train(episodes: usize, steps: usize) -> Result<TrainBench> {
     let mut env = name.make(None)?;
     let spec = env.spec().clone();
     let (policy, expert): (Box<dyn crate::policy::Policy>, String) =
-        match crate::expert::load(name, None) {
+        match crate::expert::load(&spec, None) {
             Ok(e) => (e.policy, e.description),
             Err(_) => (
                 Box::new(crate::net_policy::NetPolicy::random(

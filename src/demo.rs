@@ -124,7 +124,7 @@ pub fn run(
 ) -> Result<DemoReport> {
     let start = Instant::now();
     std::fs::create_dir_all(&config.out_dir).map_err(|e| crate::Error::io(&config.out_dir, e))?;
-    let expert = crate::expert::load(config.env, None)?;
+    let expert = crate::expert::load(config.env.make(None)?.spec(), None)?;
     status("recording demonstrations and test sets");
     let t = Instant::now();
     let dir = &config.out_dir;

@@ -93,6 +93,14 @@ pub fn action_error(
     }
     let obs: Vec<f64> = steps.iter().flat_map(|s| s.obs.iter().copied()).collect();
     let actions = policy.act_batch(&obs, steps.len());
+    if let Some(bad) = actions.iter().position(|a| !a.is_finite()) {
+        return Err(Error::Diverged(format!(
+            "the policy gives a non-finite action ({}) on recorded step {} of {}",
+            actions[bad],
+            bad / info.act_dim,
+            recording.path.display()
+        )));
+    }
     let sq = |a: &[f64], e: &[f64]| a.iter().zip(e).map(|(a, e)| (a - e).powi(2)).sum::<f64>();
     let (mut raw, mut clamped) = (0.0, 0.0);
     for (a, s) in actions.chunks_exact(info.act_dim).zip(&steps) {

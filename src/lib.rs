@@ -18,6 +18,7 @@ pub mod demo;
 pub mod detect;
 pub mod eval;
 pub mod expert;
+pub mod files;
 pub mod kappa;
 pub mod net_policy;
 pub mod nets;

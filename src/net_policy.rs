@@ -207,12 +207,19 @@ impl Policy for NetPolicy {
                 h.gemm(1.0, &layer.weight, &x, 1.0);
             }
             if i < last {
-                h.apply(|v| *v = v.max(0.0));
+                // Not `max(v, 0)`, which turns NaN into 0: a non-finite activation must
+                // reach the output, where callers treat it as an error.
+                h.apply(|v| {
+                    if *v < 0.0 {
+                        *v = 0.0
+                    }
+                });
             }
             x = h;
         }
         if self.output == Output::Tanh {
-            x.apply(|v| *v = v.tanh());
+            // tanh(inf) = 1 would hide an overflow: a non-finite pre-activation gives NaN.
+            x.apply(|v| *v = if v.is_finite() { v.tanh() } else { f32::NAN });
         }
         let act_dim = self.act_dim();
         match &self.action_scale {

@@ -11,6 +11,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 
+/// The longest noise horizon H accepted: the process keeps H + 1 draws per step.
+pub const MAX_HORIZON: usize = 10_000;
+
 /// How the noise draws map onto action dimensions.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
@@ -48,6 +51,13 @@ impl NoiseConfig {
             return Err(Error::Invalid(format!(
                 "noise sigma must be finite and >= 0, got {}",
                 self.sigma
+            )));
+        }
+        if self.horizon > MAX_HORIZON {
+            return Err(Error::Invalid(format!(
+                "the noise horizon must be at most {MAX_HORIZON} steps (ten times the robots' \
+                 episodes), got {}",
+                self.horizon
             )));
         }
         Ok(())

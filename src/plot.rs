@@ -112,16 +112,17 @@ impl LinePlot {
         self.check()?;
         load_font()?;
         let failed = |e: String| Error::file(path, format!("cannot draw the plot: {e}"));
-        match format {
+        // Drawn to a temporary file and renamed: a full disk leaves no truncated image.
+        crate::files::write_atomic_with(path, |tmp| match format {
             ImageFormat::Png => {
-                let root = BitMapBackend::new(path, SIZE).into_drawing_area();
+                let root = BitMapBackend::new(tmp, SIZE).into_drawing_area();
                 self.draw(&root).map_err(failed)
             }
             ImageFormat::Svg => {
-                let root = SVGBackend::new(path, SIZE).into_drawing_area();
+                let root = SVGBackend::new(tmp, SIZE).into_drawing_area();
                 self.draw(&root).map_err(failed)
             }
-        }
+        })
     }
 
     fn check(&self) -> Result<()> {

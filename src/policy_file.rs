@@ -17,9 +17,8 @@
 
 use std::collections::BTreeMap;
 use std::fs;
-use std::io::{Read, Write};
-use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::io::Read;
+use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
@@ -61,6 +60,14 @@ pub struct PolicyMeta {
     pub algo: String,
     /// Hash of the training data, when it came from a recording.
     pub data_hash: Option<String>,
+    /// Hash of the model the policy was trained on ([`EnvSpec::model_hash`]; absent in
+    /// files written before it was stored). Evaluating on another model is refused.
+    #[serde(default)]
+    pub model_hash: Option<String>,
+    /// Set when the training was interrupted (Ctrl-C, SIGTERM): the stage and step it
+    /// stopped at; the weights are that stage's best (or average) so far.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub interrupted: Option<String>,
     /// The training configuration, as the algorithm's Config serialises it.
     pub config: serde_json::Value,
     /// The tool and version that wrote the file, e.g. "causil 0.1.0".
@@ -79,19 +86,31 @@ impl PolicyMeta {
             net,
             algo: algo.to_string(),
             data_hash: None,
+            model_hash: Some(spec.model_hash.clone()),
+            interrupted: None,
             config,
             created_by: concat!("causil ", env!("CARGO_PKG_VERSION")).to_string(),
         }
     }
 }
 
-/// Checks that a policy fits an environment: same environment, observation and action
-/// lengths.
+/// Checks that a policy fits an environment: same environment, model (when the file names
+/// one), observation and action lengths.
 pub fn check_env(meta: &PolicyMeta, spec: &EnvSpec) -> Result<()> {
     if meta.env != spec.name {
         return Err(Error::Invalid(format!(
             "policy trained for {}, but the env is {}",
             meta.env, spec.name
+        )));
+    }
+    if let Some(hash) = meta.model_hash.as_ref().filter(|h| **h != spec.model_hash) {
+        let path = meta.config["model"]
+            .as_str()
+            .map_or(String::new(), |p| format!(" ({p})"));
+        return Err(Error::Invalid(format!(
+            "policy trained on the {} model {hash}{path}, but this env's model is {}: pass \
+             that model with --model",
+            meta.env, spec.model_hash
         )));
     }
     if meta.obs_dim != spec.obs_dim {
@@ -134,34 +153,7 @@ struct TensorInfo {
 pub fn save(path: &Path, policy: &NetPolicy, meta: &PolicyMeta) -> Result<()> {
     check_meta_fits(meta, policy).map_err(|p| Error::file(path, p))?;
     let bytes = encode(policy, meta).map_err(|p| Error::file(path, p))?;
-    let tmp = tmp_path(path).ok_or_else(|| Error::file(path, "not a file path"))?;
-    let written = (|| -> std::io::Result<()> {
-        let mut file = fs::File::create(&tmp)?;
-        file.write_all(&bytes)?;
-        file.sync_all()
-    })();
-    if let Err(e) = written {
-        let _ = fs::remove_file(&tmp);
-        return Err(Error::io(tmp, e));
-    }
-    fs::rename(&tmp, path).map_err(|e| {
-        let _ = fs::remove_file(&tmp);
-        Error::io(path, e)
-    })
-}
-
-/// A fresh temporary name next to `path`: `.<name>.tmp-<pid>-<n>`, unique within this
-/// process and among processes.
-fn tmp_path(path: &Path) -> Option<PathBuf> {
-    static COUNTER: AtomicU64 = AtomicU64::new(0);
-    let mut name = std::ffi::OsString::from(".");
-    name.push(path.file_name()?);
-    name.push(format!(
-        ".tmp-{}-{}",
-        std::process::id(),
-        COUNTER.fetch_add(1, Ordering::Relaxed)
-    ));
-    Some(path.with_file_name(name))
+    crate::files::write_atomic(path, &bytes)
 }
 
 /// Checks that the metadata describes the policy (sizes, shape, version).
@@ -271,14 +263,8 @@ fn encode(policy: &NetPolicy, meta: &PolicyMeta) -> std::result::Result<Vec<u8>,
 /// contiguous and do not overlap, and that every number is finite. Every problem is an
 /// [`Error::File`] naming the file.
 pub fn load(path: &Path) -> Result<(NetPolicy, PolicyMeta)> {
+    let len = crate::files::check_input(path, MAX_FILE_LEN)?;
     let mut file = fs::File::open(path).map_err(|e| Error::io(path, e))?;
-    let len = file.metadata().map_err(|e| Error::io(path, e))?.len();
-    if len > MAX_FILE_LEN {
-        return Err(Error::file(
-            path,
-            format!("{len} bytes is more than a policy file holds (limit {MAX_FILE_LEN})"),
-        ));
-    }
     let mut bytes = Vec::with_capacity(len as usize);
     file.read_to_end(&mut bytes)
         .map_err(|e| Error::io(path, e))?;

@@ -878,12 +878,7 @@ pub fn merge(inputs: &[PathBuf], output: &Path, force: bool) -> Result<MergeRepo
             "merge needs at least one results file".into(),
         ));
     }
-    if output.exists() && !force {
-        return Err(Error::file(
-            output,
-            "already exists; pass --force to overwrite it",
-        ));
-    }
+    crate::files::check_output(output, force)?;
     let mut all = Vec::new();
     for input in inputs {
         all.extend(read_complete(input)?);
@@ -895,13 +890,7 @@ pub fn merge(inputs: &[PathBuf], output: &Path, force: bool) -> Result<MergeRepo
         text.extend(serde_json::to_vec(&located.row).map_err(|e| Error::Invalid(e.to_string()))?);
         text.push(b'\n');
     }
-    let tmp = tmp_name(output);
-    fs::write(&tmp, &text)
-        .and_then(|()| fs::rename(&tmp, output))
-        .map_err(|e| {
-            let _ = fs::remove_file(&tmp);
-            Error::io(output, e)
-        })?;
+    crate::files::write_atomic(output, &text)?;
     Ok(MergeReport {
         read,
         written: index.rows.len(),
@@ -909,10 +898,16 @@ pub fn merge(inputs: &[PathBuf], output: &Path, force: bool) -> Result<MergeRepo
     })
 }
 
-/// A temporary name next to `path`, unique to this process.
-fn tmp_name(path: &Path) -> PathBuf {
-    let name = path.file_name().unwrap_or_default().to_string_lossy();
-    path.with_file_name(format!(".{name}.{}.tmp", std::process::id()))
+/// Locks the results file `path` (creating it and its folder) for one sweep.
+fn lock_results(path: &Path) -> Result<crate::files::Lock> {
+    if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+        fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
+    }
+    crate::files::Lock::acquire(
+        path,
+        "this results file (give each concurrent sweep or shard its own --results, and join \
+         them with `causil sweep merge`)",
+    )
 }
 
 /// The results file, open for appending one row at a time.
@@ -1038,8 +1033,10 @@ pub struct SweepReport {
 pub fn run(config: &SweepConfig, hooks: &Hooks<'_>) -> Result<SweepReport> {
     let start = Instant::now();
     config.validate()?;
-    let expert = crate::expert::load(config.env, config.expert.as_deref())?;
+    // Held to the end: a second sweep on this results file would run the same cells.
+    let _lock = lock_results(&config.results)?;
     let env = config.env.make(None)?;
+    let expert = crate::expert::load(env.spec(), config.expert.as_deref())?;
     let setup = Setup {
         noise_horizon: config.noise_horizon,
         noise_dims: config.noise_dims,
@@ -1182,7 +1179,7 @@ impl Pipeline<'_> {
         } else {
             (hooks.event)(Event::Note(&format!("{problem}: {note}")));
         }
-        let tmp = tmp_name(path);
+        let tmp = crate::files::tmp_path(path)?;
         let recorded = record_expert(self.config.env, &self.expert, record, &tmp, hooks.abort)
             .and_then(|mut r| {
                 fs::rename(&tmp, path).map_err(|e| Error::io(path, e))?;

@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 use crate::algos::doubil::{self, Anchors, DoubilConfig, DoubilData};
 use crate::algos::residuil::{self, ResiduilConfig};
 use crate::algos::tsls::{self, TslsConfig};
-use crate::algos::{bc, Algo, FitConfig, FitContext, FitReport, Rows};
+use crate::algos::{bc, Algo, FitConfig, FitContext, FitReport, Rows, Stop};
 use crate::data::{Dataset, Recording};
 use crate::env::Env;
 use crate::error::{Error, Result};
@@ -182,6 +182,14 @@ pub fn train(
             (d.trained.pi, stages, d.resim_s, d.fresh_states)
         }
     };
+    // A stage before the last one interrupted, or the last one before its first step,
+    // leaves no policy of this algorithm (DoubIL's stage 1 is BC): nothing to return.
+    let (last, earlier) = stages.split_last().expect("every learner reports a stage");
+    if earlier.iter().any(|s| s.stop == Stop::Interrupted)
+        || (last.stop == Stop::Interrupted && last.steps == 0)
+    {
+        return Err(Error::Interrupted);
+    }
     let policy = NetPolicy::from_mlp(&pi, normalizer, None)?;
     let spec = recording
         .info
@@ -198,6 +206,12 @@ pub fn train(
         serde_json::to_value(&stored).map_err(|e| Error::Invalid(e.to_string()))?,
     );
     meta.data_hash = Some(data_hash.to_string());
+    // The model the demonstrations came from, whichever model DoubIL resimulated with
+    // (recorded_env has checked that the two agree).
+    meta.model_hash = Some(recording.info.model_hash.clone());
+    if last.stop == Stop::Interrupted {
+        meta.interrupted = Some(format!("{} at step {}", last.stage, last.steps));
+    }
     Ok(Outcome {
         policy,
         meta,

@@ -591,6 +591,26 @@ fn foreign_and_inconsistent_recordings_are_refused_clearly() {
             &["episode 0 step 2: the reward total 1000000 is not the sum of its terms"],
         ),
         (
+            "an action beyond f32's range",
+            Edit {
+                message: Some(("/step", 5, |m| {
+                    json_edit(m, |v| v["action"] = serde_json::json!([1e20]))
+                })),
+                ..Edit::default()
+            },
+            &["episode 0: step 5: action[0] is 100000000000000000000, beyond f32's range"],
+        ),
+        (
+            "a message far larger than any causil message",
+            Edit {
+                message: Some(("/step", 1, |m| {
+                    json_edit(m, |v| v["obs"] = serde_json::json!(vec![0.0; 400_000]))
+                })),
+                ..Edit::default()
+            },
+            &["a /step message of", "limit 1048576"],
+        ),
+        (
             "an episode sum that does not match its steps",
             Edit {
                 message: Some(("/episode", 1, |m| {

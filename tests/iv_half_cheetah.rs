@@ -28,7 +28,8 @@ const NOISE: NoiseConfig = NoiseConfig {
 };
 
 fn recording(dir: &std::path::Path, name: &str, episodes: usize, seed: u64) -> Recording {
-    let expert = causil::expert::load(EnvName::HalfCheetah, None).unwrap();
+    let expert =
+        causil::expert::load(EnvName::HalfCheetah.make(None).unwrap().spec(), None).unwrap();
     let config = RecordConfig {
         episodes,
         noise: NOISE,

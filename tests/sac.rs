@@ -408,8 +408,8 @@ fn check_shipped_expert(env_name: EnvName, target: f64) {
         path.display(),
         path.display()
     );
-    let expert = causil::expert::load(env_name, None).unwrap();
     let env = env_name.make(None).unwrap();
+    let expert = causil::expert::load(env.spec(), None).unwrap();
     let spec = env.spec().clone();
     let first = mean_of(env.as_ref(), expert.policy.as_ref(), 1234);
     let again = mean_of(env.as_ref(), expert.policy.as_ref(), 1234);

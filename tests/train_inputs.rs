@@ -107,7 +107,7 @@ fn a_policy_for_another_env_is_refused() {
     let outcome = train(&data, "test", &config(Algo::Bc), &mut FitContext::quiet()).unwrap();
     let path = dir.path().join("lqg.policy");
     causil::policy_file::save(&path, &outcome.policy, &outcome.meta).unwrap();
-    let e = causil::expert::load(EnvName::HalfCheetah, Some(&path))
+    let e = causil::expert::load(EnvName::HalfCheetah.make(None).unwrap().spec(), Some(&path))
         .err()
         .unwrap()
         .to_string();

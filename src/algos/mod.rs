@@ -466,6 +466,12 @@ pub(crate) fn fit(
     if n_rows == 0 {
         return Err(Error::Invalid(format!("{stage}: no training rows")));
     }
+    if config.batch > n_rows {
+        return Err(Error::Invalid(format!(
+            "{stage}: a minibatch of {} rows is more than the {n_rows} training rows (--batch)",
+            config.batch
+        )));
+    }
     let start = Instant::now();
     let mut batches = Minibatches::new(
         n_rows,
@@ -544,6 +550,12 @@ pub(crate) fn fit(
             (best.1, best.0)
         }
     };
+    if stop == Stop::Diverged && kept_step == 0 {
+        return Err(Error::Diverged(format!(
+            "{stage}: the loss became non-finite or exploded at step {steps}, before any \
+             validated progress, so there are no weights to keep (are the data's numbers sane?)"
+        )));
+    }
     let wall_s = start.elapsed().as_secs_f64();
     Ok(FitReport {
         stage: stage.to_string(),

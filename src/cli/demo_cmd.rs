@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use clap::Args;
 
 use super::interrupt_flag;
-use super::output::print_json;
+use super::output::{outln, print_json};
 use crate::algos::FitContext;
 use crate::demo::{run, DemoConfig};
 use crate::env::EnvName;
@@ -79,7 +79,7 @@ pub fn run_demo(args: DemoArgs) -> anyhow::Result<()> {
     if args.json {
         print_json(&report)
     } else {
-        println!("{report}");
+        outln!("{report}");
         Ok(())
     }
 }

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use clap::Args;
 
 use super::interrupt_flag;
-use super::output::print_json;
+use super::output::{outln, print_json};
 use super::LearnerArgs;
 use crate::algos::{Algo, FitContext};
 use crate::data::Recording;
@@ -68,7 +68,7 @@ pub fn run(args: DetectArgs) -> anyhow::Result<()> {
     if args.json {
         return print_json(&report);
     }
-    println!(
+    outln!(
         "{}: gap E|E[u|s]|^2 = {:.5} ± {:.5} (s.e. over {} splits), p = {:.4}, agreement {:.2}",
         if report.detected {
             "TCN detected"
@@ -82,9 +82,12 @@ pub fn run(args: DetectArgs) -> anyhow::Result<()> {
         report.agreement
     );
     for r in &report.regions {
-        println!(
+        outln!(
             "  largest where obs[{}] in [{:.3}, {:.3}]: {:.2}x the mean gap",
-            r.dim, r.low, r.high, r.relative_gap
+            r.dim,
+            r.low,
+            r.high,
+            r.relative_gap
         );
     }
     Ok(())

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use clap::{Args, Subcommand, ValueEnum};
 use serde::Serialize;
 
-use super::output::{print_json, progress};
+use super::output::{outln, print_json, progress};
 use crate::env::{EnvName, EnvSpec, Reward};
 use crate::eval::mean_se;
 use crate::noise::{NoiseConfig, Tcn};
@@ -57,7 +57,7 @@ pub struct RolloutArgs {
     #[arg(long, value_enum, default_value = "zero")]
     policy: Baseline,
     /// Number of episodes.
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value_t = 10, value_parser = super::at_least_one())]
     episodes: usize,
     /// Seed of the episode resets (and of the random policy).
     #[arg(long, default_value_t = 0)]
@@ -84,7 +84,7 @@ pub struct RecordBenchArgs {
     #[arg(long, value_enum, num_args = 1.., default_values_t = [EnvName::HalfCheetah, EnvName::Ant])]
     env: Vec<EnvName>,
     /// Episodes per measurement round.
-    #[arg(long, default_value_t = 4)]
+    #[arg(long, default_value_t = 4, value_parser = super::at_least_one())]
     episodes: usize,
     /// Print JSON instead of text.
     #[arg(long)]
@@ -94,7 +94,7 @@ pub struct RecordBenchArgs {
 #[derive(Args)]
 pub struct TrainBenchArgs {
     /// Demonstrations.
-    #[arg(long, default_value_t = 50)]
+    #[arg(long, default_value_t = 50, value_parser = super::at_least_one())]
     episodes: usize,
     /// Gradient steps per learner (long enough to see subnormal slow-downs: 20000).
     #[arg(long, default_value_t = 20_000)]
@@ -174,29 +174,38 @@ impl RolloutReport {
     }
 
     /// Prints the means as text.
-    pub fn print_summary(&self) {
-        println!(
+    pub fn print_summary(&self) -> anyhow::Result<()> {
+        outln!(
             "{} x {} episodes: return {:.2} ± {:.2} (s.e.), length {:.1}",
-            self.policy, self.episodes, self.return_mean, self.return_se, self.length_mean
+            self.policy,
+            self.episodes,
+            self.return_mean,
+            self.return_se,
+            self.length_mean
         );
         let t = &self.terms_mean;
-        println!(
+        outln!(
             "  per episode: forward {:.2}, control {:.2}, contact {:.2}, healthy {:.2}",
-            t.forward, t.control, t.contact, t.healthy
+            t.forward,
+            t.control,
+            t.contact,
+            t.healthy
         );
+        Ok(())
     }
 
     /// Prints the means and every episode as text.
-    pub fn print(&self) {
-        self.print_summary();
+    pub fn print(&self) -> anyhow::Result<()> {
+        self.print_summary()?;
         for (i, e) in self.per_episode.iter().enumerate() {
-            println!(
+            outln!(
                 "  episode {i:>3}: return {:>10.2}  length {:>4}{}",
                 e.ret(),
                 e.steps,
                 if e.terminated { "  (terminated)" } else { "" }
             );
         }
+        Ok(())
     }
 }
 
@@ -212,17 +221,19 @@ pub fn run(cmd: EnvCommand) -> anyhow::Result<()> {
                 return print_json(&info);
             }
             let s = &info.spec;
-            println!("env          {}", s.name);
-            println!("observation  {}", s.obs_dim);
-            println!(
+            outln!("env          {}", s.name);
+            outln!("observation  {}", s.obs_dim);
+            outln!(
                 "action       {} in [{:?}, {:?}]",
-                s.act_dim, s.act_low, s.act_high
+                s.act_dim,
+                s.act_low,
+                s.act_high
             );
-            println!("dt           {} s ({} physics steps)", s.dt, s.frame_skip);
-            println!("episode      {} steps", s.max_steps);
-            println!("model hash   {}", s.model_hash);
+            outln!("dt           {} s ({} physics steps)", s.dt, s.frame_skip);
+            outln!("episode      {} steps", s.max_steps);
+            outln!("model hash   {}", s.model_hash);
             if let Some(v) = &info.mujoco {
-                println!("mujoco       {v}");
+                outln!("mujoco       {v}");
             }
             Ok(())
         }
@@ -267,7 +278,7 @@ pub fn run(cmd: EnvCommand) -> anyhow::Result<()> {
             if args.json {
                 print_json(&report)
             } else {
-                report.print();
+                report.print()?;
                 Ok(())
             }
         }
@@ -281,7 +292,7 @@ pub fn bench(cmd: BenchCommand) -> anyhow::Result<()> {
             for env in args.env {
                 let r = crate::bench::sim(env, args.steps)?;
                 if !args.json {
-                    println!(
+                    outln!(
                         "{:<13} env {:>9.0} steps/s   bare mj_step loop {:>9.0} steps/s ({:>8.0} mj_step/s)   ratio {:.3}",
                         r.env.as_str(),
                         r.env_steps_per_s,
@@ -302,7 +313,7 @@ pub fn bench(cmd: BenchCommand) -> anyhow::Result<()> {
             for env in args.env {
                 let r = crate::bench::record(env, args.episodes)?;
                 if !args.json {
-                    println!(
+                    outln!(
                         "{:<13} record {:>8.0} steps/s   bare env loop {:>8.0} steps/s   ratio {:.3}   {:.0} kB per 1000 steps",
                         r.env.as_str(),
                         r.record_steps_per_s,
@@ -323,29 +334,33 @@ pub fn bench(cmd: BenchCommand) -> anyhow::Result<()> {
             if args.json {
                 return print_json(&r);
             }
-            println!(
+            outln!(
                 "half-cheetah, {} demonstrations of {}, {} steps per learner",
-                r.episodes, r.expert, r.steps
+                r.episodes,
+                r.expert,
+                r.steps
             );
-            println!(
+            outln!(
                 "  bc               {:.3} ms/step ({:.2}x the paper's PyTorch 1.35 ms)",
-                r.bc_ms, r.speedup_bc
+                r.bc_ms,
+                r.speedup_bc
             );
-            println!("  doubil stage 1   {:.3} ms/step", r.doubil_stage1_ms);
-            println!(
+            outln!("  doubil stage 1   {:.3} ms/step", r.doubil_stage1_ms);
+            outln!(
                 "  doubil stage 2   {:.3} ms/step with the variance penalty ({:.2}x the paper's 2.8 ms, which has none); --variance 0: {:.3} ms/step ({:.2}x)",
                 r.doubil_stage2_ms, r.speedup_doubil_stage2, r.doubil_stage2_paper_ms, r.speedup_doubil_stage2_paper
             );
-            println!(
+            outln!(
                 "  residuil         {:.3} ms/step ({:.2}x the paper's 3.9 ms)",
-                r.residuil_ms, r.speedup_residuil
+                r.residuil_ms,
+                r.speedup_residuil
             );
-            println!(
+            outln!(
                 "  resimulation     {:.0} fresh states/s on all cores ({:.1} s); one core {:.0}/s vs bare env loop {:.0}/s: ratio {:.3}",
                 r.resim_states_per_s, r.resim_s, r.resim_states_per_s_one_core, r.env_steps_per_s_one_core, r.resim_ratio
             );
             for (stage, s) in &r.stage_s {
-                println!("  wall {stage:<18} {s:.1} s");
+                outln!("  wall {stage:<18} {s:.1} s");
             }
             Ok(())
         }

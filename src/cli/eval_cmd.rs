@@ -6,7 +6,7 @@ use clap::{Args, ValueEnum};
 use serde::Serialize;
 
 use super::env_cmd::RolloutReport;
-use super::output::print_json;
+use super::output::{outln, print_json};
 use super::NoiseArgs;
 use crate::data::Recording;
 use crate::eval::{action_error, evaluate, EvalConfig};
@@ -34,7 +34,7 @@ pub struct EvalArgs {
     #[arg(long)]
     model: Option<PathBuf>,
     /// Number of episodes per noise setting.
-    #[arg(long, default_value_t = 100)]
+    #[arg(long, default_value_t = 100, value_parser = super::at_least_one())]
     episodes: usize,
     /// Noise during the episodes.
     #[arg(long, value_enum, default_value = "both")]
@@ -115,21 +115,26 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     if args.json {
         return print_json(&report);
     }
-    println!("{} ({}, {})", report.policy, report.algo, meta.env);
+    outln!("{} ({}, {})", report.policy, report.algo, meta.env);
     if let Some(r) = &report.noiseless {
-        r.print_summary();
+        r.print_summary()?;
     }
     if let Some((noise, r)) = &report.tcn {
-        println!(
+        outln!(
             "  tcn: sigma {}, horizon {}, {:?}",
-            noise.sigma, noise.horizon, noise.dims
+            noise.sigma,
+            noise.horizon,
+            noise.dims
         );
-        r.print_summary();
+        r.print_summary()?;
     }
     for e in &report.action_error {
-        println!(
+        outln!(
             "  action error {:.5} ({:.5} clamped) on {} ({} steps)",
-            e.mse, e.mse_clamped, e.file, e.steps
+            e.mse,
+            e.mse_clamped,
+            e.file,
+            e.steps
         );
     }
     Ok(())

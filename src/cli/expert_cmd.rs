@@ -7,7 +7,7 @@ use clap::{Args, Subcommand};
 use serde::Serialize;
 
 use super::interrupt_flag;
-use super::output::{print_json, progress};
+use super::output::{outln, print_json, progress};
 use crate::env::EnvName;
 use crate::expert::sac::{self, Finish, Sac, SacConfig, Timings};
 
@@ -160,12 +160,7 @@ fn check_robot(env: EnvName) -> anyhow::Result<()> {
 
 fn train(args: TrainArgs) -> anyhow::Result<()> {
     check_robot(args.env)?;
-    if args.output.exists() && !args.force && !args.resume {
-        anyhow::bail!(
-            "{} exists: pass --force to overwrite it",
-            args.output.display()
-        );
-    }
+    crate::files::check_output(&args.output, args.force || args.resume)?;
     let mut config = args.sac.clone();
     config.noise = match args.noise {
         TrainNoise::None => {
@@ -224,7 +219,7 @@ fn train(args: TrainArgs) -> anyhow::Result<()> {
         let best = outcome.best_eval.map_or("no evaluation".into(), |(r, s)| {
             format!("best evaluation {r:.1} at step {s}")
         });
-        println!(
+        outln!(
             "{:?} after {} steps ({:.0} s): {best}; wrote {} (run {})",
             outcome.finish,
             outcome.steps,
@@ -307,20 +302,20 @@ fn bench(args: BenchArgs) -> anyhow::Result<()> {
         return print_json(&report);
     }
     let s = &report.split_ms;
-    println!(
+    outln!(
         "{}: {:.1} env+update steps/s ({:.2}x the SB3 reference's {SB3_STEPS_PER_S}), {:.1} gradient steps/s of update time",
         args.env, report.env_steps_per_s, report.ratio_vs_sb3, report.grad_steps_per_s
     );
-    println!(
+    outln!(
         "{:.1} env+update steps per CPU second ({:.2}x the reference): the wall-clock figure is lower when other work shares the cores",
         report.env_steps_per_cpu_s, report.cpu_ratio_vs_sb3
     );
-    println!(
+    outln!(
         "per step (ms): env {:.3}  act {:.3}  sample {:.3}  alpha {:.3}  critic {:.3}  actor {:.3}  polyak {:.3}  other {:.3}",
         s.env, s.act, s.sample, s.alpha, s.critic, s.actor, s.polyak, s.other
     );
     let a = &report.acting_us;
-    println!(
+    outln!(
         "acting, one observation (us): torch no-grad forward {:.1}, NetPolicy forward {:.1}, NetPolicy export+forward {:.1}",
         a.torch_no_grad, a.net_policy, a.net_policy_with_export
     );

@@ -7,7 +7,7 @@ use anyhow::Context;
 use clap::Args;
 use serde::Serialize;
 
-use super::output::print_json;
+use super::output::{outln, print_json};
 use crate::kappa::{kappa, kappa_stationary, parse_horizons, KappaConfig, KappaRow};
 use crate::plot::{ImageFormat, LinePlot, Series};
 
@@ -99,24 +99,36 @@ pub fn run(args: KappaArgs) -> anyhow::Result<()> {
     if args.json {
         return print_json(&Report { config, rows });
     }
-    println!(
+    outln!(
         "LQG ill-posedness bound, a_t = K* s_t + u_t + ... + u_{{t-H}}, sigma {}: {} rollouts \
          x {} steps, burn-in {}, seed {}",
-        config.sigma, config.rollouts, config.steps, config.burn_in, config.seed
+        config.sigma,
+        config.rollouts,
+        config.steps,
+        config.burn_in,
+        config.seed
     );
-    println!(
+    outln!(
         "{:>3}  {:>11}  {:>9}  {:>10}  {:>8}",
-        "H", "kappa bound", "+- s.e.", "stationary", "samples"
+        "H",
+        "kappa bound",
+        "+- s.e.",
+        "stationary",
+        "samples"
     );
     for row in &rows {
         let r = &row.monte_carlo;
-        println!(
+        outln!(
             "{:>3}  {:>11.4}  {:>9.4}  {:>10.4}  {:>8}",
-            r.horizon, r.kappa_bound, r.standard_error, row.stationary, r.samples
+            r.horizon,
+            r.kappa_bound,
+            r.standard_error,
+            row.stationary,
+            r.samples
         );
     }
     if let Some(path) = &args.plot {
-        println!("plot: {}", path.display());
+        outln!("plot: {}", path.display());
     }
     Ok(())
 }

@@ -99,6 +99,11 @@ impl LearnerArgs {
     }
 }
 
+/// Parses a count that must be at least 1 (episodes: a mean over none is no number).
+pub fn at_least_one() -> clap::builder::RangedU64ValueParser<usize> {
+    clap::builder::RangedU64ValueParser::<usize>::new().range(1..)
+}
+
 /// The confounding noise of a recording or an evaluation.
 #[derive(Args)]
 pub struct NoiseArgs {
@@ -127,15 +132,17 @@ impl NoiseArgs {
     }
 }
 
-/// The process's Ctrl-C flag: the first Ctrl-C sets it (long work stops at a safe point
-/// and keeps what it has), a second one exits at once with code 130.
+/// The process's interrupt flag: the first Ctrl-C (SIGINT), SIGTERM (what `timeout`, SLURM
+/// and `kill` send) or SIGHUP sets it, and long work stops at a safe point and keeps what
+/// it has; a second one ends the process at once with code 130, running nothing more
+/// (see [`crate::sim::process::exit_now`]).
 pub fn interrupt_flag() -> &'static AtomicBool {
     static FLAG: OnceLock<&'static AtomicBool> = OnceLock::new();
     FLAG.get_or_init(|| {
         let flag: &'static AtomicBool = Box::leak(Box::new(AtomicBool::new(false)));
         let handler = ctrlc::set_handler(move || {
             if flag.swap(true, Ordering::SeqCst) {
-                std::process::exit(130);
+                crate::sim::process::exit_now(130);
             }
             eprintln!("\ninterrupted: finishing the current step (Ctrl-C again to quit now)");
         });
@@ -167,6 +174,13 @@ pub fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(err) => {
+            let stdout = err
+                .chain()
+                .find_map(|e| e.downcast_ref::<output::StdoutError>());
+            if stdout.is_some_and(|e| e.0.kind() == std::io::ErrorKind::BrokenPipe) {
+                // The reader has gone (`causil ... | head`): nothing more to say to anyone.
+                return ExitCode::SUCCESS;
+            }
             let interrupted = err
                 .chain()
                 .any(|e| matches!(e.downcast_ref(), Some(crate::Error::Interrupted)));

@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use clap::Args;
 
-use super::output::{print_json, progress};
+use super::output::{outln, print_json, progress};
 use super::{interrupt_flag, NoiseArgs};
 use crate::data::{Recorder, Recording, RecordingInfo};
 use crate::env::EnvName;
@@ -24,7 +24,7 @@ pub struct RecordArgs {
     #[arg(long)]
     model: Option<PathBuf>,
     /// Number of episodes.
-    #[arg(long, default_value_t = 50)]
+    #[arg(long, default_value_t = 50, value_parser = super::at_least_one())]
     episodes: usize,
     #[command(flatten)]
     noise: NoiseArgs,
@@ -54,7 +54,7 @@ pub struct InspectArgs {
 
 pub fn run_record(args: RecordArgs) -> anyhow::Result<()> {
     let mut env = args.env.make(args.model.as_deref())?;
-    let expert = crate::expert::load(args.env, args.expert.as_deref())?;
+    let expert = crate::expert::load(env.spec(), args.expert.as_deref())?;
     let noise = args.noise.config(args.env)?;
     let config = RecordConfig {
         episodes: args.episodes,
@@ -96,8 +96,8 @@ pub fn run_record(args: RecordArgs) -> anyhow::Result<()> {
     if args.json {
         print_json(&s)?;
     } else {
-        println!("wrote {}", path.display());
-        println!("{s}");
+        outln!("wrote {}", path.display());
+        outln!("{s}");
     }
     if stopped {
         return Err(crate::Error::Interrupted.into());
@@ -111,7 +111,7 @@ pub fn run_inspect(args: InspectArgs) -> anyhow::Result<()> {
     if args.json {
         print_json(&s)
     } else {
-        println!("{s}");
+        outln!("{s}");
         Ok(())
     }
 }

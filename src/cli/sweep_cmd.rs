@@ -8,7 +8,7 @@ use std::sync::atomic::AtomicBool;
 use anyhow::Context;
 use clap::{Args, Subcommand};
 
-use super::output::{print_json, progress};
+use super::output::{outln, print_json, progress};
 use super::{interrupt_flag, LearnerArgs};
 use crate::env::EnvName;
 use crate::noise::NoiseDims;
@@ -139,7 +139,7 @@ pub fn run_sweep(args: SweepArgs) -> anyhow::Result<()> {
 
 fn run_merge(args: MergeArgs) -> anyhow::Result<()> {
     let report = sweep::merge(&args.inputs, &args.output, args.force)?;
-    println!(
+    outln!(
         "{}: {} rows from {} files ({} duplicates dropped)",
         args.output.display(),
         report.written,
@@ -259,7 +259,7 @@ fn run_cells(args: RunArgs) -> anyhow::Result<()> {
     if args.json {
         print_json(&report)?;
     } else {
-        println!(
+        outln!(
             "ran {} cells in {:.0} s ({} finished before, {} remain in this shard); results in {}",
             report.ran,
             report.wall_s,
@@ -282,6 +282,6 @@ pub fn run_plot(args: PlotArgs) -> anyhow::Result<()> {
     let written = sweep::plot(&points, &args.out)
         .with_context(|| format!("plotting {}", args.results.display()))?;
     print!("{}", sweep::table(&points));
-    println!("wrote {} files to {}", written.len(), args.out.display());
+    outln!("wrote {} files to {}", written.len(), args.out.display());
     Ok(())
 }

@@ -8,7 +8,7 @@ use clap::Args;
 use serde::Serialize;
 
 use super::interrupt_flag;
-use super::output::{print_json, progress};
+use super::output::{outln, print_json, progress};
 use super::LearnerArgs;
 use crate::algos::{Algo, FitContext, FitReport, Stop};
 use crate::data::Recording;
@@ -61,26 +61,69 @@ struct Report<'a> {
 }
 
 pub fn run(args: TrainArgs) -> anyhow::Result<()> {
-    if args.output.exists() && !args.force {
+    let log_path = args.log.clone().unwrap_or_else(|| {
+        let mut p = args.output.clone().into_os_string();
+        p.push(".log.jsonl");
+        p.into()
+    });
+    for path in [&args.output, &log_path] {
+        crate::files::check_output(path, args.force)?;
+    }
+    if same_file(&log_path, &args.data) || same_file(&log_path, &args.output) {
         anyhow::bail!(
-            "{} exists: pass --force to overwrite it",
-            args.output.display()
+            "the log {} would overwrite the recording or the policy: name another --log",
+            log_path.display()
         );
     }
     crate::nets::init_torch(args.threads)?;
     let recording = Recording::open(&args.data)?;
     let bytes = std::fs::read(&args.data).map_err(|e| crate::Error::io(&args.data, e))?;
-    let config = args.learner.config(args.algo, args.horizon, args.model);
-    let log_path = args.log.unwrap_or_else(|| {
-        let mut p = args.output.clone().into_os_string();
-        p.push(".log.jsonl");
-        p.into()
-    });
+    let config = args
+        .learner
+        .config(args.algo, args.horizon, args.model.clone());
+    // Created only once the data and settings have passed their checks; removed again if
+    // the run fails before writing a line.
     let mut log =
         BufWriter::new(File::create(&log_path).map_err(|e| crate::Error::io(&log_path, e))?);
-    let bar = progress(config.fit.steps as u64, args.algo.as_str());
+    let result = train_and_save(
+        &args.output,
+        args.json,
+        &recording,
+        &bytes,
+        &config,
+        &mut log,
+        &log_path,
+    );
+    let flushed = std::io::Write::flush(&mut log).map_err(|e| crate::Error::io(&log_path, e));
+    drop(log);
+    if result.is_err() && std::fs::metadata(&log_path).is_ok_and(|m| m.len() == 0) {
+        let _ = std::fs::remove_file(&log_path);
+    }
+    result?;
+    flushed?;
+    Ok(())
+}
+
+/// Whether `a` and `b` name one existing file.
+fn same_file(a: &std::path::Path, b: &std::path::Path) -> bool {
+    match (a.canonicalize(), b.canonicalize()) {
+        (Ok(a), Ok(b)) => a == b,
+        _ => a == b,
+    }
+}
+
+fn train_and_save(
+    output: &std::path::Path,
+    json: bool,
+    recording: &Recording,
+    bytes: &[u8],
+    config: &crate::train::TrainConfig,
+    log: &mut BufWriter<File>,
+    log_path: &std::path::Path,
+) -> anyhow::Result<()> {
+    let bar = progress(config.fit.steps as u64, config.algo.as_str());
     let mut ctx = FitContext {
-        log: Some(&mut log),
+        log: Some(log),
         progress: &|stage, step, _total, val| {
             bar.set_prefix(stage.to_string());
             bar.set_position(step as u64);
@@ -91,44 +134,51 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         },
         interrupted: interrupt_flag(),
     };
-    let outcome = train(&recording, &short_hash(&bytes), &config, &mut ctx)?;
+    let outcome = match train(recording, &short_hash(bytes), config, &mut ctx) {
+        Err(crate::Error::Interrupted) => {
+            bar.finish_and_clear();
+            eprintln!(
+                "interrupted before {} had a policy of its own: nothing written",
+                config.algo.as_str()
+            );
+            return Err(crate::Error::Interrupted.into());
+        }
+        other => other?,
+    };
     bar.finish_and_clear();
-    std::io::Write::flush(&mut log).map_err(|e| crate::Error::io(&log_path, e))?;
     let interrupted = outcome.stages.iter().any(|s| s.stop == Stop::Interrupted);
-    crate::policy_file::save(&args.output, &outcome.policy, &outcome.meta)?;
+    crate::policy_file::save(output, &outcome.policy, &outcome.meta)?;
     let report = Report {
-        output: args.output.display().to_string(),
-        algo: args.algo,
+        output: output.display().to_string(),
+        algo: config.algo,
         stages: &outcome.stages,
         resim_s: outcome.resim_s,
         fresh_states: outcome.fresh_states,
         wall_s: outcome.wall_s,
     };
-    if args.json {
+    if json {
         print_json(&report)?;
     } else {
         for s in &outcome.stages {
-            println!(
+            outln!(
                 "{:<14} {:>6} steps ({:?}), kept step {} with val {:.5} (bc mse {:.5}), {:.1} s, {:.3} ms/step",
                 s.stage, s.steps, s.stop, s.best_step, s.best.objective, s.best.bc_mse, s.wall_s, s.ms_per_step
             );
         }
         if outcome.fresh_states > 0 {
-            println!(
+            outln!(
                 "resimulation   {} fresh states in {:.1} s ({:.0}/s)",
                 outcome.fresh_states,
                 outcome.resim_s,
                 outcome.fresh_states as f64 / outcome.resim_s
             );
         }
-        println!(
-            "wrote {} (log {})",
-            args.output.display(),
-            log_path.display()
-        );
+        outln!("wrote {} (log {})", output.display(), log_path.display());
     }
     if interrupted {
-        eprintln!("interrupted: saved the best weights so far");
+        eprintln!(
+            "interrupted: saved the weights so far (the file's metadata says where it stopped)"
+        );
         return Err(crate::Error::Interrupted.into());
     }
     Ok(())

@@ -261,7 +261,8 @@ fn check_state(
     Ok(())
 }
 
-/// Checks that `values` has `len` finite numbers.
+/// Checks that `values` has `len` finite numbers within f32's range (the learners compute
+/// in f32, where a larger number is infinite).
 fn check_numbers(name: &str, values: &[f64], len: usize) -> std::result::Result<(), String> {
     if values.len() != len {
         return Err(format!(
@@ -271,6 +272,12 @@ fn check_numbers(name: &str, values: &[f64], len: usize) -> std::result::Result<
     }
     match values.iter().position(|v| !v.is_finite()) {
         Some(i) => Err(format!("{name}[{i}] is {}, not a finite number", values[i])),
-        None => Ok(()),
+        None => match values.iter().position(|v| v.abs() > f64::from(f32::MAX)) {
+            Some(i) => Err(format!(
+                "{name}[{i}] is {}, beyond f32's range (the learners compute in f32)",
+                values[i]
+            )),
+            None => Ok(()),
+        },
     }
 }

@@ -40,6 +40,7 @@ impl Recording {
     /// arbitrary bytes never panic or hang.
     pub fn open(path: impl AsRef<Path>) -> Result<Recording> {
         let path = path.as_ref();
+        crate::files::check_input(path, MAX_FILE_BYTES)?;
         let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
         // The parser checks everything explicitly; a panic would be a bug in it, and still
         // only means that this file cannot be read.
@@ -85,8 +86,14 @@ type Parsed<T> = std::result::Result<T, String>;
 
 /// The MCAP magic bytes, at both ends of the file.
 const MAGIC: &[u8] = mcap::MAGIC;
-/// The largest decompressed chunk accepted (this tool writes chunks of about 1 MiB).
-const MAX_CHUNK_BYTES: u64 = 256 << 20;
+/// The largest decompressed chunk accepted (this tool writes chunks of about 1 MiB, as
+/// the other MCAP writers do by default).
+const MAX_CHUNK_BYTES: u64 = 64 << 20;
+/// The largest message accepted on causil's topics (a step of the ant with its full state
+/// is about 2 KiB): a larger one would cost memory out of proportion before its error.
+const MAX_MESSAGE_BYTES: usize = 1 << 20;
+/// The largest recording read (it is read whole; a thousand ant episodes take ~1 GB).
+const MAX_FILE_BYTES: u64 = 16 << 30;
 
 mod op {
     pub const HEADER: u8 = 0x01;
@@ -388,6 +395,13 @@ impl Contents {
                 })?;
                 // Messages on other topics (annotations, say) are not ours to read.
                 if let Some(topic) = TOPICS.iter().find(|t| **t == channel.topic) {
+                    if fields.buf.len() > MAX_MESSAGE_BYTES {
+                        return Err(format!(
+                            "a {topic} message of {} bytes, more than any causil message \
+                             (limit {MAX_MESSAGE_BYTES})",
+                            fields.buf.len()
+                        ));
+                    }
                     let data = fields.buf.to_vec();
                     self.messages.entry(topic).or_default().push(data);
                 }

@@ -82,12 +82,7 @@ impl Recorder {
         let path = path.as_ref().to_path_buf();
         info.check()
             .map_err(|problem| Error::file(&path, format!("cannot record: {problem}")))?;
-        if !force && path.exists() {
-            return Err(Error::file(
-                &path,
-                "already exists; pass --force to overwrite it",
-            ));
-        }
+        crate::files::check_output(&path, force)?;
         let mut partial = path.clone().into_os_string();
         partial.push(".partial");
         let partial = PathBuf::from(partial);

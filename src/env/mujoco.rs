@@ -114,6 +114,12 @@ fn check_layout<R: Robot>(model: &Model, source: &str) -> Result<()> {
         robot: R::NAME.to_string(),
         problem,
     };
+    let timestep = model.timestep();
+    if !(timestep.is_finite() && timestep > 0.0) {
+        return Err(layout_error(format!(
+            "its timestep is {timestep}: it must be a positive number of seconds"
+        )));
+    }
     let joints = model.joint_names();
     if joints != R::JOINTS {
         return Err(layout_error(format!(
@@ -170,8 +176,15 @@ impl<R: Robot> Env for MjEnv<R> {
         let (mut reward, terminated) = R::health(&self.data);
         reward.forward = (x_after - x_before) / self.spec.dt;
         reward.control = self.spec.control_reward(&clamped);
+        let obs = self.observe();
+        if !(reward.total().is_finite() && obs.iter().all(|v| v.is_finite())) {
+            return Err(Error::Invalid(format!(
+                "the simulation gave a non-finite observation or reward at t = {:.3} s",
+                self.data.time()
+            )));
+        }
         Ok(Step {
-            obs: self.observe(),
+            obs,
             reward,
             terminated,
             truncated: !terminated && self.steps >= self.spec.max_steps,

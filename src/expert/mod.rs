@@ -6,7 +6,7 @@ pub mod sac;
 use std::path::{Path, PathBuf};
 
 use crate::env::lqg::{LqgConfig, LqgExpert};
-use crate::env::{short_hash, EnvName};
+use crate::env::{short_hash, EnvName, EnvSpec};
 use crate::error::{Error, Result};
 use crate::policy::Policy;
 
@@ -27,9 +27,11 @@ pub fn shipped_path(env: EnvName) -> PathBuf {
         .join(format!("{}.policy", env.as_str()))
 }
 
-/// The expert for `env`: the file `path` if given, else the shipped one (the optimal
-/// controller for the LQG system). The policy must fit the env's dimensions.
-pub fn load(env: EnvName, path: Option<&Path>) -> Result<Expert> {
+/// The expert for the environment of `spec`: the file `path` if given, else the shipped
+/// one (the optimal controller for the LQG system). The policy must fit the env (name,
+/// dimensions, and the model it was trained on, when its file names one).
+pub fn load(spec: &EnvSpec, path: Option<&Path>) -> Result<Expert> {
+    let env = spec.name;
     if env == EnvName::Lqg && path.is_none() {
         let expert = LqgExpert::new(&LqgConfig::default());
         let hash = short_hash(format!("{:?}", expert.gain).as_bytes());
@@ -59,8 +61,7 @@ pub fn load(env: EnvName, path: Option<&Path>) -> Result<Expert> {
     };
     let bytes = std::fs::read(&path).map_err(|e| Error::io(&path, e))?;
     let (policy, meta) = crate::policy_file::load(&path)?;
-    crate::policy_file::check_env(&meta, env.make(None)?.spec())
-        .map_err(|e| Error::file(&path, e.to_string()))?;
+    crate::policy_file::check_env(&meta, spec).map_err(|e| Error::file(&path, e.to_string()))?;
     Ok(Expert {
         policy: Box::new(policy),
         description,

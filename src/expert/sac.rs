@@ -573,6 +573,29 @@ pub struct RunRecord {
 
 /// The `format` field of a checkpoint's state.
 const CHECKPOINT_FORMAT: &str = "causil-sac-checkpoint-v1";
+/// The files of a checkpoint directory besides `state.json`.
+const CHECKPOINT_FILES: [&str; 8] = [
+    "actor.ot",
+    "critic.ot",
+    "target.ot",
+    "alpha.ot",
+    "actor.adam",
+    "critic.adam",
+    "alpha.adam",
+    "replay.bin",
+];
+
+/// libtorch's message without the C++ backtrace it appends.
+fn torch_message(e: &tch::TchError) -> String {
+    let text = e.to_string();
+    let first = text.lines().next().unwrap_or_default();
+    first
+        .split(" (Exception raised from")
+        .next()
+        .unwrap_or(first)
+        .to_string()
+}
+
 /// The file in a run directory that names its latest checkpoint.
 const LATEST: &str = "latest.json";
 
@@ -1147,8 +1170,16 @@ impl Sac {
             )));
         }
         state.config.validate()?;
+        for file in CHECKPOINT_FILES {
+            if !dir.join(file).is_file() {
+                return Err(Error::file(
+                    &dir,
+                    format!("the checkpoint lacks {file} (an incomplete or damaged run directory)"),
+                ));
+            }
+        }
         let mut sac = Sac::build(env, state.config)?;
-        let torch_err = |path: &Path, e: tch::TchError| Error::file(path, e.to_string());
+        let torch_err = |path: &Path, e: tch::TchError| Error::file(path, torch_message(&e));
         for (file, vs) in [
             ("actor.ot", &mut sac.actor_vs),
             ("critic.ot", &mut sac.critic_vs),
@@ -1303,6 +1334,10 @@ pub fn train(
         (Sac::new(env, config)?, RunRecord::default())
     };
     let mut log = open_log(&log_path, run.log_bytes)?;
+    if !resume {
+        // At once, so that a run killed before its first interval can still be resumed.
+        checkpoint(&sac, run_dir, &mut run, &mut log, &log_path)?;
+    }
     let config = sac.config.clone();
     let started = Instant::now();
     let mut last_checkpoint = Instant::now();

@@ -19,11 +19,11 @@ mod ffi {
 }
 
 pub mod cpu;
+pub mod process;
 mod state;
 
 pub use state::SimState;
 
-use std::cell::RefCell;
 use std::ffi::{c_char, c_int, CStr, CString};
 use std::mem::MaybeUninit;
 use std::path::Path;
@@ -52,16 +52,17 @@ pub enum SimError {
 
 pub type Result<T> = std::result::Result<T, SimError>;
 
-thread_local! {
-    /// The last message MuJoCo's error handler received on this thread.
-    static LAST_ERROR: RefCell<Option<String>> = const { RefCell::new(None) };
-}
-
-/// Replaces MuJoCo's fatal error handler: keeps the message for the calling wrapper.
+/// Replaces MuJoCo's fatal error handler (which writes MUJOCO_LOG.TXT and waits on
+/// stdin). MuJoCo calls it for what it cannot recover from (an allocation that failed, an
+/// exhausted stack) and assumes it does not return: it would carry on with a null
+/// pointer. So it reports the message and ends the process with exit code 1 through
+/// [`process::exit_now`] (see there why not `exit` or a panic); the checks before each
+/// call keep every error that can be foreseen out of it.
 unsafe extern "C" fn on_error(msg: *const c_char) {
     // SAFETY: MuJoCo passes a NUL-terminated message that lives for the duration of the call.
     let text = unsafe { message_text(msg) };
-    let _ = LAST_ERROR.try_with(|slot| *slot.borrow_mut() = Some(text));
+    eprintln!("error: MuJoCo stopped on a fatal error: {text}");
+    process::exit_now(1)
 }
 
 /// Replaces MuJoCo's warning printer. Warnings are also counted in `mjData.warning`, which
@@ -78,13 +79,6 @@ unsafe fn message_text(msg: *const c_char) -> String {
     unsafe { CStr::from_ptr(msg) }
         .to_string_lossy()
         .into_owned()
-}
-
-fn take_error() -> Result<()> {
-    match LAST_ERROR.with(|slot| slot.borrow_mut().take()) {
-        Some(message) => Err(SimError::Mujoco(message)),
-        None => Ok(()),
-    }
 }
 
 /// Installs the handlers and checks the library version, once per process.
@@ -199,19 +193,11 @@ impl Model {
                 ERROR_LEN as c_int,
             )
         };
-        let raised = take_error();
         match NonNull::new(raw) {
-            Some(ptr) => {
-                let model = Arc::new(Model { ptr });
-                raised?;
-                Ok(model)
-            }
+            Some(ptr) => Ok(Arc::new(Model { ptr })),
             None => {
                 // SAFETY: MuJoCo wrote a NUL-terminated message into the zeroed buffer.
-                let mut message = unsafe { message_text(error.as_ptr()) };
-                if let Err(SimError::Mujoco(extra)) = raised {
-                    message = format!("{message} ({extra})");
-                }
+                let message = unsafe { message_text(error.as_ptr()) };
                 Err(SimError::Load {
                     source_name,
                     message: message.trim().to_string(),
@@ -402,15 +388,12 @@ impl Data {
     pub fn new(model: &Arc<Model>) -> Result<Data> {
         // SAFETY: the model pointer is valid; mj_makeData returns null on failure.
         let raw = unsafe { ffi::mj_makeData(model.raw()) };
-        let raised = take_error();
         let ptr = NonNull::new(raw)
             .ok_or_else(|| SimError::Mujoco("mj_makeData could not allocate".into()))?;
-        let data = Data {
+        Ok(Data {
             ptr,
             model: Arc::clone(model),
-        };
-        raised?;
-        Ok(data)
+        })
     }
 
     /// The model this data simulates.
@@ -499,7 +482,6 @@ impl Data {
             // made for this model); `&mut self` gives exclusive access to the data.
             unsafe { ffi::mj_step(self.model.raw(), self.ptr.as_ptr()) };
         }
-        take_error()?;
         self.check_divergence(before)
     }
 
@@ -508,7 +490,6 @@ impl Data {
         let before = self.divergence_count();
         // SAFETY: as in `step`.
         unsafe { ffi::mj_forward(self.model.raw(), self.ptr.as_ptr()) };
-        take_error()?;
         self.check_divergence(before)
     }
 

@@ -16,7 +16,7 @@ pub fn lqg_recording(
     seed: u64,
 ) -> Recording {
     let mut env = EnvName::Lqg.make(None).unwrap();
-    let expert = causil::expert::load(EnvName::Lqg, None).unwrap();
+    let expert = causil::expert::load(env.spec(), None).unwrap();
     let path = dir.join("lqg.mcap");
     let info = RecordingInfo::new(env.spec(), noise, &expert.description, &expert.hash, seed);
     let mut recorder = Recorder::create(&path, info, true).unwrap();

@@ -1,0 +1,192 @@
+//! The files the commands read and write: outputs are replaced only when they are regular
+//! files (never a device, a directory or a FIFO), and always atomically (a temporary file
+//! next to the target, flushed to disk, then renamed over it, so a full disk or a signal
+//! leaves the old file or none, never half of one); inputs must be regular files of a
+//! bounded size; an exclusive lock keeps two processes off one file.
+
+use std::fs;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use crate::error::{Error, Result};
+
+/// Checks that `path` may be written: it does not exist, or it is a regular file and
+/// `force` is set. A directory, device, FIFO or socket is never replaced.
+pub fn check_output(path: &Path, force: bool) -> Result<()> {
+    match fs::symlink_metadata(path) {
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
+        Err(e) => Err(Error::io(path, e)),
+        Ok(meta) if !meta.file_type().is_file() => Err(Error::file(
+            path,
+            format!(
+                "exists and is {}, not a regular file: refusing to replace it",
+                kind(&meta.file_type())
+            ),
+        )),
+        Ok(_) if !force => Err(Error::file(path, "exists: pass --force to overwrite it")),
+        Ok(_) => Ok(()),
+    }
+}
+
+/// Checks that `path` is a regular file of at most `limit` bytes (a device such as
+/// /dev/zero reports no length and never ends); returns its length.
+pub fn check_input(path: &Path, limit: u64) -> Result<u64> {
+    let meta = fs::metadata(path).map_err(|e| Error::io(path, e))?;
+    if !meta.is_file() {
+        return Err(Error::file(
+            path,
+            format!("is {}, not a regular file", kind(&meta.file_type())),
+        ));
+    }
+    if meta.len() > limit {
+        return Err(Error::file(
+            path,
+            format!(
+                "{} bytes is more than this kind of file holds (limit {limit})",
+                meta.len()
+            ),
+        ));
+    }
+    Ok(meta.len())
+}
+
+/// What a file type is, in words.
+fn kind(t: &fs::FileType) -> &'static str {
+    use std::os::unix::fs::FileTypeExt;
+    if t.is_dir() {
+        "a directory"
+    } else if t.is_symlink() {
+        "a symbolic link"
+    } else if t.is_char_device() || t.is_block_device() {
+        "a device"
+    } else if t.is_fifo() {
+        "a FIFO"
+    } else if t.is_socket() {
+        "a socket"
+    } else {
+        "a regular file"
+    }
+}
+
+/// A fresh temporary name next to `path`, `.tmp-<pid>-<n>-<name>`: unique among
+/// processes and within this one, hidden, and ending like `path` (plotters picks the
+/// image format from the extension).
+pub fn tmp_path(path: &Path) -> Result<PathBuf> {
+    static COUNTER: AtomicU64 = AtomicU64::new(0);
+    let name = path
+        .file_name()
+        .ok_or_else(|| Error::file(path, "not a file path"))?;
+    let mut tmp = std::ffi::OsString::from(format!(
+        ".tmp-{}-{}-",
+        std::process::id(),
+        COUNTER.fetch_add(1, Ordering::Relaxed)
+    ));
+    tmp.push(name);
+    Ok(path.with_file_name(tmp))
+}
+
+/// Writes `path` atomically through `write`, which creates the file at the temporary
+/// path it is given: the temporary file is flushed to disk and renamed over `path`, or
+/// removed if anything fails.
+pub fn write_atomic_with(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
+    let tmp = tmp_path(path)?;
+    let done = write(&tmp).and_then(|()| {
+        let file = fs::File::open(&tmp).map_err(|e| Error::io(&tmp, e))?;
+        file.sync_all().map_err(|e| Error::io(path, e))?;
+        fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
+    });
+    if done.is_err() {
+        let _ = fs::remove_file(&tmp);
+    }
+    done
+}
+
+/// Writes `bytes` to `path` atomically (see [`write_atomic_with`]).
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    write_atomic_with(path, |tmp| {
+        let mut file = fs::File::create(tmp).map_err(|e| Error::io(tmp, e))?;
+        file.write_all(bytes).map_err(|e| Error::io(path, e))
+    })
+}
+
+/// An exclusive lock on a file, held until dropped. Fails at once, with a message naming
+/// `what`, if another process holds it.
+pub struct Lock {
+    _file: fs::File,
+}
+
+impl Lock {
+    /// Locks `path` (created if missing; its contents are untouched).
+    pub fn acquire(path: &Path, what: &str) -> Result<Lock> {
+        let file = fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(path)
+            .map_err(|e| Error::io(path, e))?;
+        match file.try_lock() {
+            Ok(()) => Ok(Lock { _file: file }),
+            Err(fs::TryLockError::WouldBlock) => Err(Error::file(
+                path,
+                format!("{what} is in use by another causil process (it holds this file's lock)"),
+            )),
+            Err(fs::TryLockError::Error(e)) => Err(Error::io(path, e)),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn outputs_are_replaced_only_when_regular_and_forced() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("f");
+        assert!(check_output(&file, false).is_ok());
+        fs::write(&file, b"x").unwrap();
+        assert!(check_output(&file, false)
+            .unwrap_err()
+            .to_string()
+            .contains("--force"));
+        assert!(check_output(&file, true).is_ok());
+        let err = check_output(dir.path(), true).unwrap_err().to_string();
+        assert!(err.contains("a directory"), "{err}");
+        let err = check_output(Path::new("/dev/null"), true)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("a device"), "{err}");
+    }
+
+    #[test]
+    fn a_failed_atomic_write_leaves_the_old_file_and_no_litter() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("out.png");
+        fs::write(&file, b"old").unwrap();
+        let err = write_atomic_with(&file, |tmp| {
+            assert!(tmp.to_string_lossy().ends_with("out.png"));
+            fs::write(tmp, b"half").unwrap();
+            Err(Error::Invalid("disk full".into()))
+        });
+        assert!(err.is_err());
+        assert_eq!(fs::read(&file).unwrap(), b"old");
+        assert_eq!(fs::read_dir(dir.path()).unwrap().count(), 1);
+        write_atomic(&file, b"new").unwrap();
+        assert_eq!(fs::read(&file).unwrap(), b"new");
+        assert_eq!(fs::read_dir(dir.path()).unwrap().count(), 1);
+    }
+
+    #[test]
+    fn a_lock_is_exclusive_until_dropped() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("results.jsonl");
+        let held = Lock::acquire(&path, "the results file").unwrap();
+        let err = Lock::acquire(&path, "the results file")
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(err.contains("another causil process"), "{err}");
+        drop(held);
+        assert!(Lock::acquire(&path, "the results file").is_ok());
+    }
+}

@@ -1,0 +1,689 @@
+//! The command line against a hostile but fair user: outputs that are not regular files,
+//! a log named like the data, signals, closed pipes and full disks, absurd sizes, broken
+//! models and policies. Nothing is lost, nothing panics, no wrong number passes silently.
+
+use std::fs;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+fn causil() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_causil"))
+}
+
+fn run(args: &[&str]) -> Output {
+    causil().args(args).output().unwrap()
+}
+
+fn stderr(out: &Output) -> String {
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+/// Asserts a clean failure: exit code `code`, no panic, a message holding every part.
+fn assert_fails(out: &Output, code: i32, parts: &[&str]) {
+    let err = stderr(out);
+    assert_eq!(out.status.code(), Some(code), "stderr: {err}");
+    assert!(!err.contains("panicked"), "a panic: {err}");
+    for part in parts {
+        assert!(err.contains(part), "{part:?} missing from: {err}");
+    }
+}
+
+fn path_str(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+/// An LQG recording of `episodes` episodes made through the command line.
+fn lqg_recording(dir: &Path, episodes: usize) -> PathBuf {
+    let path = dir.join("lqg.mcap");
+    let out = run(&[
+        "record",
+        "--env",
+        "lqg",
+        "--episodes",
+        &episodes.to_string(),
+        "-o",
+        path_str(&path),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    path
+}
+
+/// Waits for `path` to exist, at most 60 s.
+fn wait_for(path: &Path) {
+    let start = Instant::now();
+    while !path.exists() {
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "{} never appeared",
+            path.display()
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn kill(child: &std::process::Child, signal: &str) {
+    let status = Command::new("kill")
+        .args([signal, &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(status.success());
+}
+
+#[test]
+fn a_log_never_overwrites_a_file_without_force_and_a_failed_run_leaves_none() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = lqg_recording(dir.path(), 3);
+    let copy = dir.path().join("x.mcap");
+    fs::copy(&data, &copy).unwrap();
+    let before = fs::read(&copy).unwrap();
+    let policy = dir.path().join("p.policy");
+    let out = run(&[
+        "train",
+        "--algo",
+        "bc",
+        "--data",
+        path_str(&copy),
+        "-o",
+        path_str(&policy),
+        "--log",
+        path_str(&copy),
+        "--steps",
+        "50",
+    ]);
+    assert_fails(&out, 1, &["x.mcap", "--force"]);
+    assert_eq!(
+        fs::read(&copy).unwrap(),
+        before,
+        "the recording was touched"
+    );
+    // Not even with --force may the log replace the recording it reads.
+    let out = run(&[
+        "train",
+        "--algo",
+        "bc",
+        "--data",
+        path_str(&copy),
+        "-o",
+        path_str(&policy),
+        "--log",
+        path_str(&copy),
+        "--steps",
+        "50",
+        "--force",
+    ]);
+    assert_fails(&out, 1, &["would overwrite the recording"]);
+    assert_eq!(fs::read(&copy).unwrap(), before);
+    // A run that fails on its data leaves no log behind.
+    let broken = dir.path().join("broken.mcap");
+    fs::write(&broken, &before[..before.len() / 2]).unwrap();
+    let log = dir.path().join("run.log.jsonl");
+    let out = run(&[
+        "train",
+        "--algo",
+        "bc",
+        "--data",
+        path_str(&broken),
+        "-o",
+        path_str(&policy),
+        "--log",
+        path_str(&log),
+    ]);
+    assert_fails(&out, 1, &["broken.mcap"]);
+    assert!(!log.exists() && !policy.exists());
+}
+
+#[test]
+fn force_replaces_only_regular_files() {
+    let dir = tempfile::tempdir().unwrap();
+    let folder = dir.path().join("existing_dir");
+    fs::create_dir(&folder).unwrap();
+    let out = run(&[
+        "record",
+        "--env",
+        "lqg",
+        "--episodes",
+        "1",
+        "-o",
+        path_str(&folder),
+        "--force",
+    ]);
+    assert_fails(
+        &out,
+        1,
+        &["existing_dir", "a directory", "refusing to replace it"],
+    );
+    assert!(folder.is_dir());
+    assert!(!dir.path().join("existing_dir.partial").exists());
+    let fifo = dir.path().join("fifo");
+    assert!(Command::new("mkfifo")
+        .arg(&fifo)
+        .status()
+        .unwrap()
+        .success());
+    let out = run(&[
+        "record",
+        "--env",
+        "lqg",
+        "--episodes",
+        "1",
+        "-o",
+        path_str(&fifo),
+        "--force",
+    ]);
+    assert_fails(&out, 1, &["a FIFO", "refusing to replace it"]);
+    use std::os::unix::fs::FileTypeExt;
+    assert!(fs::symlink_metadata(&fifo).unwrap().file_type().is_fifo());
+    let out = run(&[
+        "record",
+        "--env",
+        "lqg",
+        "--episodes",
+        "1",
+        "-o",
+        "/dev/null",
+        "--force",
+    ]);
+    assert_fails(&out, 1, &["a device"]);
+    assert!(fs::symlink_metadata("/dev/null")
+        .unwrap()
+        .file_type()
+        .is_char_device());
+}
+
+#[test]
+fn sigterm_during_record_keeps_the_complete_episodes() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("a.mcap");
+    let child = causil()
+        .args([
+            "record",
+            "--env",
+            "ant",
+            "--episodes",
+            "200",
+            "-o",
+            path_str(&out),
+        ])
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    wait_for(&dir.path().join("a.mcap.partial"));
+    std::thread::sleep(Duration::from_millis(1500));
+    kill(&child, "-TERM");
+    let output = child.wait_with_output().unwrap();
+    assert_fails(&output, 130, &["interrupted"]);
+    let recording = causil::data::Recording::open(&out).unwrap();
+    assert!((1..200).contains(&recording.episodes.len()));
+    assert!(!dir.path().join("a.mcap.partial").exists());
+}
+
+#[test]
+fn sigterm_during_train_keeps_the_log_and_marks_the_policy_interrupted() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = lqg_recording(dir.path(), 4);
+    let policy = dir.path().join("p.policy");
+    let log = dir.path().join("p.policy.log.jsonl");
+    let child = causil()
+        .args(["train", "--algo", "bc", "--data", path_str(&data), "-o"])
+        .arg(&policy)
+        .args(["--steps", "100000000", "--val-every", "200"])
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    wait_for(&log);
+    std::thread::sleep(Duration::from_millis(2000));
+    kill(&child, "-TERM");
+    let output = child.wait_with_output().unwrap();
+    assert_fails(&output, 130, &["interrupted"]);
+    let lines = fs::read_to_string(&log).unwrap();
+    assert!(!lines.is_empty(), "the buffered log was lost");
+    for line in lines.lines() {
+        serde_json::from_str::<serde_json::Value>(line).unwrap();
+    }
+    let (_, meta) = causil::policy_file::load(&policy).unwrap();
+    let note = meta
+        .interrupted
+        .expect("the policy says it was interrupted");
+    assert!(note.starts_with("bc at step "), "{note}");
+}
+
+#[test]
+fn an_expert_run_killed_soon_after_start_can_be_resumed() {
+    let dir = tempfile::tempdir().unwrap();
+    let run_dir = dir.path().join("run");
+    let policy = dir.path().join("e.policy");
+    let args = |steps: &str| {
+        let mut c = causil();
+        c.args([
+            "expert",
+            "train",
+            "--env",
+            "half-cheetah",
+            "--warmup",
+            "1000",
+        ])
+        .args(["--steps", steps, "--run-dir", path_str(&run_dir), "-o"])
+        .arg(&policy)
+        .stderr(Stdio::piped());
+        c
+    };
+    let mut child = args("1000000").spawn().unwrap();
+    wait_for(&run_dir.join("latest.json"));
+    // SIGKILL: no handler runs, so only the checkpoint written at the start can help.
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let out = args("300").arg("--resume").output().unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(policy.is_file());
+}
+
+#[test]
+fn a_fatal_mujoco_error_ends_the_process_with_a_message_not_a_crash() {
+    let dir = tempfile::tempdir().unwrap();
+    let xml = fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/models/half_cheetah.xml"
+    ))
+    .unwrap();
+    // 30000 x 30000 floats (3.6 GB) cannot be allocated under a 4 GB address-space limit.
+    let big = xml.replacen(
+        "<worldbody>",
+        "<asset><hfield name=\"big\" nrow=\"30000\" ncol=\"30000\" size=\"1 1 1 1\"/></asset>\n  <worldbody>",
+        1,
+    );
+    assert_ne!(big, xml);
+    let model = dir.path().join("big.xml");
+    fs::write(&model, big).unwrap();
+    let out = Command::new("sh")
+        .arg("-c")
+        .arg(format!(
+            "ulimit -v 4000000; exec '{}' env info --env half-cheetah --model '{}'",
+            env!("CARGO_BIN_EXE_causil"),
+            model.display()
+        ))
+        .output()
+        .unwrap();
+    assert_fails(&out, 1, &["MuJoCo"]);
+}
+
+#[test]
+fn sizes_that_cannot_fit_are_refused_before_allocating() {
+    let dir = tempfile::tempdir().unwrap();
+    // A device never ends: refused without reading it (under an 8 GB address-space limit,
+    // so a regression fails instead of filling the machine's memory).
+    let out = Command::new("sh")
+        .arg("-c")
+        .arg(format!(
+            "ulimit -v 8000000; exec '{}' inspect /dev/zero",
+            env!("CARGO_BIN_EXE_causil")
+        ))
+        .output()
+        .unwrap();
+    assert_fails(&out, 1, &["/dev/zero", "not a regular file"]);
+    let data = lqg_recording(dir.path(), 3);
+    let policy = dir.path().join("p.policy");
+    let out = run(&[
+        "train",
+        "--algo",
+        "bc",
+        "--data",
+        path_str(&data),
+        "-o",
+        path_str(&policy),
+        "--batch",
+        "100000000",
+    ]);
+    assert_fails(&out, 1, &["minibatch of 100000000 rows", "--batch"]);
+    assert!(!policy.exists());
+    let rec = dir.path().join("h.mcap");
+    let out = run(&[
+        "record",
+        "--env",
+        "lqg",
+        "--episodes",
+        "1",
+        "--noise-horizon",
+        "1000000000000",
+        "-o",
+        path_str(&rec),
+    ]);
+    assert_fails(&out, 1, &["noise horizon must be at most"]);
+    assert!(!rec.exists() && !dir.path().join("h.mcap.partial").exists());
+}
+
+#[test]
+fn a_second_interrupt_quits_at_once_and_cleanly() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = lqg_recording(dir.path(), 4);
+    let policy = dir.path().join("p.policy");
+    let child = causil()
+        .args(["train", "--algo", "doubil", "--data", path_str(&data), "-o"])
+        .arg(&policy)
+        .args(["--steps", "100000000"])
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    wait_for(&dir.path().join("p.policy.log.jsonl"));
+    std::thread::sleep(Duration::from_millis(1000));
+    kill(&child, "-INT");
+    kill(&child, "-INT");
+    let output = child.wait_with_output().unwrap();
+    assert_fails(&output, 130, &[]);
+}
+
+#[test]
+fn a_closed_pipe_is_quiet_and_a_full_stdout_an_error() {
+    let mut child = causil()
+        .args([
+            "env",
+            "rollout",
+            "--env",
+            "lqg",
+            "--episodes",
+            "20",
+            "--json",
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // The reader goes away before the first line is written.
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(stderr(&out).is_empty(), "{}", stderr(&out));
+
+    let dir = tempfile::tempdir().unwrap();
+    let data = lqg_recording(dir.path(), 2);
+    let out = causil()
+        .args(["inspect", path_str(&data)])
+        .stdout(
+            fs::OpenOptions::new()
+                .write(true)
+                .open("/dev/full")
+                .unwrap(),
+        )
+        .output()
+        .unwrap();
+    assert_fails(&out, 1, &["standard output", "No space left on device"]);
+}
+
+#[test]
+fn a_model_without_time_and_zero_episodes_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let xml = fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/models/half_cheetah.xml"
+    ))
+    .unwrap();
+    let frozen = xml.replacen("timestep=\"0.01\"", "timestep=\"0\"", 1);
+    assert_ne!(frozen, xml);
+    let model = dir.path().join("frozen.xml");
+    fs::write(&model, frozen).unwrap();
+    let out = run(&[
+        "env",
+        "rollout",
+        "--env",
+        "half-cheetah",
+        "--model",
+        path_str(&model),
+        "--episodes",
+        "1",
+    ]);
+    assert_fails(&out, 1, &["timestep is 0"]);
+    for args in [
+        ["env", "rollout", "--env", "lqg", "--episodes", "0"].as_slice(),
+        ["eval", "--policy", "p.policy", "--episodes", "0"].as_slice(),
+    ] {
+        let out = run(args);
+        assert_fails(&out, 2, &["--episodes"]);
+    }
+}
+
+#[test]
+fn training_that_diverges_at_once_writes_nothing() {
+    // A learning rate that blows the weights up at the first step: the loss is not finite
+    // before any validation improved on the untrained network (recorded numbers beyond
+    // f32, the other road here, are refused by the reader: see tests/data.rs).
+    let dir = tempfile::tempdir().unwrap();
+    let data = lqg_recording(dir.path(), 3);
+    let policy = dir.path().join("p.policy");
+    let out = run(&[
+        "train",
+        "--algo",
+        "bc",
+        "--data",
+        path_str(&data),
+        "-o",
+        path_str(&policy),
+        "--lr",
+        "1e30",
+        "--steps",
+        "200",
+        "--val-every",
+        "10",
+    ]);
+    assert_fails(
+        &out,
+        1,
+        &["training diverged", "before any validated progress"],
+    );
+    assert!(!policy.exists());
+}
+
+#[test]
+fn doubil_interrupted_in_stage_one_writes_no_policy() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = lqg_recording(dir.path(), 4);
+    let policy = dir.path().join("p.policy");
+    let child = causil()
+        .args(["train", "--algo", "doubil", "--data", path_str(&data), "-o"])
+        .arg(&policy)
+        .args(["--steps", "100000000"])
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    wait_for(&dir.path().join("p.policy.log.jsonl"));
+    std::thread::sleep(Duration::from_millis(1000));
+    kill(&child, "-INT");
+    let output = child.wait_with_output().unwrap();
+    assert_fails(&output, 130, &["nothing written"]);
+    assert!(!policy.exists());
+}
+
+#[test]
+fn a_policy_of_another_model_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let xml = fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/models/half_cheetah.xml"
+    ))
+    .unwrap();
+    let heavy = xml.replacen("gravity=\"0 0 -9.81\"", "gravity=\"0 0 -12\"", 1);
+    assert_ne!(heavy, xml);
+    let model = dir.path().join("heavy.xml");
+    fs::write(&model, heavy).unwrap();
+    let data = dir.path().join("d.mcap");
+    let out = run(&[
+        "record",
+        "--env",
+        "half-cheetah",
+        "--model",
+        path_str(&model),
+        "--episodes",
+        "2",
+        "-o",
+        path_str(&data),
+        "--expert",
+        concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/models/experts/half-cheetah.policy"
+        ),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let policy = dir.path().join("p.policy");
+    let out = run(&[
+        "train",
+        "--algo",
+        "bc",
+        "--data",
+        path_str(&data),
+        "-o",
+        path_str(&policy),
+        "--steps",
+        "20",
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    // On the shipped model: refused; on the model it was trained on: evaluated.
+    let out = run(&["eval", "--policy", path_str(&policy), "--episodes", "1"]);
+    assert_fails(
+        &out,
+        1,
+        &["policy trained on the half-cheetah model", "--model"],
+    );
+    let out = run(&[
+        "eval",
+        "--policy",
+        path_str(&policy),
+        "--episodes",
+        "1",
+        "--model",
+        path_str(&model),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+}
+
+#[test]
+fn non_finite_activations_are_an_error() {
+    use causil::env::EnvName;
+    use causil::net_policy::NetPolicy;
+    use causil::nets::{Layer, NetConfig, Normalizer, Output as Out};
+    use causil::policy_file::{save, PolicyMeta};
+    let dir = tempfile::tempdir().unwrap();
+    let spec = EnvName::Lqg.make(None).unwrap().spec().clone();
+    // 3e38 x 3e38 overflows f32 in the hidden layer; ReLU as max(v, 0) used to hide the
+    // NaN that follows (inf - inf) as 0.
+    let net = NetConfig {
+        hidden: vec![2],
+        output: Out::Identity,
+    };
+    let layers = vec![
+        Layer {
+            in_dim: 2,
+            out_dim: 2,
+            weight: vec![3e38, 3e38, -3e38, -3e38],
+            bias: vec![0.0, 0.0],
+        },
+        Layer {
+            in_dim: 2,
+            out_dim: 1,
+            weight: vec![1.0, -1.0],
+            bias: vec![0.0],
+        },
+    ];
+    let policy = NetPolicy::new(Normalizer::identity(2), &layers, Out::Identity, None).unwrap();
+    let path = dir.path().join("huge.policy");
+    save(
+        &path,
+        &policy,
+        &PolicyMeta::new(&spec, net, "bc", serde_json::json!({})),
+    )
+    .unwrap();
+    let out = run(&[
+        "eval",
+        "--policy",
+        path_str(&path),
+        "--episodes",
+        "2",
+        "--noise",
+        "none",
+    ]);
+    assert_fails(&out, 1, &["non-finite action"]);
+}
+
+#[test]
+fn plots_on_a_full_disk_leave_no_truncated_image() {
+    let dir = tempfile::tempdir().unwrap();
+    let png = dir.path().join("kappa.png");
+    // A 1 KiB file-size limit stands in for a full disk (SIGXFSZ ignored, so writes fail
+    // with EFBIG instead of killing the process).
+    let out = Command::new("sh")
+        .arg("-c")
+        .arg(format!(
+            "trap '' XFSZ; ulimit -f 1; exec '{}' kappa --plot '{}'",
+            env!("CARGO_BIN_EXE_causil"),
+            png.display()
+        ))
+        .output()
+        .unwrap();
+    assert_fails(&out, 1, &["kappa.png"]);
+    let left: Vec<_> = fs::read_dir(dir.path()).unwrap().collect();
+    assert!(left.is_empty(), "litter: {left:?}");
+}
+
+#[test]
+fn two_sweeps_on_one_results_file_do_not_both_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let results = dir.path().join("r.jsonl");
+    let sweep = || {
+        let mut c = causil();
+        c.args(["sweep", "--env", "lqg", "--results", path_str(&results)])
+            .args(["--work-dir", path_str(&dir.path().join("work"))])
+            .args(["--sizes", "4", "--seeds", "1", "--algos", "bc"])
+            .stderr(Stdio::piped())
+            .stdout(Stdio::null());
+        c
+    };
+    let first = sweep().spawn().unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    let second = sweep().output().unwrap();
+    let first = first.wait_with_output().unwrap();
+    assert!(first.status.success(), "{}", stderr(&first));
+    assert_fails(
+        &second,
+        1,
+        &["in use by another causil process", "sweep merge"],
+    );
+}
+
+#[test]
+fn a_damaged_expert_run_is_refused_in_one_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let run_dir = dir.path().join("run");
+    let policy = dir.path().join("e.policy");
+    let out = run(&[
+        "expert",
+        "train",
+        "--env",
+        "half-cheetah",
+        "--warmup",
+        "300",
+        "--steps",
+        "300",
+        "--run-dir",
+        path_str(&run_dir),
+        "-o",
+        path_str(&policy),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let latest: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(run_dir.join("latest.json")).unwrap()).unwrap();
+    let ckpt = run_dir.join(latest["checkpoint"].as_str().unwrap());
+    fs::remove_file(ckpt.join("actor.ot")).unwrap();
+    let out = run(&[
+        "expert",
+        "train",
+        "--env",
+        "half-cheetah",
+        "--steps",
+        "400",
+        "--run-dir",
+        path_str(&run_dir),
+        "-o",
+        path_str(&policy),
+        "--resume",
+    ]);
+    assert_fails(&out, 1, &["lacks actor.ot"]);
+    assert!(!stderr(&out).contains("frame #"), "{}", stderr(&out));
+}
