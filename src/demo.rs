@@ -40,6 +40,8 @@ pub struct DemoConfig {
     pub seed: u64,
     /// Where the recordings and policies go.
     pub out_dir: PathBuf,
+    /// The expert's policy file (None: the shipped expert).
+    pub expert: Option<PathBuf>,
 }
 
 impl DemoConfig {
@@ -60,6 +62,7 @@ impl DemoConfig {
             eval_episodes: 20,
             seed: 0,
             out_dir,
+            expert: None,
         }
     }
 
@@ -124,7 +127,7 @@ pub fn run(
 ) -> Result<DemoReport> {
     let start = Instant::now();
     std::fs::create_dir_all(&config.out_dir).map_err(|e| crate::Error::io(&config.out_dir, e))?;
-    let expert = crate::expert::load(config.env.make(None)?.spec(), None)?;
+    let expert = crate::expert::load(config.env.make(None)?.spec(), config.expert.as_deref())?;
     status("recording demonstrations and test sets");
     let t = Instant::now();
     let dir = &config.out_dir;

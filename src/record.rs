@@ -96,6 +96,7 @@ pub fn record(
                 noise_seed,
                 steps,
                 summary,
+                final_obs: Some(env.observe()),
             };
             // A closed channel means the writer failed: its error is reported below.
             if send.send(episode).is_err() {
@@ -150,6 +151,10 @@ pub struct Summary {
     pub model_hash: String,
     /// The expert that acted.
     pub expert: String,
+    /// Hash of the expert's file.
+    pub expert_hash: String,
+    /// How the expert was trained, when the recording says.
+    pub expert_training: Option<String>,
     /// The run's seed.
     pub seed: u64,
     /// The confounding noise.
@@ -181,6 +186,8 @@ pub fn summary(recording: &Recording) -> Summary {
         env: info.env,
         model_hash: info.model_hash.clone(),
         expert: info.expert.clone(),
+        expert_hash: info.expert_hash.clone(),
+        expert_training: info.expert_training.clone(),
         seed: info.seed,
         noise: info.noise,
         episodes: episodes.len(),
@@ -201,7 +208,10 @@ impl fmt::Display for Summary {
         let r = &self.ret;
         let m = &self.reward_means;
         writeln!(f, "env       {} (model {})", self.env, self.model_hash)?;
-        writeln!(f, "expert    {}", self.expert)?;
+        writeln!(f, "expert    {} ({})", self.expert, self.expert_hash)?;
+        if let Some(training) = &self.expert_training {
+            writeln!(f, "          trained: {training}")?;
+        }
         writeln!(f, "seed      {}", self.seed)?;
         writeln!(
             f,

@@ -179,13 +179,16 @@ pub fn record_expert(
     interrupted: &AtomicBool,
 ) -> Result<Recording> {
     let mut e = env.make(None)?;
-    let info = RecordingInfo::new(
-        e.spec(),
-        config.noise,
-        &expert.description,
-        &expert.hash,
-        config.seed,
-    );
+    let info = RecordingInfo {
+        expert_training: Some(expert.training.clone()),
+        ..RecordingInfo::new(
+            e.spec(),
+            config.noise,
+            &expert.description,
+            &expert.hash,
+            config.seed,
+        )
+    };
     let mut recorder = Recorder::create(path, info, true)?;
     let written = record(
         e.as_mut(),

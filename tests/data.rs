@@ -76,6 +76,7 @@ fn rollouts(env: &mut dyn Env, policy: &dyn Policy, episodes: usize, seed: u64) 
                 noise_seed: seeds.1,
                 steps,
                 summary,
+                final_obs: Some(env.observe()),
             }
         })
         .collect()
@@ -219,7 +220,7 @@ fn record_writes_what_a_direct_rollout_produces() {
 }
 
 #[test]
-fn restoring_a_recorded_state_replays_the_next_observation_exactly() {
+fn restoring_a_recorded_state_replays_the_next_observation_exactly_to_the_final_one() {
     let dir = tempfile::tempdir().unwrap();
     for name in [EnvName::HalfCheetah, EnvName::Ant] {
         let mut env = name.make(None).unwrap();
@@ -231,9 +232,15 @@ fn restoring_a_recorded_state_replays_the_next_observation_exactly() {
             1,
             2,
         );
-        let steps = &Recording::open(&path).unwrap().episodes[0].steps;
+        let episode = &Recording::open(&path).unwrap().episodes[0];
+        let steps = &episode.steps;
         assert!(steps.len() > 10, "{name}: {} steps", steps.len());
         let mut fresh = name.make(None).unwrap();
+        // The last step leads to the recorded final observation.
+        let last = steps.last().unwrap();
+        fresh.restore(last.state.as_ref().unwrap()).unwrap();
+        let step = fresh.step(&last.action).unwrap();
+        assert_eq!(bits(&step.obs), bits(episode.final_obs.as_ref().unwrap()));
         for pair in steps.windows(2) {
             let (now, next) = (&pair[0], &pair[1]);
             fresh.restore(now.state.as_ref().unwrap()).unwrap();

@@ -41,6 +41,9 @@ pub struct DemoArgs {
     /// Where the recordings and policies go.
     #[arg(long, default_value = "runs/demo")]
     out_dir: PathBuf,
+    /// The expert's policy file (default: the shipped expert of the env).
+    #[arg(long)]
+    expert: Option<PathBuf>,
     /// Print JSON instead of the table.
     #[arg(long)]
     json: bool,
@@ -59,6 +62,7 @@ pub fn run_demo(args: DemoArgs) -> anyhow::Result<()> {
         steps: args.steps.unwrap_or(base.steps),
         eval_episodes: args.eval_episodes.unwrap_or(base.eval_episodes),
         seed: args.seed,
+        expert: args.expert,
         ..base
     };
     if let Some(sigma) = args.sigma {

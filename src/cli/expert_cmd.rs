@@ -23,6 +23,42 @@ pub enum ExpertCommand {
     Train(Box<TrainArgs>),
     /// SAC throughput: env and gradient steps per second, and where the time goes.
     Bench(BenchArgs),
+    /// How experts hold up under the noise: return, forward reward and episode length
+    /// under TCN at several noise scales, as a table, JSON lines or figures.
+    Profile(ProfileArgs),
+}
+
+/// Arguments of `expert profile`.
+#[derive(Args)]
+pub struct ProfileArgs {
+    /// The robot.
+    #[arg(long, value_enum)]
+    env: EnvName,
+    /// Expert policy files, each profiled in turn (default: the shipped expert).
+    #[arg(long, num_args = 1..)]
+    expert: Vec<PathBuf>,
+    /// Noise scales to run at (0: noiseless).
+    #[arg(long, value_delimiter = ',', default_value = "0,0.5,1,2,3")]
+    sigmas: Vec<f64>,
+    /// Episodes per expert and noise scale.
+    #[arg(long, default_value_t = 100, value_parser = super::at_least_one())]
+    episodes: usize,
+    /// Seed of the episodes (the same at every scale and for every expert).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// How many past draws each step's noise carries (H).
+    #[arg(long = "noise-horizon", default_value_t = 1)]
+    noise_horizon: usize,
+    /// One draw per step shared by every action dimension, or one per dimension.
+    #[arg(long, value_enum, default_value = "shared")]
+    noise_dims: crate::noise::NoiseDims,
+    /// Also draw the return, forward and length figures into this folder
+    /// (`<env>-experts-{return,forward,length}.png`).
+    #[arg(long)]
+    plot_dir: Option<PathBuf>,
+    /// Print one JSON line per expert and scale instead of the table.
+    #[arg(long)]
+    json: bool,
 }
 
 /// Arguments of `expert train`.
@@ -146,6 +182,7 @@ pub fn run(cmd: ExpertCommand) -> anyhow::Result<()> {
     match cmd {
         ExpertCommand::Train(args) => train(*args),
         ExpertCommand::Bench(args) => bench(args),
+        ExpertCommand::Profile(args) => profile(args),
     }
 }
 
@@ -226,6 +263,76 @@ fn train(args: TrainArgs) -> anyhow::Result<()> {
             outcome.wall_s,
             args.output.display(),
             run_dir.display()
+        );
+    }
+    Ok(())
+}
+
+fn profile(args: ProfileArgs) -> anyhow::Result<()> {
+    check_robot(args.env)?;
+    let env = args.env.make(None)?;
+    let noise = crate::noise::NoiseConfig {
+        sigma: 0.0,
+        horizon: args.noise_horizon,
+        dims: args.noise_dims,
+    };
+    let files: Vec<Option<PathBuf>> = if args.expert.is_empty() {
+        vec![None]
+    } else {
+        args.expert.iter().cloned().map(Some).collect()
+    };
+    let bar = progress((files.len() * args.sigmas.len()) as u64, "profile");
+    let mut rows = Vec::new();
+    for file in &files {
+        let expert = crate::expert::load(env.spec(), file.as_deref())?;
+        for &sigma in &args.sigmas {
+            if interrupt_flag().load(std::sync::atomic::Ordering::SeqCst) {
+                return Err(crate::Error::Interrupted.into());
+            }
+            rows.extend(crate::expert::profile::profile(
+                env.as_ref(),
+                expert.policy.as_ref(),
+                (&expert.description, &expert.hash),
+                noise,
+                &[sigma],
+                args.episodes,
+                args.seed,
+            )?);
+            bar.inc(1);
+        }
+    }
+    bar.finish_and_clear();
+    if let Some(dir) = &args.plot_dir {
+        std::fs::create_dir_all(dir).map_err(|e| crate::Error::io(dir, e))?;
+        for (stem, plot) in crate::expert::profile::figures(args.env.as_str(), &rows) {
+            plot.render(&dir.join(format!("{}-experts-{stem}.png", args.env)))?;
+        }
+    }
+    if args.json {
+        for row in &rows {
+            outln!("{}", serde_json::to_string(row)?);
+        }
+        return Ok(());
+    }
+    outln!(
+        "{:<40} {:>5} {:>18} {:>18} {:>14}",
+        "expert",
+        "sigma",
+        "return",
+        "forward",
+        "length"
+    );
+    for r in &rows {
+        outln!(
+            "{:<40} {:>5} {:>10.0} ± {:<5.0} {:>10.0} ± {:<5.0} {:>7.0} ± {:<4.0}",
+            r.expert,
+            r.sigma,
+            r.return_mean,
+            r.return_se,
+            r.forward_mean,
+            r.forward_se,
+            r.length_mean,
+            r.length_se
         );
     }
     Ok(())

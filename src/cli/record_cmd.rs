@@ -61,13 +61,16 @@ pub fn run_record(args: RecordArgs) -> anyhow::Result<()> {
         noise,
         seed: args.seed,
     };
-    let info = RecordingInfo::new(
-        env.spec(),
-        noise,
-        &expert.description,
-        &expert.hash,
-        args.seed,
-    );
+    let info = RecordingInfo {
+        expert_training: Some(expert.training.clone()),
+        ..RecordingInfo::new(
+            env.spec(),
+            noise,
+            &expert.description,
+            &expert.hash,
+            args.seed,
+        )
+    };
     let mut recorder = Recorder::create(&args.output, info, args.force)?;
     let bar = progress(args.episodes as u64, "record");
     let interrupted = interrupt_flag();

@@ -108,6 +108,8 @@ pub(crate) struct EpisodeMessage {
     ret: f64,
     reward: RewardMessage,
     terminated: bool,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    final_obs: Option<Vec<f64>>,
 }
 
 impl Numbered for StepMessage {
@@ -192,6 +194,7 @@ impl EpisodeMessage {
             ret: episode.summary.ret(),
             reward: RewardMessage::from(&episode.summary.reward),
             terminated: episode.summary.terminated,
+            final_obs: episode.final_obs.clone(),
         }
     }
 
@@ -215,6 +218,7 @@ impl EpisodeMessage {
                 reward,
                 terminated: self.terminated,
             },
+            final_obs: self.final_obs,
         })
     }
 }
@@ -291,6 +295,14 @@ pub(crate) fn schemas(info: &RecordingInfo) -> [(&'static str, &'static str, Val
             (
                 "terminated",
                 boolean("The episode ended in a terminal state (not at the step limit)."),
+            ),
+            (
+                "final_obs",
+                numbers(
+                    "The observation after the last step (the next observation of the last \
+                     transition).",
+                    Some(info.obs_dim),
+                ),
             ),
         ],
     );
@@ -425,6 +437,7 @@ mod tests {
             noise_seed: 2,
             steps: vec![step.clone()],
             summary: EpisodeSummary::default(),
+            final_obs: Some(vec![1.5, 2.5]),
         };
         let messages = [
             serde_json::to_value(StepMessage::new(0, &step)).unwrap(),

@@ -48,6 +48,10 @@ pub struct RecordingInfo {
     pub expert: String,
     /// Hash of the expert (of its file, or of its parameters).
     pub expert_hash: String,
+    /// How the expert was trained, from its file (e.g. "sac under TCN sigma 2, H 1,
+    /// shared"); absent in recordings made before it was stored.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub expert_training: Option<String>,
     /// The run's seed; episode k's seeds are `rollout::episode_seeds(seed, k)`.
     pub seed: u64,
     /// The causil version that wrote the file.
@@ -74,6 +78,7 @@ impl RecordingInfo {
             noise,
             expert: expert.into(),
             expert_hash: expert_hash.into(),
+            expert_training: None,
             seed,
             tool_version: env!("CARGO_PKG_VERSION").to_string(),
         }
@@ -140,6 +145,9 @@ pub struct Episode {
     pub steps: Vec<StepRecord>,
     /// Length, reward terms and ending.
     pub summary: EpisodeSummary,
+    /// The observation after the last step (obs_dim; the `next_obs` of the last
+    /// transition). None in recordings made before it was stored.
+    pub final_obs: Option<Vec<f64>>,
 }
 
 /// Lengths of a state's qpos, qvel, act, ctrl and qacc_warmstart.
@@ -162,6 +170,9 @@ impl Episode {
                 self.steps.len(),
                 info.max_steps
             ));
+        }
+        if let Some(obs) = &self.final_obs {
+            check_numbers("final_obs", obs, info.obs_dim)?;
         }
         let mut sizes = sizes;
         let mut total = Reward::default();

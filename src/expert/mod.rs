@@ -1,6 +1,7 @@
 //! Experts: the shipped trained policies of the robots, the LQG system's optimal
 //! controller, and any policy file a user passes.
 
+pub mod profile;
 pub mod sac;
 
 use std::path::{Path, PathBuf};
@@ -18,6 +19,32 @@ pub struct Expert {
     pub description: String,
     /// Hash of its file (or of its gain for the LQG controller).
     pub hash: String,
+    /// How it was trained, in words (from its file's metadata).
+    pub training: String,
+}
+
+/// How a policy file's policy was trained, in words: the algorithm, and for SAC the noise
+/// in the loop.
+fn training(meta: &crate::policy_file::PolicyMeta) -> String {
+    if meta.algo != "sac" {
+        return match &meta.data_hash {
+            Some(hash) => format!("{} on recording {hash}", meta.algo),
+            None => meta.algo.clone(),
+        };
+    }
+    let steps = meta.config["steps"].as_u64().unwrap_or_default();
+    match serde_json::from_value::<crate::noise::NoiseConfig>(meta.config["noise"].clone()) {
+        Ok(n) if n.sigma > 0.0 => format!(
+            "sac under TCN sigma {}, H {}, {} noise (budget {steps} steps)",
+            n.sigma,
+            n.horizon,
+            serde_json::to_value(n.dims)
+                .ok()
+                .and_then(|v| v.as_str().map(String::from))
+                .unwrap_or_default()
+        ),
+        _ => format!("sac without noise (budget {steps} steps)"),
+    }
 }
 
 /// Where the shipped expert of `env` lives (`models/experts/<env>.policy`).
@@ -39,6 +66,7 @@ pub fn load(spec: &EnvSpec, path: Option<&Path>) -> Result<Expert> {
             policy: Box::new(expert),
             description: "lqg-optimal".into(),
             hash,
+            training: "the optimal controller of the LQG system (Riccati)".into(),
         });
     }
     let (path, description) = match path {
@@ -66,5 +94,6 @@ pub fn load(spec: &EnvSpec, path: Option<&Path>) -> Result<Expert> {
         policy: Box::new(policy),
         description,
         hash: short_hash(&bytes),
+        training: training(&meta),
     })
 }

@@ -1,0 +1,323 @@
+"""Reading causil recordings: MCAP files of JSON messages on three topics.
+
+The layout (see causil's ``src/data/messages.rs`` and the README section "Files"):
+
+* a metadata record named ``causil`` whose entry ``info`` is the recording info as JSON
+  (``format_version``, ``env``, ``obs_dim``, ``act_dim``, ``dt``, ``max_steps``, ``noise``,
+  ``expert``, ...);
+* ``/step``: one message per step, ``{episode, t, obs, action, expert_action, noise,
+  reward: {forward, control, contact, healthy, total}, terminated, truncated}``;
+* ``/state``: the simulator state before each step, ``{episode, t, time, qpos, qvel, act,
+  ctrl, qacc_warmstart}``;
+* ``/episode``: one message per episode, after its steps, ``{episode, env_seed,
+  noise_seed, steps, return, reward, terminated}`` and, in newer files, ``final_obs`` (the
+  observation after the last step).
+"""
+
+import json
+from dataclasses import dataclass, field
+from typing import Dict, List, Optional
+
+import numpy as np
+from mcap.reader import make_reader
+
+#: Recording layout versions this reader understands (causil's ``data::FORMAT_VERSION``).
+SUPPORTED_FORMAT_VERSIONS = (1,)
+
+STEP_TOPIC = "/step"
+STATE_TOPIC = "/state"
+EPISODE_TOPIC = "/episode"
+#: Name of the metadata record holding the recording info, and the key of the info in it.
+METADATA_NAME = "causil"
+INFO_KEY = "info"
+
+#: The fields of a ``/state`` message that hold the state, in causil's order.
+STATE_FIELDS = ("time", "qpos", "qvel", "act", "ctrl", "qacc_warmstart")
+
+
+@dataclass
+class Episode:
+    """One complete episode of a recording, as numpy arrays (T = number of steps).
+
+    Attributes:
+        index: position in the recording, 0, 1, 2, ...
+        obs: (T, obs_dim) float64, the observation before each step.
+        actions: (T, act_dim) float64, the executed action (expert action plus noise,
+            before clamping to the action box).
+        expert_actions: (T, act_dim) float64, the expert's clean actions.
+        noise: (T, act_dim) float64, ``actions - expert_actions``.
+        rewards: term name (``forward``, ``control``, ``contact``, ``healthy``) and
+            ``total`` -> (T,) float64.
+        terminated: (T,) bool, the episode ended in a terminal state after this step.
+        truncated: (T,) bool, the episode reached its step limit after this step.
+        states: ``time`` -> (T,) and ``qpos``, ``qvel``, ``act``, ``ctrl``,
+            ``qacc_warmstart`` -> (T, n) float64: the simulator state before each step.
+        obs_with_final: (T + 1, obs_dim) float64, ``obs`` followed by the observation
+            after the last step; None when the file has no ``final_obs``.
+        record: the ``/episode`` message as decoded JSON (``env_seed``, ``noise_seed``,
+            ``steps``, ``return``, ``reward`` by term, ``terminated``, ...).
+    """
+
+    index: int
+    obs: np.ndarray
+    actions: np.ndarray
+    expert_actions: np.ndarray
+    noise: np.ndarray
+    rewards: Dict[str, np.ndarray]
+    terminated: np.ndarray
+    truncated: np.ndarray
+    states: Dict[str, np.ndarray]
+    obs_with_final: Optional[np.ndarray]
+    record: dict = field(repr=False)
+
+    def __len__(self) -> int:
+        """The number of steps T."""
+        return len(self.obs)
+
+    @property
+    def ret(self) -> float:
+        """The episode's return, as its ``/episode`` message states it."""
+        return float(self.record["return"])
+
+
+@dataclass
+class Recording:
+    """A causil recording read back.
+
+    Attributes:
+        path: the file it was read from.
+        info: the recording info (the ``causil`` metadata's ``info`` JSON) as a dict.
+        episodes: the episodes, in order (at least one).
+    """
+
+    path: str
+    info: dict
+    episodes: List[Episode]
+
+    @property
+    def steps(self) -> int:
+        """The number of steps over all episodes."""
+        return sum(len(e) for e in self.episodes)
+
+
+def load_recording(path) -> Recording:
+    """Reads a causil MCAP recording into numpy arrays.
+
+    Checks the format version, that every episode is complete (steps and states numbered
+    t = 0 .. T-1, closed by its ``/episode`` message), that every length matches the
+    info's ``obs_dim`` and ``act_dim`` and that the state sizes do not change. Any problem
+    raises ValueError naming the file.
+    """
+    path = str(path)
+    try:
+        return _read(path)
+    except _Problem as e:
+        raise ValueError(f"{path}: {e}") from None
+    except (KeyError, TypeError, ValueError) as e:
+        # A message without a field, or of the wrong type, or JSON that does not parse.
+        raise ValueError(f"{path}: malformed causil recording ({type(e).__name__}: {e})") from e
+
+
+class _Problem(Exception):
+    """A problem with the file, turned into a ValueError naming it by load_recording."""
+
+
+def _read(path) -> Recording:
+    """load_recording without the path in its errors."""
+    with open(path, "rb") as f:
+        try:
+            reader = make_reader(f)
+            metadata = {m.name: m.metadata for m in reader.iter_metadata()}
+            messages = {STEP_TOPIC: [], STATE_TOPIC: [], EPISODE_TOPIC: []}
+            for _, channel, message in reader.iter_messages(topics=list(messages)):
+                messages[channel.topic].append(message.data)
+        except OSError:
+            raise
+        except Exception as e:  # the mcap package's errors have no common base class
+            raise _Problem(f"not a readable MCAP file ({type(e).__name__}: {e})") from e
+    info_json = metadata.get(METADATA_NAME, {}).get(INFO_KEY)
+    if info_json is None:
+        raise _Problem(
+            f"no {METADATA_NAME!r} metadata with an {INFO_KEY!r} entry: not a causil recording"
+        )
+    info = json.loads(info_json)
+    version = info.get("format_version")
+    if version not in SUPPORTED_FORMAT_VERSIONS:
+        raise _Problem(
+            f"recording format version {version} is not supported "
+            f"(this reader reads {SUPPORTED_FORMAT_VERSIONS})"
+        )
+    obs_dim, act_dim = info["obs_dim"], info["act_dim"]
+    decoded = {topic: [json.loads(d) for d in data] for topic, data in messages.items()}
+
+    # Indexed by (episode, t), so that the order of the messages in the file does not
+    # matter (a step and its state share a log time).
+    steps = _by_number(decoded[STEP_TOPIC], STEP_TOPIC)
+    states = _by_number(decoded[STATE_TOPIC], STATE_TOPIC)
+    records = sorted(decoded[EPISODE_TOPIC], key=lambda r: r["episode"])
+    if not records:
+        raise _Problem("the recording holds no episodes")
+    if [r["episode"] for r in records] != list(range(len(records))):
+        raise _Problem(
+            f"the {EPISODE_TOPIC} messages are numbered "
+            f"{[r['episode'] for r in records]}, not 0, 1, 2, ..."
+        )
+
+    episodes = []
+    used = 0
+    for record in records:
+        k, n = record["episode"], record["steps"]
+        if n < 1:
+            raise _Problem(f"episode {k} has no steps")
+        missing = [t for t in range(n) if (k, t) not in steps or (k, t) not in states]
+        if missing:
+            raise _Problem(
+                f"episode {k} has {n} steps, but step {missing[0]} lacks its "
+                f"{STEP_TOPIC} or {STATE_TOPIC} message"
+            )
+        ep_steps = [steps[(k, t)] for t in range(n)]
+        ep_states = [states[(k, t)] for t in range(n)]
+        used += n
+        episode = _episode(record, ep_steps, ep_states, obs_dim, act_dim)
+        if episodes:
+            _check_state_sizes(episodes[0], episode)
+        episodes.append(episode)
+    if used != len(steps) or used != len(states):
+        raise _Problem(
+            f"{len(steps)} {STEP_TOPIC} and {len(states)} {STATE_TOPIC} messages, but the "
+            f"{EPISODE_TOPIC} messages account for {used} steps (an episode never closed?)"
+        )
+    return Recording(path=path, info=info, episodes=episodes)
+
+
+def _by_number(messages, topic):
+    """The messages of a topic keyed by (episode, t); a repeated key is an error."""
+    out = {}
+    for m in messages:
+        key = (m["episode"], m["t"])
+        if key in out:
+            raise _Problem(f"two {topic} messages for episode {key[0]} step {key[1]}")
+        out[key] = m
+    return out
+
+
+def _rows(values, width, name, k):
+    """Stacks per-step lists into a (T, width) float64 array, checking every length."""
+    for t, v in enumerate(values):
+        if len(v) != width:
+            raise _Problem(
+                f"episode {k} step {t}: {name} has {len(v)} numbers, expected {width}"
+            )
+    return np.array(values, dtype=np.float64).reshape(len(values), width)
+
+
+def _episode(record, steps, states, obs_dim, act_dim) -> Episode:
+    """Builds one episode from its ``/episode`` message and its step and state messages."""
+    k = record["episode"]
+    arrays = {
+        name: _rows([s[key] for s in steps], width, key, k)
+        for name, key, width in (
+            ("obs", "obs", obs_dim),
+            ("actions", "action", act_dim),
+            ("expert_actions", "expert_action", act_dim),
+            ("noise", "noise", act_dim),
+        )
+    }
+    terms = list(steps[0]["reward"])
+    for t, s in enumerate(steps):
+        if list(s["reward"]) != terms:
+            raise _Problem(
+                f"episode {k} step {t}: reward terms {list(s['reward'])}, not {terms} as at "
+                "step 0"
+            )
+    rewards = {
+        term: np.array([s["reward"][term] for s in steps], dtype=np.float64) for term in terms
+    }
+    terminated = np.array([s["terminated"] for s in steps], dtype=bool)
+    truncated = np.array([s["truncated"] for s in steps], dtype=bool)
+    done = terminated | truncated
+    if not done[-1] or done[:-1].any():
+        raise _Problem(
+            f"episode {k}: the done flags (terminated or truncated) must be set on the "
+            "last step and only there"
+        )
+
+    state_arrays = {"time": np.array([s["time"] for s in states], dtype=np.float64)}
+    for name in STATE_FIELDS[1:]:
+        width = len(states[0][name])
+        state_arrays[name] = _rows([s[name] for s in states], width, name, k)
+    if state_arrays["ctrl"].shape[1] != act_dim:
+        raise _Problem(
+            f"episode {k}: the state has {state_arrays['ctrl'].shape[1]} ctrl numbers, "
+            f"expected act_dim {act_dim}"
+        )
+
+    obs_with_final = None
+    final = record.get("final_obs")
+    if final is not None:
+        if len(final) != obs_dim:
+            raise _Problem(
+                f"episode {k}: final_obs has {len(final)} numbers, expected {obs_dim}"
+            )
+        obs_with_final = np.vstack([arrays["obs"], np.array(final, dtype=np.float64)])
+
+    return Episode(
+        index=k,
+        rewards=rewards,
+        terminated=terminated,
+        truncated=truncated,
+        states=state_arrays,
+        obs_with_final=obs_with_final,
+        record=record,
+        **arrays,
+    )
+
+
+def _check_state_sizes(first: Episode, episode: Episode):
+    """The state sizes (nq, nv, na, nu) are those of the first episode."""
+    for name in STATE_FIELDS[1:]:
+        a, b = first.states[name].shape[1], episode.states[name].shape[1]
+        if a != b:
+            raise _Problem(
+                f"episode {episode.index}: {name} has {b} numbers, but {a} in episode 0"
+            )
+
+
+def to_transitions(recording: Recording, expert_actions: bool = False) -> dict:
+    """The recording as flat transitions, one row per step over all episodes.
+
+    This is the layout of the ``imitation`` library's ``Transitions`` (and of Minari's
+    flattened datasets): ``imitation.data.types.Transitions(**t, infos=...)`` takes it.
+
+    Args:
+        recording: from :func:`load_recording`.
+        expert_actions: label the transitions with the expert's clean actions instead of
+            the executed (noisy) ones.
+
+    Returns:
+        ``obs`` (N, obs_dim), ``acts`` (N, act_dim), ``next_obs`` (N, obs_dim) float64
+        and ``dones`` (N,) bool, with N the number of steps. ``next_obs`` is the next
+        step's observation within the episode and, on an episode's last step, the
+        observation after it (the ``/episode`` message's ``final_obs``); ``dones`` is
+        True on each episode's last step.
+
+    Raises:
+        ValueError: the recording has no final observations (made by a causil that did
+            not write ``final_obs``), so the last ``next_obs`` of an episode is unknown.
+    """
+    if any(e.obs_with_final is None for e in recording.episodes):
+        raise ValueError(
+            f"{recording.path}: the recording has no final observations (its /episode "
+            "messages lack final_obs), so the next_obs of each episode's last step is "
+            "unknown; record it again with a causil that writes final_obs"
+        )
+    eps = recording.episodes
+    dones = [np.zeros(len(e), dtype=bool) for e in eps]
+    for d in dones:
+        d[-1] = True
+    return {
+        "obs": np.concatenate([e.obs for e in eps]),
+        "acts": np.concatenate([e.expert_actions if expert_actions else e.actions for e in eps]),
+        "next_obs": np.concatenate([e.obs_with_final[1:] for e in eps]),
+        "dones": np.concatenate(dones),
+    }
