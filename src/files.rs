@@ -29,9 +29,10 @@ pub fn check_output(path: &Path, force: bool) -> Result<()> {
     }
 }
 
-/// Checks that `path` is a regular file of at most `limit` bytes (a device such as
-/// /dev/zero reports no length and never ends); returns its length.
-pub fn check_input(path: &Path, limit: u64) -> Result<u64> {
+/// Checks that `path` is a regular file of at most `limit` bytes, as `what` (e.g. "a
+/// policy file") holds at most (a device such as /dev/zero reports no length and never
+/// ends); returns its length.
+pub fn check_input(path: &Path, limit: u64, what: &str) -> Result<u64> {
     let meta = fs::metadata(path).map_err(|e| Error::io(path, e))?;
     if !meta.is_file() {
         return Err(Error::file(
@@ -43,7 +44,7 @@ pub fn check_input(path: &Path, limit: u64) -> Result<u64> {
         return Err(Error::file(
             path,
             format!(
-                "{} bytes is more than this kind of file holds (limit {limit})",
+                "{} bytes is more than {what} holds (limit {limit})",
                 meta.len()
             ),
         ));

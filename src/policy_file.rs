@@ -263,7 +263,7 @@ fn encode(policy: &NetPolicy, meta: &PolicyMeta) -> std::result::Result<Vec<u8>,
 /// contiguous and do not overlap, and that every number is finite. Every problem is an
 /// [`Error::File`] naming the file.
 pub fn load(path: &Path) -> Result<(NetPolicy, PolicyMeta)> {
-    let len = crate::files::check_input(path, MAX_FILE_LEN)?;
+    let len = crate::files::check_input(path, MAX_FILE_LEN, "a policy file")?;
     let mut file = fs::File::open(path).map_err(|e| Error::io(path, e))?;
     let mut bytes = Vec::with_capacity(len as usize);
     file.read_to_end(&mut bytes)

@@ -359,7 +359,7 @@ fn an_existing_output_needs_force() {
         Ok(_) => panic!("overwrote an existing file"),
         Err(e) => e.to_string(),
     };
-    assert_mentions(&message, &path, &["already exists", "--force"]);
+    assert_mentions(&message, &path, &["exists", "--force"]);
     assert_eq!(fs::read_to_string(&path).unwrap(), "precious");
     assert!(!partial(&path).exists());
     drop(Recorder::create(&path, info(&*env, 0), true).unwrap());
@@ -598,14 +598,17 @@ fn foreign_and_inconsistent_recordings_are_refused_clearly() {
             &["episode 0 step 2: the reward total 1000000 is not the sum of its terms"],
         ),
         (
-            "an action beyond f32's range",
+            "an action whose square overflows f32",
             Edit {
                 message: Some(("/step", 5, |m| {
                     json_edit(m, |v| v["action"] = serde_json::json!([1e20]))
                 })),
                 ..Edit::default()
             },
-            &["episode 0: step 5: action[0] is 100000000000000000000, beyond f32's range"],
+            &[
+                "episode 0: step 5: action[0] is 100000000000000000000, too large",
+                "f32 squared errors",
+            ],
         ),
         (
             "a message far larger than any causil message",

@@ -51,3 +51,25 @@ fn python_mcap_reads_a_recording() {
     let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
     assert_eq!(bits(&python_returns), bits(&returns));
 }
+
+/// The Python package in `python/` (recordings as numpy arrays, policies as callables)
+/// passes its own tests against this build's binary: its readers agree with causil's
+/// files and its policy reproduces `causil eval`'s action error to 1e-5 relative.
+#[test]
+fn the_python_package_reads_causils_files() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let out = Command::new("python3")
+        .args(["-m", "unittest", "discover", "-s", "python/tests", "-v"])
+        .current_dir(root)
+        .env("PYTHONPATH", root.join("python"))
+        .env("CAUSIL_BIN", env!("CARGO_BIN_EXE_causil"))
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        out.status.success(),
+        "the Python package's tests failed:\n{stderr}"
+    );
+    assert!(stderr.contains("OK"), "{stderr}");
+    assert!(!stderr.contains("skipped"), "tests were skipped:\n{stderr}");
+}

@@ -237,9 +237,9 @@ fn resumed_run_continues_like_a_straight_one() {
     check_resume(config, 600);
 }
 
-/// With TCN noise in the loop, checkpointed 7 steps into an episode (episodes are 20
-/// steps): the resumed noise process must continue where it was, or the replay buffers
-/// part.
+/// With TCN noise in the loop (its sigma ramped up over the first 700 steps), checkpointed
+/// 7 steps into an episode (episodes are 20 steps): the resumed noise process must continue
+/// where it was, at the episode's sigma, or the replay buffers part.
 #[test]
 fn resumed_noisy_run_continues_like_a_straight_one() {
     let config = SacConfig {
@@ -249,6 +249,7 @@ fn resumed_noisy_run_continues_like_a_straight_one() {
             horizon: 1,
             dims: NoiseDims::Shared,
         },
+        noise_ramp: 700,
         ..small_config(1200, 5)
     };
     check_resume(config, 607);
@@ -435,4 +436,29 @@ fn the_shipped_half_cheetah_expert_runs() {
 #[test]
 fn the_shipped_ant_expert_runs() {
     check_shipped_expert(EnvName::Ant, 3000.0);
+}
+
+/// The noise curriculum: an episode starting at step s runs at sigma min(1, s / ramp) of
+/// the full sigma.
+#[test]
+fn the_noise_ramp_grows_linearly_to_the_full_sigma() {
+    let config = SacConfig {
+        noise: NoiseConfig {
+            sigma: 2.0,
+            horizon: 1,
+            dims: NoiseDims::Shared,
+        },
+        noise_ramp: 1000,
+        ..SacConfig::default()
+    };
+    let sigmas: Vec<f64> = [0, 250, 1000, 5000]
+        .iter()
+        .map(|&s| config.episode_noise(s).sigma)
+        .collect();
+    assert_eq!(sigmas, [0.0, 0.5, 2.0, 2.0]);
+    let flat = SacConfig {
+        noise_ramp: 0,
+        ..config
+    };
+    assert_eq!(flat.episode_noise(0).sigma, 2.0);
 }

@@ -361,7 +361,7 @@ fn shards_merged_equal_the_unsharded_sweep() {
     let err = sweep::merge(&files, &merged, false)
         .unwrap_err()
         .to_string();
-    assert!(err.contains("already exists"), "{err}");
+    assert!(err.contains("exists: pass --force"), "{err}");
     let inputs = [merged.clone(), r.config.results.clone(), files[1].clone()];
     let report = sweep::merge(&inputs, &merged, true).unwrap();
     assert_eq!((report.written, report.duplicates), (CELLS, CELLS + 10));

@@ -89,18 +89,19 @@ class Policy:
                 f"the policy takes observations of length {self.obs_dim}, (obs_dim,) or "
                 f"(N, obs_dim); got shape {obs.shape}"
             )
-        h = ((x - self.obs_mean) / self.obs_std).astype(np.float32)
-        last = len(self.layers) - 1
-        for i, (weight, bias) in enumerate(self.layers):
-            h = h @ weight.T + bias
-            if i < last:
-                h = np.where(h < 0, np.float32(0), h)
-        if self.output == "tanh":
-            with np.errstate(invalid="ignore"):
+        # Overflow and NaN are not warned about: a non-finite action is an error below.
+        with np.errstate(all="ignore"):
+            h = ((x - self.obs_mean) / self.obs_std).astype(np.float32)
+            last = len(self.layers) - 1
+            for i, (weight, bias) in enumerate(self.layers):
+                h = h @ weight.T + bias
+                if i < last:
+                    h = np.where(h < 0, np.float32(0), h)
+            if self.output == "tanh":
                 h = np.where(np.isfinite(h), np.tanh(h), np.float32(np.nan))
-        a = h.astype(np.float64)
-        if self.act_scale is not None:
-            a = self.act_offset + self.act_scale * a
+            a = h.astype(np.float64)
+            if self.act_scale is not None:
+                a = self.act_offset + self.act_scale * a
         if not np.isfinite(a).all():
             row = int(np.argwhere(~np.isfinite(a))[0][0])
             raise ValueError(

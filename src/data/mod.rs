@@ -272,8 +272,11 @@ fn check_state(
     Ok(())
 }
 
-/// Checks that `values` has `len` finite numbers within f32's range (the learners compute
-/// in f32, where a larger number is infinite).
+/// The largest magnitude a recorded number may have: the learners compute in f32, and
+/// their squared errors of anything larger overflow it (sqrt(f32::MAX), about 1.8e19).
+const MAX_MAGNITUDE: f64 = 1.844_674_3e19;
+
+/// Checks that `values` has `len` finite numbers of at most [`MAX_MAGNITUDE`].
 fn check_numbers(name: &str, values: &[f64], len: usize) -> std::result::Result<(), String> {
     if values.len() != len {
         return Err(format!(
@@ -283,9 +286,10 @@ fn check_numbers(name: &str, values: &[f64], len: usize) -> std::result::Result<
     }
     match values.iter().position(|v| !v.is_finite()) {
         Some(i) => Err(format!("{name}[{i}] is {}, not a finite number", values[i])),
-        None => match values.iter().position(|v| v.abs() > f64::from(f32::MAX)) {
+        None => match values.iter().position(|v| v.abs() > MAX_MAGNITUDE) {
             Some(i) => Err(format!(
-                "{name}[{i}] is {}, beyond f32's range (the learners compute in f32)",
+                "{name}[{i}] is {}, too large for the learners (their f32 squared errors \
+                 overflow beyond {MAX_MAGNITUDE:e})",
                 values[i]
             )),
             None => Ok(()),

@@ -40,7 +40,7 @@ impl Recording {
     /// arbitrary bytes never panic or hang.
     pub fn open(path: impl AsRef<Path>) -> Result<Recording> {
         let path = path.as_ref();
-        crate::files::check_input(path, MAX_FILE_BYTES)?;
+        crate::files::check_input(path, MAX_FILE_BYTES, "a recording")?;
         let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
         // The parser checks everything explicitly; a panic would be a bug in it, and still
         // only means that this file cannot be read.

@@ -117,6 +117,12 @@ pub struct SacConfig {
     #[arg(skip = NoiseConfig::none())]
     #[serde(default = "NoiseConfig::none")]
     pub noise: NoiseConfig,
+    /// Env steps over which the training noise grows linearly from sigma 0 to its full
+    /// sigma, each episode at the sigma of its first step (a curriculum: the robot learns
+    /// to move before it learns to move under the noise; 0: full noise from the start).
+    #[arg(long, default_value_t = 0)]
+    #[serde(default)]
+    pub noise_ramp: usize,
 }
 
 impl Default for SacConfig {
@@ -139,6 +145,7 @@ impl Default for SacConfig {
             checkpoint_minutes: 5.0,
             log_every: 1000,
             noise: NoiseConfig::none(),
+            noise_ramp: 0,
         }
     }
 }
@@ -188,6 +195,20 @@ impl SacConfig {
             return Ok(());
         };
         Err(Error::Invalid(format!("sac: {problem}")))
+    }
+
+    /// The training noise of an episode that starts at env step `step`: `noise` with its
+    /// sigma scaled by `min(1, step / noise_ramp)`.
+    pub fn episode_noise(&self, step: usize) -> NoiseConfig {
+        let share = if self.noise_ramp == 0 {
+            1.0
+        } else {
+            (step as f64 / self.noise_ramp as f64).min(1.0)
+        };
+        NoiseConfig {
+            sigma: self.noise.sigma * share,
+            ..self.noise
+        }
     }
 
     fn net(&self, output: Output) -> NetConfig {
@@ -685,7 +706,7 @@ impl Sac {
         let adam = OAdamConfig::adam(config.lr);
         let (reset_seed, noise_seed) = episode_seeds(config.seed, 0);
         let obs = env.reset(reset_seed)?;
-        let mut tcn = Tcn::new(config.noise, a);
+        let mut tcn = Tcn::new(config.episode_noise(0), a);
         tcn.reset(noise_seed);
         Ok(Sac {
             tcn,
@@ -942,6 +963,7 @@ impl Sac {
             ep.reward = Reward::default();
             let (reset_seed, noise_seed) = episode_seeds(self.config.seed, ep.index);
             ep.obs = self.env.reset(reset_seed)?;
+            self.tcn = Tcn::new(self.config.episode_noise(self.step), self.spec.act_dim);
             self.tcn.reset(noise_seed);
         }
         let t2 = Instant::now();
@@ -1210,6 +1232,9 @@ impl Sac {
         sac.env.restore(&state.sim)?;
         // The noise process is a function of the episode's seed and step: replaying its
         // first t draws puts it where the checkpoint left it.
+        let start = (state.step.checked_sub(state.episode.t))
+            .ok_or_else(|| bad("the episode is longer than the run".into()))?;
+        sac.tcn = Tcn::new(sac.config.episode_noise(start), sac.spec.act_dim);
         sac.tcn.reset(noise_seed);
         for _ in 0..state.episode.t {
             sac.tcn.sample();
