@@ -1,10 +1,11 @@
 #!/usr/bin/env bash
 # Installs everything causil needs on a fresh Debian 12 machine: MuJoCo 2.2, libclang for
 # bindgen, libtorch 1.13 with the OpenMP OpenBLAS, mimalloc (the process's malloc: libtorch
-# allocates and frees its tensors every step), a font for the plots, and the Python
+# allocates and frees its tensors every step), a font for the plots, Debian's python3-torch
+# (the same libtorch from Python: `bench train --peer` runs the paper's loops on it), and the Python
 # readers the interoperability tests use. Idempotent; run as root or with sudo available.
 set -euo pipefail
-packages=(libmujoco-dev libclang1-14 libclang-common-14-dev libtorch-dev libopenblas0-openmp libmimalloc-dev fonts-dejavu-core)
+packages=(libmujoco-dev libclang1-14 libclang-common-14-dev libtorch-dev libopenblas0-openmp libmimalloc-dev fonts-dejavu-core python3-torch)
 sudo=""
 if [ "$(id -u)" -ne 0 ]; then sudo="sudo"; fi
 missing=()

@@ -4,7 +4,9 @@
 
 use std::time::{Duration, Instant};
 
-use serde::Serialize;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
 
 use crate::env::{Ant, Env, EnvName, HalfCheetah, Robot};
 use crate::error::Result;
@@ -223,9 +225,13 @@ pub struct TrainBench {
     pub doubil_stage2_paper_ms: f64,
     /// ResiduIL (two players, OAdam).
     pub residuil_ms: f64,
-    /// The paper's PyTorch loops from Python on the same libtorch and machine: BC
-    /// 1.2-1.5 ms (1.35 taken), ResiduIL 3.9 ms, DoubIL stage 2 (K = 4) 2.8 ms, divided
-    /// by ours.
+    /// The paper's PyTorch loops from Python (`bench/peer_train.py` on Debian's
+    /// python3-torch, the libtorch causil links), when `--peer` ran them in this run.
+    pub peer: Option<PeerTimes>,
+    /// What the speedups divide: "peer measured in this run", or "constants measured once
+    /// on this kind of machine" (BC 1.35, ResiduIL 3.9, DoubIL stage 2 2.8 ms).
+    pub baseline: String,
+    /// The paper's BC loop's ms per step over ours.
     pub speedup_bc: f64,
     /// See `speedup_bc`.
     pub speedup_residuil: f64,
@@ -249,9 +255,97 @@ pub struct TrainBench {
     pub stage_s: Vec<(String, f64)>,
 }
 
+/// Milliseconds per step of the paper's loops, measured by `bench/peer_train.py`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct PeerTimes {
+    /// BC.
+    pub bc_ms: f64,
+    /// ResiduIL (one move of each player).
+    pub residuil_ms: f64,
+    /// DoubIL stage 2, the paper's loss (half of the K samples without gradient).
+    pub doubil_stage2_ms: f64,
+    /// The torch version that ran them.
+    pub torch: String,
+}
+
+/// How to run the peer: the Python interpreter with torch, and the script.
+pub struct Peer {
+    /// The interpreter (Debian's `/usr/bin/python3`, whose python3-torch is causil's
+    /// libtorch).
+    pub python: PathBuf,
+    /// `bench/peer_train.py`.
+    pub script: PathBuf,
+}
+
+/// The paper's constants, measured once on this kind of machine (the fallback baseline).
+const PAPER_MS: PeerTimes = PeerTimes {
+    bc_ms: 1.35,
+    residuil_ms: 3.9,
+    doubil_stage2_ms: 2.8,
+    torch: String::new(),
+};
+
+/// Writes the peer's data (normalised `z`, `obs`, `act` and `samples` fresh states per row,
+/// little-endian f32) and settings into `dir`, runs it for `steps` timed steps and reads
+/// its times.
+fn run_peer(
+    peer: &Peer,
+    dir: &Path,
+    data: (&[f64], &[f64], &[f64], &[f64]),
+    dims: (usize, usize, usize),
+    steps: usize,
+) -> Result<PeerTimes> {
+    let (z, obs, act, fresh) = data;
+    let (n, obs_dim, act_dim) = dims;
+    let samples = fresh.len() / (n * obs_dim);
+    let write = |name: &str, values: &[f64]| -> Result<()> {
+        let bytes: Vec<u8> = values
+            .iter()
+            .flat_map(|&v| (v as f32).to_le_bytes())
+            .collect();
+        let path = dir.join(name);
+        std::fs::write(&path, bytes).map_err(|e| crate::Error::io(&path, e))
+    };
+    write("z.f32", z)?;
+    write("obs.f32", obs)?;
+    write("act.f32", act)?;
+    write("fresh.f32", fresh)?;
+    let fit = crate::algos::FitConfig::default();
+    let residuil = crate::algos::residuil::ResiduilConfig::default();
+    let settings = serde_json::json!({
+        "rows": n, "obs_dim": obs_dim, "act_dim": act_dim, "z_dim": obs_dim,
+        "samples": samples, "batch": fit.batch, "hidden": [256, 256],
+        // The paper's optimisers: Adam with L2 weight decay 1e-3, OAdam for the game.
+        "bc": {"lr": 3e-4, "weight_decay": 1e-3},
+        "residuil": {"lr": residuil.game_lr, "betas": [0.0, 0.01],
+                     "adversary_penalty": 1e-3, "bc_reg": 0.0},
+        "doubil": {"lr": 3e-4, "weight_decay": 1e-3},
+    });
+    let path = dir.join("peer.json");
+    std::fs::write(&path, settings.to_string()).map_err(|e| crate::Error::io(&path, e))?;
+    let out = std::process::Command::new(&peer.python)
+        .arg(&peer.script)
+        .arg(dir)
+        .args(["--steps", &steps.to_string()])
+        .output()
+        .map_err(|e| crate::Error::io(&peer.python, e))?;
+    if !out.status.success() {
+        return Err(crate::Error::Invalid(format!(
+            "the peer {} failed: {}",
+            peer.script.display(),
+            String::from_utf8_lossy(&out.stderr).trim()
+        )));
+    }
+    serde_json::from_slice(&out.stdout).map_err(|e| {
+        crate::Error::Invalid(format!("the peer's output is not its JSON report: {e}"))
+    })
+}
+
 /// Runs the training benchmark on half-cheetah with `episodes` demonstrations of the
-/// shipped expert (a random 2x256 MLP if there is none yet) at the default noise.
-pub fn train(episodes: usize, steps: usize) -> Result<TrainBench> {
+/// shipped expert (a random 2x256 MLP if there is none yet) at the default noise; with
+/// `peer`, the paper's loops run on the same data in the same run and the speedups are
+/// against them, else against the constants.
+pub fn train(episodes: usize, steps: usize, peer: Option<&Peer>) -> Result<TrainBench> {
     use crate::algos::doubil::{self, Anchors};
     use crate::algos::{FitConfig, FitContext};
     use crate::data::{Recorder, Recording, RecordingInfo};
@@ -390,8 +484,52 @@ pub fn train(episodes: usize, steps: usize) -> Result<TrainBench> {
             Ok((n * samples, start.elapsed()))
         },
     )?;
+    let peer_times = match peer {
+        Some(peer) => {
+            let normalizer =
+                crate::nets::Normalizer::fit(&dataset.obs, dataset.len(), spec.obs_dim)?;
+            let norm = |rows: &[f64]| {
+                let mut rows = rows.to_vec();
+                normalizer.apply(&mut rows);
+                rows
+            };
+            let fresh = doubil::resimulate(
+                env.as_ref(),
+                &[policy.as_ref()],
+                &anchors,
+                &fresh,
+                samples,
+                0,
+            )?;
+            let peer_dir = dir.join("peer");
+            std::fs::create_dir_all(&peer_dir).map_err(|e| crate::Error::io(&peer_dir, e))?;
+            let o = spec.obs_dim;
+            let times = run_peer(
+                peer,
+                &peer_dir,
+                (
+                    &norm(&dataset.z[..n * o]),
+                    &norm(&dataset.obs[..n * o]),
+                    &dataset.act[..n * spec.act_dim],
+                    &norm(&fresh),
+                ),
+                (n, o, spec.act_dim),
+                steps,
+            );
+            let _ = std::fs::remove_dir_all(&dir);
+            Some(times?)
+        }
+        None => None,
+    };
+    let base = peer_times.clone().unwrap_or(PAPER_MS);
     let ms = |o: &crate::train::Outcome, i: usize| o.stages[i].ms_per_step;
     Ok(TrainBench {
+        baseline: if peer_times.is_some() {
+            "peer measured in this run".into()
+        } else {
+            "constants measured once on this kind of machine".into()
+        },
+        peer: peer_times,
         episodes,
         expert,
         steps,
@@ -400,10 +538,10 @@ pub fn train(episodes: usize, steps: usize) -> Result<TrainBench> {
         doubil_stage2_ms: ms(&doubil, 1),
         doubil_stage2_paper_ms: ms(&doubil_paper, 1),
         residuil_ms: ms(&residuil, 0),
-        speedup_bc: 1.35 / ms(&bc, 0),
-        speedup_residuil: 3.9 / ms(&residuil, 0),
-        speedup_doubil_stage2: 2.8 / ms(&doubil, 1),
-        speedup_doubil_stage2_paper: 2.8 / ms(&doubil_paper, 1),
+        speedup_bc: base.bc_ms / ms(&bc, 0),
+        speedup_residuil: base.residuil_ms / ms(&residuil, 0),
+        speedup_doubil_stage2: base.doubil_stage2_ms / ms(&doubil, 1),
+        speedup_doubil_stage2_paper: base.doubil_stage2_ms / ms(&doubil_paper, 1),
         resim_s: doubil.resim_s,
         resim_states_per_s: doubil.fresh_states as f64 / doubil.resim_s,
         resim_states_per_s_one_core: resim_one,

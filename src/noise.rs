@@ -24,6 +24,15 @@ pub enum NoiseDims {
     Independent,
 }
 
+impl std::fmt::Display for NoiseDims {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            NoiseDims::Shared => "shared",
+            NoiseDims::Independent => "independent",
+        })
+    }
+}
+
 /// The TCN process's parameters.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct NoiseConfig {

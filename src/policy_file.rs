@@ -64,6 +64,10 @@ pub struct PolicyMeta {
     /// files written before it was stored). Evaluating on another model is refused.
     #[serde(default)]
     pub model_hash: Option<String>,
+    /// The noise of the data it was trained on (the recording's, or SAC's training noise);
+    /// `eval --noise tcn` runs under it unless told otherwise. Absent in older files.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub noise: Option<crate::noise::NoiseConfig>,
     /// Set when the training was interrupted (Ctrl-C, SIGTERM): the stage and step it
     /// stopped at; the weights are that stage's best (or average) so far.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -88,6 +92,7 @@ impl PolicyMeta {
             data_hash: None,
             model_hash: Some(spec.model_hash.clone()),
             interrupted: None,
+            noise: None,
             config,
             created_by: concat!("causil ", env!("CARGO_PKG_VERSION")).to_string(),
         }

@@ -215,7 +215,7 @@ impl fmt::Display for Summary {
         writeln!(f, "seed      {}", self.seed)?;
         writeln!(
             f,
-            "noise     sigma {}, horizon {}, {:?} draws",
+            "noise     sigma {}, horizon {}, {} draws",
             self.noise.sigma, self.noise.horizon, self.noise.dims
         )?;
         writeln!(

@@ -209,6 +209,7 @@ pub fn train(
     // The model the demonstrations came from, whichever model DoubIL resimulated with
     // (recorded_env has checked that the two agree).
     meta.model_hash = Some(recording.info.model_hash.clone());
+    meta.noise = Some(recording.info.noise);
     if last.stop == Stop::Interrupted {
         meta.interrupted = Some(format!("{} at step {}", last.stage, last.steps));
     }

@@ -101,7 +101,7 @@ fn ctrl_c_during_record_keeps_the_complete_episodes() {
 fn the_quick_demo_compares_every_learner() {
     let dir = tempfile::tempdir().unwrap();
     let out = causil()
-        .args(["demo", "--quick", "--json", "--out-dir"])
+        .args(["demo", "--quick", "--json", "--output"])
         .arg(dir.path())
         .output()
         .unwrap();
@@ -136,4 +136,47 @@ fn the_quick_demo_compares_every_learner() {
     assert_eq!(rows[1]["bias_removed"].as_f64(), Some(0.0));
     assert!((rows[5]["bias_removed"].as_f64().unwrap() - 1.0).abs() < 1e-12);
     assert!(report["total_s"].as_f64().unwrap() > 0.0);
+}
+
+/// `bench train --peer` runs the paper's PyTorch loops (Debian's python3-torch, the same
+/// libtorch) on the same data in the same run: both sides of every ratio are measured
+/// there, and the ratio is their quotient.
+#[test]
+fn the_training_benchmark_measures_its_peer_in_the_same_run() {
+    let out = causil()
+        .args([
+            "bench",
+            "train",
+            "--episodes",
+            "2",
+            "--steps",
+            "60",
+            "--peer",
+            "--json",
+        ])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    let r: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(r["baseline"], "peer measured in this run");
+    let f = |v: &serde_json::Value| v.as_f64().unwrap();
+    for (ours, peer, speedup) in [
+        ("bc_ms", "bc_ms", "speedup_bc"),
+        ("residuil_ms", "residuil_ms", "speedup_residuil"),
+        (
+            "doubil_stage2_paper_ms",
+            "doubil_stage2_ms",
+            "speedup_doubil_stage2_paper",
+        ),
+    ] {
+        let (ours, peer, speedup) = (f(&r[ours]), f(&r["peer"][peer]), f(&r[speedup]));
+        assert!(ours > 0.0 && peer > 0.0, "{r}");
+        assert!((speedup - peer / ours).abs() < 1e-9 * speedup, "{r}");
+    }
+    assert!(
+        r["peer"]["torch"].as_str().unwrap().starts_with("1.13"),
+        "{r}"
+    );
 }

@@ -213,7 +213,7 @@ fn the_command_prints_json_and_draws_the_plot() {
     let png = dir.path().join("kappa.png");
     let out = causil(&[
         "kappa",
-        "--horizon",
+        "--horizons",
         "1,3",
         "--rollouts",
         "40",
@@ -245,7 +245,7 @@ fn the_command_prints_json_and_draws_the_plot() {
     // The table: a header and one line per horizon, with the stationary value.
     let out = causil(&[
         "kappa",
-        "--horizon",
+        "--horizons",
         "2",
         "--rollouts",
         "20",
@@ -265,7 +265,7 @@ fn the_command_prints_json_and_draws_the_plot() {
 
 #[test]
 fn the_command_rejects_bad_input_before_any_work() {
-    let out = causil(&["kappa", "--horizon", "3..1"]);
+    let out = causil(&["kappa", "--horizons", "3..1"]);
     assert_eq!(out.status.code(), Some(2), "clap's usage error");
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("ends before it starts"), "{stderr}");
@@ -278,7 +278,7 @@ fn the_command_rejects_bad_input_before_any_work() {
     assert!(stderr.contains(".png or .svg"), "{stderr}");
     assert!(out.stdout.is_empty(), "no table before the error");
 
-    let out = causil(&["kappa", "--horizon", "150..160"]);
+    let out = causil(&["kappa", "--horizons", "150..160"]);
     assert_eq!(out.status.code(), Some(1));
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("need steps > burn-in + H"), "{stderr}");

@@ -330,6 +330,17 @@ pub enum Stop {
     Interrupted,
 }
 
+impl std::fmt::Display for Stop {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Stop::Finished => "finished",
+            Stop::EarlyStopped => "early-stopped",
+            Stop::Diverged => "diverged",
+            Stop::Interrupted => "interrupted",
+        })
+    }
+}
+
 /// What a fit did.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FitReport {

@@ -38,9 +38,9 @@ pub struct DemoArgs {
     /// Seed of everything.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Where the recordings and policies go.
-    #[arg(long, default_value = "runs/demo")]
-    out_dir: PathBuf,
+    /// Folder for the recordings and policies.
+    #[arg(short, long = "output", alias = "out-dir", default_value = "runs/demo")]
+    output: PathBuf,
     /// The expert's policy file (default: the shipped expert of the env).
     #[arg(long)]
     expert: Option<PathBuf>,
@@ -52,9 +52,9 @@ pub struct DemoArgs {
 pub fn run_demo(args: DemoArgs) -> anyhow::Result<()> {
     crate::nets::init_torch(1)?;
     let base = if args.quick {
-        DemoConfig::quick(args.out_dir)
+        DemoConfig::quick(args.output)
     } else {
-        DemoConfig::standard(args.out_dir)
+        DemoConfig::standard(args.output)
     };
     let mut config = DemoConfig {
         env: args.env.unwrap_or(base.env),

@@ -38,8 +38,8 @@ pub struct DetectArgs {
     #[arg(long, default_value_t = 0.25)]
     min_agreement: f64,
     /// Instrument lag H (default: the recording's noise horizon).
-    #[arg(long)]
-    horizon: Option<usize>,
+    #[arg(long = "lag", alias = "horizon")]
+    lag: Option<usize>,
     #[command(flatten)]
     learner: LearnerArgs,
     /// Print JSON instead of text.
@@ -56,7 +56,7 @@ pub fn run(args: DetectArgs) -> anyhow::Result<()> {
         held_out: args.held_out,
         alpha: args.alpha,
         min_agreement: args.min_agreement,
-        train: args.learner.config(Algo::Bc, args.horizon, None),
+        train: args.learner.config(Algo::Bc, args.lag, None),
     };
     let mut ctx = FitContext {
         log: None,

@@ -99,6 +99,16 @@ pub struct TrainBenchArgs {
     /// Gradient steps per learner (long enough to see subnormal slow-downs: 20000).
     #[arg(long, default_value_t = 20_000)]
     steps: usize,
+    /// Also run the paper's PyTorch loops (`--peer-script`) on the same data in this run
+    /// and compare against them (else against constants measured once).
+    #[arg(long)]
+    peer: bool,
+    /// The peer's interpreter: Debian's python3, whose python3-torch is causil's libtorch.
+    #[arg(long, default_value = "/usr/bin/python3")]
+    peer_python: PathBuf,
+    /// The peer's script.
+    #[arg(long, default_value = "bench/peer_train.py")]
+    peer_script: PathBuf,
     /// Print JSON instead of text.
     #[arg(long)]
     json: bool,
@@ -141,8 +151,31 @@ pub struct RolloutReport {
     pub length_mean: f64,
     /// Mean of each reward term per episode.
     pub terms_mean: Reward,
-    /// Every episode's return and length.
-    pub per_episode: Vec<EpisodeSummary>,
+    /// Every episode's return, length, ending and reward terms.
+    pub per_episode: Vec<EpisodeRow>,
+}
+
+/// One episode of a [`RolloutReport`].
+#[derive(Serialize)]
+pub struct EpisodeRow {
+    /// The return.
+    #[serde(rename = "return")]
+    pub ret: f64,
+    /// Steps taken.
+    pub steps: usize,
+    /// Whether it ended in a terminal state (rather than at the step limit).
+    pub terminated: bool,
+    /// The reward terms' sums.
+    pub reward: Reward,
+}
+
+/// `± se`, or `(n/a)` where a standard error does not exist (a single episode).
+pub fn plus_minus(se: f64, episodes: usize) -> String {
+    if episodes < 2 {
+        "(s.e. n/a: one episode)".into()
+    } else {
+        format!("± {se:.2} (s.e.)")
+    }
 }
 
 impl RolloutReport {
@@ -169,18 +202,26 @@ impl RolloutReport {
             return_se,
             length_mean: per_episode.iter().map(|e| e.steps as f64).sum::<f64>() / n,
             terms_mean,
-            per_episode,
+            per_episode: per_episode
+                .iter()
+                .map(|e| EpisodeRow {
+                    ret: e.ret(),
+                    steps: e.steps,
+                    terminated: e.terminated,
+                    reward: e.reward,
+                })
+                .collect(),
         }
     }
 
     /// Prints the means as text.
     pub fn print_summary(&self) -> anyhow::Result<()> {
         outln!(
-            "{} x {} episodes: return {:.2} ± {:.2} (s.e.), length {:.1}",
+            "{} x {} episodes: return {:.2} {}, length {:.1}",
             self.policy,
             self.episodes,
             self.return_mean,
-            self.return_se,
+            plus_minus(self.return_se, self.episodes),
             self.length_mean
         );
         let t = &self.terms_mean;
@@ -200,7 +241,7 @@ impl RolloutReport {
         for (i, e) in self.per_episode.iter().enumerate() {
             outln!(
                 "  episode {i:>3}: return {:>10.2}  length {:>4}{}",
-                e.ret(),
+                e.ret,
                 e.steps,
                 if e.terminated { "  (terminated)" } else { "" }
             );
@@ -330,7 +371,11 @@ pub fn bench(cmd: BenchCommand) -> anyhow::Result<()> {
             Ok(())
         }
         BenchCommand::Train(args) => {
-            let r = crate::bench::train(args.episodes, args.steps)?;
+            let peer = args.peer.then(|| crate::bench::Peer {
+                python: args.peer_python.clone(),
+                script: args.peer_script.clone(),
+            });
+            let r = crate::bench::train(args.episodes, args.steps, peer.as_ref())?;
             if args.json {
                 return print_json(&r);
             }
@@ -341,20 +386,27 @@ pub fn bench(cmd: BenchCommand) -> anyhow::Result<()> {
                 r.steps
             );
             outln!(
-                "  bc               {:.3} ms/step ({:.2}x the paper's PyTorch 1.35 ms)",
+                "  bc               {:.3} ms/step ({:.2}x the paper's loop)",
                 r.bc_ms,
                 r.speedup_bc
             );
             outln!("  doubil stage 1   {:.3} ms/step", r.doubil_stage1_ms);
             outln!(
-                "  doubil stage 2   {:.3} ms/step with the variance penalty ({:.2}x the paper's 2.8 ms, which has none); --variance 0: {:.3} ms/step ({:.2}x)",
+                "  doubil stage 2   {:.3} ms/step with the variance penalty ({:.2}x the paper's loop, which has none); --variance 0: {:.3} ms/step ({:.2}x)",
                 r.doubil_stage2_ms, r.speedup_doubil_stage2, r.doubil_stage2_paper_ms, r.speedup_doubil_stage2_paper
             );
             outln!(
-                "  residuil         {:.3} ms/step ({:.2}x the paper's 3.9 ms)",
+                "  residuil         {:.3} ms/step ({:.2}x the paper's loop)",
                 r.residuil_ms,
                 r.speedup_residuil
             );
+            match &r.peer {
+                Some(p) => outln!(
+                    "  the paper's loops, measured in this run (torch {}): bc {:.3}, residuil {:.3}, doubil stage 2 {:.3} ms/step",
+                    p.torch, p.bc_ms, p.residuil_ms, p.doubil_stage2_ms
+                ),
+                None => outln!("  the paper's loops: {} (--peer runs them here)", r.baseline),
+            }
             outln!(
                 "  resimulation     {:.0} fresh states/s on all cores ({:.1} s); one core {:.0}/s vs bare env loop {:.0}/s: ratio {:.3}",
                 r.resim_states_per_s, r.resim_s, r.resim_states_per_s_one_core, r.env_steps_per_s_one_core, r.resim_ratio

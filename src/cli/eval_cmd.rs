@@ -17,7 +17,8 @@ use crate::noise::NoiseConfig;
 pub enum NoiseMode {
     /// The policy acts alone.
     None,
-    /// Under the TCN process (--sigma, --horizon, --noise-dims).
+    /// Under the TCN process (--sigma, --noise-horizon, --noise-dims; default: the noise of
+    /// the policy's training data).
     Tcn,
     /// Both, reported side by side.
     Both,
@@ -64,33 +65,62 @@ struct ActionError {
 
 #[derive(Serialize)]
 struct EvalReport {
+    /// The policy file.
     policy: String,
     algo: String,
+    env: crate::env::EnvName,
     noiseless: Option<RolloutReport>,
-    tcn: Option<(NoiseConfig, RolloutReport)>,
+    tcn: Option<TcnReport>,
     action_error: Vec<ActionError>,
+}
+
+/// The episodes under TCN and the noise they ran under.
+#[derive(Serialize)]
+struct TcnReport {
+    noise: NoiseConfig,
+    /// Where the noise came from: "flags", or "policy" (the noise of its training data).
+    noise_from: &'static str,
+    results: RolloutReport,
 }
 
 pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     let (policy, meta) = crate::policy_file::load(&args.policy)?;
     let env = meta.env.make(args.model.as_deref())?;
     crate::policy_file::check_env(&meta, env.spec())?;
-    let tcn = args.tcn.config(meta.env)?;
-    let run = |noise: NoiseConfig, label: &str| -> anyhow::Result<RolloutReport> {
+    // Without --sigma, the noise of the policy's own training data (if its file says).
+    let (tcn, noise_from) = match meta.noise {
+        Some(noise) if args.tcn.sigma.is_none() => (noise, "policy"),
+        _ => (args.tcn.config(meta.env)?, "flags"),
+    };
+    let name = args.policy.display().to_string();
+    let run = |noise: NoiseConfig| -> anyhow::Result<RolloutReport> {
         let config = EvalConfig {
             episodes: args.episodes,
             noise,
             seed: args.seed,
         };
         let episodes = evaluate(env.as_ref(), &policy, &config)?;
-        Ok(RolloutReport::new(meta.env, label.to_string(), episodes))
+        Ok(RolloutReport::new(meta.env, name.clone(), episodes))
     };
     let noiseless = match args.noise {
-        NoiseMode::None | NoiseMode::Both => Some(run(NoiseConfig::none(), "noiseless")?),
+        NoiseMode::None | NoiseMode::Both => Some(run(NoiseConfig::none())?),
         NoiseMode::Tcn => None,
     };
     let under_tcn = match args.noise {
-        NoiseMode::Tcn | NoiseMode::Both => Some((tcn, run(tcn, "tcn")?)),
+        NoiseMode::Tcn | NoiseMode::Both => {
+            if noise_from == "policy" && !args.json {
+                eprintln!(
+                    "tcn: the noise of the policy's training data (sigma {}, horizon {}, {}); \
+                     --sigma overrides it",
+                    tcn.sigma, tcn.horizon, tcn.dims
+                );
+            }
+            Some(TcnReport {
+                noise: tcn,
+                noise_from,
+                results: run(tcn)?,
+            })
+        }
         NoiseMode::None => None,
     };
     let mut errors = Vec::new();
@@ -106,8 +136,9 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         });
     }
     let report = EvalReport {
-        policy: args.policy.display().to_string(),
+        policy: name.clone(),
         algo: meta.algo.clone(),
+        env: meta.env,
         noiseless,
         tcn: under_tcn,
         action_error: errors,
@@ -117,16 +148,18 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     }
     outln!("{} ({}, {})", report.policy, report.algo, meta.env);
     if let Some(r) = &report.noiseless {
+        outln!("  noiseless:");
         r.print_summary()?;
     }
-    if let Some((noise, r)) = &report.tcn {
+    if let Some(t) = &report.tcn {
         outln!(
-            "  tcn: sigma {}, horizon {}, {:?}",
-            noise.sigma,
-            noise.horizon,
-            noise.dims
+            "  under tcn: sigma {}, horizon {}, {} draws (from the {})",
+            t.noise.sigma,
+            t.noise.horizon,
+            t.noise.dims,
+            t.noise_from
         );
-        r.print_summary()?;
+        t.results.print_summary()?;
     }
     for e in &report.action_error {
         outln!(

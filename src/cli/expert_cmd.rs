@@ -257,7 +257,7 @@ fn train(args: TrainArgs) -> anyhow::Result<()> {
             format!("best evaluation {r:.1} at step {s}")
         });
         outln!(
-            "{:?} after {} steps ({:.0} s): {best}; wrote {} (run {})",
+            "{} after {} steps ({:.0} s): {best}; wrote {} (run {})",
             outcome.finish,
             outcome.steps,
             outcome.wall_s,

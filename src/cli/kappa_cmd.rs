@@ -18,8 +18,8 @@ use crate::plot::{ImageFormat, LinePlot, Series};
 #[derive(Args)]
 pub struct KappaArgs {
     /// Horizons H: an inclusive range `1..10`, a list `1,2,5`, or both `1..3,8`.
-    #[arg(long, default_value = "1..10", value_parser = horizons)]
-    horizon: Horizons,
+    #[arg(long, alias = "horizon", default_value = "1..10", value_parser = horizons)]
+    horizons: Horizons,
     /// Rollouts per horizon.
     #[arg(long, default_value_t = KappaConfig::default().rollouts)]
     rollouts: usize,
@@ -43,7 +43,7 @@ pub struct KappaArgs {
     plot: Option<PathBuf>,
 }
 
-/// The parsed `--horizon` list (a newtype, so clap takes it as one value).
+/// The parsed `--horizons` list (a newtype, so clap takes it as one value).
 #[derive(Clone)]
 struct Horizons(Vec<usize>);
 
@@ -80,7 +80,7 @@ pub fn run(args: KappaArgs) -> anyhow::Result<()> {
     if let Some(path) = &args.plot {
         ImageFormat::from_path(path)?;
     }
-    let horizons = &args.horizon.0;
+    let horizons = &args.horizons.0;
     let rows = kappa(&config, horizons)?
         .into_iter()
         .map(|row| {

@@ -112,7 +112,7 @@ pub struct NoiseArgs {
     #[arg(long)]
     pub(crate) sigma: Option<f64>,
     /// How many past draws each step's noise carries (H): a_t = pi(s_t) + u_t + ... + u_{t-H}.
-    #[arg(long = "noise-horizon", visible_alias = "horizon", default_value_t = 1)]
+    #[arg(long = "noise-horizon", alias = "horizon", default_value_t = 1)]
     horizon: usize,
     /// One draw per step shared by every action dimension, or one per dimension.
     #[arg(long, value_enum, default_value = "shared")]
@@ -153,9 +153,40 @@ pub fn interrupt_flag() -> &'static AtomicBool {
     })
 }
 
+/// Flags renamed in 0.2 (command, old, new): the old spellings still parse, as hidden
+/// aliases, for one release.
+const RENAMED: [(&str, &str, &str); 8] = [
+    ("record", "--horizon", "--noise-horizon"),
+    ("eval", "--horizon", "--noise-horizon"),
+    ("train", "--horizon", "--lag"),
+    ("detect", "--horizon", "--lag"),
+    ("sweep", "--horizon", "--lag"),
+    ("kappa", "--horizon", "--horizons"),
+    ("plot", "--out", "--output"),
+    ("demo", "--out-dir", "--output"),
+];
+
+/// Warns on stderr about each old spelling of a renamed flag in `args`.
+fn warn_old_spellings(args: &[String]) {
+    let Some(command) = args.iter().skip(1).find(|a| !a.starts_with('-')) else {
+        return;
+    };
+    for (cmd, old, new) in RENAMED {
+        let used = args
+            .iter()
+            .any(|a| a == old || a.starts_with(&format!("{old}=")));
+        if cmd == command && used {
+            eprintln!(
+                "warning: `causil {cmd} {old}` is now `{new}`; the old spelling goes in the next release"
+            );
+        }
+    }
+}
+
 /// Parses the command line, runs the command, and maps errors to exit code 1 (2 for a
 /// usage error, as clap does; 130 after Ctrl-C).
 pub fn main() -> ExitCode {
+    warn_old_spellings(&std::env::args().collect::<Vec<_>>());
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Env(cmd) => env_cmd::run(cmd),
@@ -185,8 +216,15 @@ pub fn main() -> ExitCode {
                 .chain()
                 .any(|e| matches!(e.downcast_ref(), Some(crate::Error::Interrupted)));
             eprintln!("error: {err}");
+            // A cause that the message above already quotes (an I/O error inside "path:
+            // error") is not repeated.
+            let mut shown = err.to_string();
             for cause in err.chain().skip(1) {
-                eprintln!("  caused by: {cause}");
+                let text = cause.to_string();
+                if !shown.contains(&text) {
+                    eprintln!("  caused by: {text}");
+                }
+                shown = text;
             }
             ExitCode::from(if interrupted { 130 } else { 1 })
         }

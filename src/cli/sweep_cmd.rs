@@ -50,6 +50,9 @@ struct MergeArgs {
     /// Overwrite the output if it exists.
     #[arg(long)]
     force: bool,
+    /// Print a JSON report.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Args)]
@@ -76,8 +79,8 @@ struct RunArgs {
     #[arg(long, value_enum, default_value = "shared")]
     noise_dims: NoiseDims,
     /// Instrument lag H of the learners (default: the noise horizon).
-    #[arg(long)]
-    horizon: Option<usize>,
+    #[arg(long = "lag", alias = "horizon")]
+    lag: Option<usize>,
     /// Evaluation episodes per cell and noise setting [default: 100].
     #[arg(long)]
     eval_episodes: Option<usize>,
@@ -122,11 +125,14 @@ pub struct PlotArgs {
     #[arg(long)]
     results: PathBuf,
     /// Directory for the figures.
-    #[arg(long)]
-    out: PathBuf,
+    #[arg(short, long = "output", alias = "out")]
+    output: PathBuf,
     /// The training-settings hash to plot, when the file holds several.
     #[arg(long)]
     config: Option<String>,
+    /// Print the points and the files written as JSON instead of the table.
+    #[arg(long)]
+    json: bool,
 }
 
 /// Runs `causil sweep` or `causil sweep merge`.
@@ -139,6 +145,9 @@ pub fn run_sweep(args: SweepArgs) -> anyhow::Result<()> {
 
 fn run_merge(args: MergeArgs) -> anyhow::Result<()> {
     let report = sweep::merge(&args.inputs, &args.output, args.force)?;
+    if args.json {
+        return print_json(&report);
+    }
     outln!(
         "{}: {} rows from {} files ({} duplicates dropped)",
         args.output.display(),
@@ -175,7 +184,7 @@ fn run_cells(args: RunArgs) -> anyhow::Result<()> {
         noise_horizon: args.noise_horizon,
         noise_dims: args.noise_dims,
         learners: LearnerSettings {
-            horizon: args.horizon,
+            horizon: args.lag,
             fit: args.learner.fit,
             doubil: args.learner.doubil,
             residuil: args.learner.residuil,
@@ -279,9 +288,13 @@ fn run_cells(args: RunArgs) -> anyhow::Result<()> {
 pub fn run_plot(args: PlotArgs) -> anyhow::Result<()> {
     let rows = sweep::read_results(&args.results)?;
     let points = sweep::summarize(&rows, args.config.as_deref())?;
-    let written = sweep::plot(&points, &args.out)
+    let written = sweep::plot(&points, &args.output)
         .with_context(|| format!("plotting {}", args.results.display()))?;
-    print!("{}", sweep::table(&points));
-    outln!("wrote {} files to {}", written.len(), args.out.display());
+    if args.json {
+        let files: Vec<String> = written.iter().map(|p| p.display().to_string()).collect();
+        return print_json(&serde_json::json!({ "points": points, "files": files }));
+    }
+    outln!("{}", sweep::table(&points).trim_end());
+    outln!("wrote {} files to {}", written.len(), args.output.display());
     Ok(())
 }

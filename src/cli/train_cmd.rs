@@ -32,8 +32,8 @@ pub struct TrainArgs {
     #[arg(long)]
     force: bool,
     /// Instrument lag H (default: the recording's noise horizon).
-    #[arg(long)]
-    horizon: Option<usize>,
+    #[arg(long = "lag", alias = "horizon")]
+    lag: Option<usize>,
     /// JSON-lines training log (default: <output>.log.jsonl).
     #[arg(long)]
     log: Option<PathBuf>,
@@ -78,9 +78,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     crate::nets::init_torch(args.threads)?;
     let recording = Recording::open(&args.data)?;
     let bytes = std::fs::read(&args.data).map_err(|e| crate::Error::io(&args.data, e))?;
-    let config = args
-        .learner
-        .config(args.algo, args.horizon, args.model.clone());
+    let config = args.learner.config(args.algo, args.lag, args.model.clone());
     // Created only once the data and settings have passed their checks; removed again if
     // the run fails before writing a line.
     let mut log =
@@ -161,7 +159,7 @@ fn train_and_save(
     } else {
         for s in &outcome.stages {
             outln!(
-                "{:<14} {:>6} steps ({:?}), kept step {} with val {:.5} (bc mse {:.5}), {:.1} s, {:.3} ms/step",
+                "{:<14} {:>6} steps ({}), kept step {} with val {:.5} (bc mse {:.5}), {:.1} s, {:.3} ms/step",
                 s.stage, s.steps, s.stop, s.best_step, s.best.objective, s.best.bc_mse, s.wall_s, s.ms_per_step
             );
         }

@@ -810,16 +810,15 @@ impl Sac {
         )
     }
 
-    /// The metadata of [`Sac::policy`]'s file: algo "sac", config this run's.
+    /// The metadata of [`Sac::policy`]'s file: algo "sac", config this run's, noise the
+    /// training noise if any.
     pub fn policy_meta(&self) -> Result<PolicyMeta> {
         let config =
             serde_json::to_value(&self.config).map_err(|e| Error::Invalid(e.to_string()))?;
-        Ok(PolicyMeta::new(
-            &self.spec,
-            self.config.net(Output::Tanh),
-            "sac",
-            config,
-        ))
+        Ok(PolicyMeta {
+            noise: (self.config.noise.sigma > 0.0).then_some(self.config.noise),
+            ..PolicyMeta::new(&self.spec, self.config.net(Output::Tanh), "sac", config)
+        })
     }
 
     /// Evaluates the deterministic policy over `episodes` episodes under `noise`, seeded
@@ -1295,6 +1294,16 @@ pub enum Finish {
     Target,
     /// Ctrl-C: checkpointed, to be resumed.
     Interrupted,
+}
+
+impl std::fmt::Display for Finish {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Finish::Budget => "used its step budget",
+            Finish::Target => "reached its target return",
+            Finish::Interrupted => "interrupted",
+        })
+    }
 }
 
 /// The result of [`train`].
