@@ -180,3 +180,144 @@ fn the_training_benchmark_measures_its_peer_in_the_same_run() {
         "{r}"
     );
 }
+
+fn lqg_data(dir: &std::path::Path) -> std::path::PathBuf {
+    let data = dir.join("d.mcap");
+    let out = causil()
+        .args(["record", "--env", "lqg", "--episodes", "4", "-o"])
+        .arg(&data)
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    data
+}
+
+/// A policy file's stored configuration re-runs to the same bytes (the training is
+/// deterministic, and the configuration is all of it).
+#[test]
+fn config_from_reruns_a_stored_training_exactly() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = lqg_data(dir.path());
+    let first = dir.path().join("a.policy");
+    let out = causil()
+        .args([
+            "train", "--algo", "doubil", "--steps", "300", "--lag", "1", "--data",
+        ])
+        .arg(&data)
+        .arg("-o")
+        .arg(&first)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let again = dir.path().join("b.policy");
+    let out = causil()
+        .args(["train", "--config-from"])
+        .arg(&first)
+        .arg("--data")
+        .arg(&data)
+        .arg("-o")
+        .arg(&again)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(
+        std::fs::read(&first).unwrap(),
+        std::fs::read(&again).unwrap()
+    );
+}
+
+/// Without a terminal (a SLURM log), long work prints plain progress lines; an old flag
+/// spelling still works, with a warning.
+#[test]
+fn progress_without_a_terminal_and_old_spellings() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = lqg_data(dir.path());
+    let out = causil()
+        .args([
+            "train",
+            "--algo",
+            "bc",
+            "--steps",
+            "12000",
+            "--patience",
+            "0",
+        ])
+        .args(["--horizon", "1", "--data"])
+        .arg(&data)
+        .arg("-o")
+        .arg(dir.path().join("p.policy"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(
+        err.contains("`causil train --horizon` is now `--lag`"),
+        "{err}"
+    );
+    let lines: Vec<&str> = err.lines().filter(|l| l.contains("/12000")).collect();
+    assert!(!lines.is_empty(), "no plain progress line: {err}");
+    assert!(lines.last().unwrap().contains("12000/12000"), "{err}");
+}
+
+/// `eval --json`: objects per noise setting, each episode's return, and the TCN noise of
+/// the policy's own training data unless --sigma is given.
+#[test]
+fn eval_json_names_its_noise_and_every_episode() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("d.mcap");
+    let out = causil()
+        .args([
+            "record",
+            "--env",
+            "lqg",
+            "--episodes",
+            "3",
+            "--sigma",
+            "0.3",
+            "-o",
+        ])
+        .arg(&data)
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let policy = dir.path().join("p.policy");
+    let out = causil()
+        .args(["train", "--algo", "bc", "--steps", "100", "--data"])
+        .arg(&data)
+        .arg("-o")
+        .arg(&policy)
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let eval = |extra: &[&str]| -> serde_json::Value {
+        let out = causil()
+            .args(["eval", "--episodes", "3", "--json", "--policy"])
+            .arg(&policy)
+            .args(extra)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        serde_json::from_slice(&out.stdout).unwrap()
+    };
+    let r = eval(&[]);
+    assert_eq!(r["tcn"]["noise"]["sigma"], 0.3);
+    assert_eq!(r["tcn"]["noise_from"], "policy");
+    let episodes = r["noiseless"]["per_episode"].as_array().unwrap();
+    assert_eq!(episodes.len(), 3);
+    assert!(episodes.iter().all(|e| e["return"].is_f64()));
+    let r = eval(&["--sigma", "2"]);
+    assert_eq!(r["tcn"]["noise"]["sigma"], 2.0);
+    assert_eq!(r["tcn"]["noise_from"], "flags");
+}

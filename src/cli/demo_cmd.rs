@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use clap::Args;
 
 use super::interrupt_flag;
-use super::output::{outln, print_json};
+use super::output::{outln, print_json, progress};
 use crate::algos::FitContext;
 use crate::demo::{run, DemoConfig};
 use crate::env::EnvName;
@@ -68,18 +68,21 @@ pub fn run_demo(args: DemoArgs) -> anyhow::Result<()> {
     if let Some(sigma) = args.sigma {
         config.noise.sigma = sigma;
     }
+    let bar = progress(0, "demo");
     let mut ctx = FitContext {
         log: None,
         progress: &|stage, step, total, val| {
-            eprint!(
-                "\r  {stage}: step {step}/{total}, val {:.4}        ",
-                val.objective
-            );
+            bar.set_prefix(format!("  {stage}"));
+            bar.set_length(total as u64);
+            bar.set_position(step as u64);
+            bar.set_message(format!("val {:.4}", val.objective));
         },
         interrupted: interrupt_flag(),
     };
-    let report = run(&config, &mut ctx, &|stage| eprintln!("\n{stage} ..."))?;
-    eprintln!();
+    let report = run(&config, &mut ctx, &|stage| {
+        bar.println(format!("{stage} ..."))
+    })?;
+    bar.finish_and_clear();
     if args.json {
         print_json(&report)
     } else {

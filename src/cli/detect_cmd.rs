@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use clap::Args;
 
 use super::interrupt_flag;
-use super::output::{outln, print_json};
+use super::output::{outln, print_json, progress};
 use super::LearnerArgs;
 use crate::algos::{Algo, FitContext};
 use crate::data::Recording;
@@ -58,13 +58,18 @@ pub fn run(args: DetectArgs) -> anyhow::Result<()> {
         min_agreement: args.min_agreement,
         train: args.learner.config(Algo::Bc, args.lag, None),
     };
+    let bar = progress(0, "detect");
     let mut ctx = FitContext {
         log: None,
-        progress: &|stage, step, total, _| eprint!("\r  {stage}: {step}/{total}      "),
+        progress: &|stage, step, total, _| {
+            bar.set_prefix(stage.to_string());
+            bar.set_length(total as u64);
+            bar.set_position(step as u64);
+        },
         interrupted: interrupt_flag(),
     };
     let report = detect(&recording, &config, &mut ctx)?;
-    eprintln!();
+    bar.finish_and_clear();
     if args.json {
         return print_json(&report);
     }

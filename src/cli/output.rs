@@ -41,8 +41,21 @@ pub fn print_json(value: &impl Serialize) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// A progress bar on stderr (hidden when stderr is not a terminal).
-pub fn progress(len: u64, what: &str) -> ProgressBar {
+/// Progress on stderr: a bar on a terminal; elsewhere (a SLURM log, a notebook, CI) a
+/// plain line every [`PLAIN_EVERY`], and at the end.
+pub struct Progress {
+    bar: ProgressBar,
+    /// When the last plain line was printed; None on a terminal.
+    plain: Option<std::sync::Mutex<std::time::Instant>>,
+    start: std::time::Instant,
+}
+
+/// How often a plain progress line is printed.
+pub const PLAIN_EVERY: std::time::Duration = std::time::Duration::from_secs(5);
+
+/// A progress display of `len` steps named `what`.
+pub fn progress(len: u64, what: &str) -> Progress {
+    use std::io::IsTerminal;
     let bar = ProgressBar::new(len);
     bar.set_style(
         ProgressStyle::with_template(
@@ -51,5 +64,78 @@ pub fn progress(len: u64, what: &str) -> ProgressBar {
         .expect("valid progress template"),
     );
     bar.set_prefix(what.to_string());
-    bar
+    let now = std::time::Instant::now();
+    let terminal = std::io::stderr().is_terminal();
+    Progress {
+        plain: (!terminal).then(|| std::sync::Mutex::new(now)),
+        bar,
+        start: now,
+    }
+}
+
+impl Progress {
+    /// Sets the position.
+    pub fn set_position(&self, pos: u64) {
+        self.bar.set_position(pos);
+        self.tick(false);
+    }
+
+    /// Advances the position.
+    pub fn inc(&self, delta: u64) {
+        self.bar.inc(delta);
+        self.tick(false);
+    }
+
+    /// Sets the total.
+    pub fn set_length(&self, len: u64) {
+        self.bar.set_length(len);
+    }
+
+    /// Sets the message after the counts.
+    pub fn set_message(&self, msg: String) {
+        self.bar.set_message(msg);
+    }
+
+    /// Sets the name before the bar.
+    pub fn set_prefix(&self, prefix: String) {
+        self.bar.set_prefix(prefix);
+    }
+
+    /// Prints a line above the bar (or plainly).
+    pub fn println(&self, line: String) {
+        if self.plain.is_some() {
+            eprintln!("{line}");
+        } else {
+            self.bar.println(line);
+        }
+    }
+
+    /// Removes the bar; off a terminal, prints the final counts.
+    pub fn finish_and_clear(&self) {
+        self.tick(true);
+        self.bar.finish_and_clear();
+    }
+
+    /// Off a terminal, prints the counts if [`PLAIN_EVERY`] has passed (or `force`).
+    fn tick(&self, force: bool) {
+        let Some(last) = &self.plain else { return };
+        let mut last = last.lock().unwrap_or_else(|p| p.into_inner());
+        if force || last.elapsed() >= PLAIN_EVERY {
+            *last = std::time::Instant::now();
+            let b = &self.bar;
+            let msg = b.message();
+            eprintln!(
+                "{} {}/{} {}[{:.0} s]",
+                b.prefix(),
+                b.position(),
+                b.length().unwrap_or(0),
+                if msg.is_empty() {
+                    String::new()
+                } else {
+                    format!("{msg} ")
+                },
+                self.start.elapsed().as_secs_f64()
+            );
+        }
+    }
 }

@@ -200,14 +200,7 @@ fn run_cells(args: RunArgs) -> anyhow::Result<()> {
     };
     config.validate()?;
     let bar = progress(0, "sweep");
-    // A hidden bar (stderr not a terminal, e.g. a cluster job's log) prints nothing.
-    let say = |line: String| {
-        if bar.is_hidden() {
-            eprintln!("{line}");
-        } else {
-            bar.println(line);
-        }
-    };
+    let say = |line: String| bar.println(line);
     let current = RefCell::new(String::new());
     let event = |e: Event<'_>| match e {
         Event::Plan(plan) => {

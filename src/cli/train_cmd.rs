@@ -20,8 +20,12 @@ use crate::train::train;
 #[derive(Args)]
 pub struct TrainArgs {
     /// The learner.
-    #[arg(long, value_enum)]
-    algo: Algo,
+    #[arg(long, value_enum, required_unless_present = "config_from")]
+    algo: Option<Algo>,
+    /// Re-run the training configuration stored in this policy file (algorithm, lag,
+    /// every learner setting, model) on --data; the learner flags are then not used.
+    #[arg(long, conflicts_with = "algo")]
+    config_from: Option<PathBuf>,
     /// The recording (from `causil record`).
     #[arg(long)]
     data: PathBuf,
@@ -78,7 +82,11 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     crate::nets::init_torch(args.threads)?;
     let recording = Recording::open(&args.data)?;
     let bytes = std::fs::read(&args.data).map_err(|e| crate::Error::io(&args.data, e))?;
-    let config = args.learner.config(args.algo, args.lag, args.model.clone());
+    let config = match (&args.config_from, args.algo) {
+        (Some(path), _) => stored_config(path)?,
+        (None, Some(algo)) => args.learner.config(algo, args.lag, args.model.clone()),
+        (None, None) => unreachable!("clap requires --algo or --config-from"),
+    };
     // Created only once the data and settings have passed their checks; removed again if
     // the run fails before writing a line.
     let mut log =
@@ -100,6 +108,18 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     result?;
     flushed?;
     Ok(())
+}
+
+/// The training configuration a policy file stores.
+fn stored_config(path: &std::path::Path) -> anyhow::Result<crate::train::TrainConfig> {
+    let (_, meta) = crate::policy_file::load(path)?;
+    serde_json::from_value(meta.config).map_err(|e| {
+        anyhow::anyhow!(
+            "{}: holds no training configuration causil can re-run ({} policy: {e})",
+            path.display(),
+            meta.algo
+        )
+    })
 }
 
 /// Whether `a` and `b` name one existing file.
