@@ -56,6 +56,9 @@ pub struct PolicyMeta {
     pub act_dim: usize,
     /// The network's shape.
     pub net: NetConfig,
+    /// The hidden layers' activation (causil's networks use ReLU throughout).
+    #[serde(default = "relu")]
+    pub activation: String,
     /// The algorithm that trained it: "bc", "doubil", "residuil", "sac", ...
     pub algo: String,
     /// Hash of the training data, when it came from a recording.
@@ -88,6 +91,7 @@ impl PolicyMeta {
             obs_dim: spec.obs_dim,
             act_dim: spec.act_dim,
             net,
+            activation: relu(),
             algo: algo.to_string(),
             data_hash: None,
             model_hash: Some(spec.model_hash.clone()),
@@ -97,6 +101,11 @@ impl PolicyMeta {
             created_by: concat!("causil ", env!("CARGO_PKG_VERSION")).to_string(),
         }
     }
+}
+
+/// The activation of every causil network's hidden layers.
+fn relu() -> String {
+    "relu".into()
 }
 
 /// Checks that a policy fits an environment: same environment, model (when the file names
@@ -176,6 +185,12 @@ fn check_meta_fits(meta: &PolicyMeta, policy: &NetPolicy) -> std::result::Result
             meta.act_dim,
             policy.obs_dim(),
             policy.act_dim()
+        ));
+    }
+    if meta.activation != "relu" {
+        return Err(format!(
+            "metadata says the hidden activation is {:?}; causil's networks use relu",
+            meta.activation
         ));
     }
     if meta.net != policy.config() {

@@ -270,3 +270,25 @@ fn restore_rejects_a_state_of_another_model() {
         "{err}"
     );
 }
+
+/// Every observation and action number has a name (env info, detect's report), one per
+/// number, none empty or repeated.
+#[test]
+fn observations_and_actions_are_named() {
+    for name in [EnvName::HalfCheetah, EnvName::Ant, EnvName::Lqg] {
+        let env = name.make(None).unwrap();
+        let spec = env.spec();
+        for (names, len) in [
+            (&spec.obs_names, spec.obs_dim),
+            (&spec.act_names, spec.act_dim),
+        ] {
+            assert_eq!(names.len(), len, "{name}: {names:?}");
+            assert!(names.iter().all(|n| !n.is_empty()), "{name}: {names:?}");
+            let unique: std::collections::BTreeSet<_> = names.iter().collect();
+            assert_eq!(unique.len(), len, "{name}: repeated names in {names:?}");
+        }
+    }
+    let ant = EnvName::Ant.make(None).unwrap();
+    assert_eq!(ant.spec().obs_names[0], "torso z");
+    assert_eq!(ant.spec().obs_names[27], "torso contact torque x");
+}

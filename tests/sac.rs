@@ -45,6 +45,8 @@ impl PointMass {
                 max_steps: 20,
                 model_hash: "test-point-mass".into(),
                 ctrl_cost: w,
+                obs_names: vec!["x".into()],
+                act_names: vec!["push".into()],
             },
             x: 0.0,
             t: 0,

@@ -86,10 +86,12 @@ pub fn run(args: DetectArgs) -> anyhow::Result<()> {
         report.p_value,
         report.agreement
     );
+    let names = recording.info.env.make(None)?.spec().obs_names.clone();
     for r in &report.regions {
         outln!(
-            "  largest where obs[{}] in [{:.3}, {:.3}]: {:.2}x the mean gap",
+            "  largest where obs[{}] ({}) in [{:.3}, {:.3}]: {:.2}x the mean gap",
             r.dim,
+            names.get(r.dim).map_or("?", String::as_str),
             r.low,
             r.high,
             r.relative_gap

@@ -273,6 +273,8 @@ pub fn run(cmd: EnvCommand) -> anyhow::Result<()> {
             outln!("dt           {} s ({} physics steps)", s.dt, s.frame_skip);
             outln!("episode      {} steps", s.max_steps);
             outln!("model hash   {}", s.model_hash);
+            outln!("obs names    {}", s.obs_names.join(", "));
+            outln!("act names    {}", s.act_names.join(", "));
             if let Some(v) = &info.mujoco {
                 outln!("mujoco       {v}");
             }

@@ -10,7 +10,7 @@
 
 use super::mujoco::Robot;
 use super::{EnvName, Reward};
-use crate::sim::Data;
+use crate::sim::{Data, Model};
 
 /// The ant robot (see `models/ant.xml`).
 pub struct Ant;
@@ -46,6 +46,30 @@ impl Robot for Ant {
         out.extend_from_slice(&data.qpos()[2..]);
         out.extend_from_slice(data.qvel());
         out.extend(clipped_contacts(data));
+    }
+
+    fn obs_names(model: &Model) -> Vec<String> {
+        let hinges = &Self::JOINTS[1..];
+        let root = ["torso z", "torso qw", "torso qx", "torso qy", "torso qz"];
+        let root_vel = [
+            "torso vx", "torso vy", "torso vz", "torso wx", "torso wy", "torso wz",
+        ];
+        let forces = [
+            "torque x", "torque y", "torque z", "force x", "force y", "force z",
+        ];
+        let bodies = model.body_names();
+        root.iter()
+            .map(|r| r.to_string())
+            .chain(hinges.iter().map(|j| format!("{j} angle")))
+            .chain(root_vel.iter().map(|r| r.to_string()))
+            .chain(hinges.iter().map(|j| format!("{j} velocity")))
+            .chain(
+                bodies
+                    .iter()
+                    .skip(1)
+                    .flat_map(|b| forces.iter().map(move |f| format!("{b} contact {f}"))),
+            )
+            .collect()
     }
 
     fn after_step(data: &mut Data) {

@@ -3,7 +3,7 @@
 
 use super::mujoco::Robot;
 use super::{EnvName, Reward};
-use crate::sim::Data;
+use crate::sim::{Data, Model};
 
 /// The half-cheetah robot (see `models/half_cheetah.xml`).
 pub struct HalfCheetah;
@@ -26,6 +26,12 @@ impl Robot for HalfCheetah {
     fn observe(data: &Data, out: &mut Vec<f64>) {
         out.extend_from_slice(&data.qpos()[1..]);
         out.extend_from_slice(data.qvel());
+    }
+
+    fn obs_names(_model: &Model) -> Vec<String> {
+        let positions = Self::JOINTS[1..].iter().map(|j| format!("{j} position"));
+        let velocities = Self::JOINTS.iter().map(|j| format!("{j} velocity"));
+        positions.chain(velocities).collect()
     }
 
     fn health(_data: &Data) -> (Reward, bool) {

@@ -112,6 +112,8 @@ impl Lqg {
             max_steps: config.max_steps,
             model_hash: hash,
             ctrl_cost: config.r,
+            obs_names: vec!["position".into(), "velocity".into()],
+            act_names: vec!["force".into()],
         };
         Lqg {
             config,

@@ -109,6 +109,10 @@ pub struct EnvSpec {
     pub model_hash: String,
     /// Weight w of the reward's control term `-w |clamp(a)|^2`.
     pub ctrl_cost: f64,
+    /// What each observation number is (obs_dim), e.g. "bthigh angle", "rootx velocity".
+    pub obs_names: Vec<String>,
+    /// What each action number drives (act_dim): the actuated joint.
+    pub act_names: Vec<String>,
 }
 
 impl EnvSpec {

@@ -39,6 +39,8 @@ pub trait Robot: Send + Sync + 'static {
     fn x_position(data: &Data) -> f64;
     /// Appends the observation of `data` to `out`.
     fn observe(data: &Data, out: &mut Vec<f64>);
+    /// What each number of the observation is (OBS_DIM names), from the model's names.
+    fn obs_names(model: &Model) -> Vec<String>;
     /// Post-step computations the observation needs (e.g. contact forces).
     fn after_step(_data: &mut Data) {}
     /// The contact cost and healthy bonus of the state after a step, and whether the
@@ -86,6 +88,8 @@ impl<R: Robot> MjEnv<R> {
             max_steps: MAX_STEPS,
             model_hash,
             ctrl_cost: R::CTRL_COST,
+            obs_names: R::obs_names(&model),
+            act_names: R::ACTUATED.iter().map(|j| j.to_string()).collect(),
         };
         let mut env = MjEnv {
             data: Data::new(&model)?,
