@@ -45,8 +45,8 @@ pub fn print_json(value: &impl Serialize) -> anyhow::Result<()> {
 /// plain line every [`PLAIN_EVERY`], and at the end.
 pub struct Progress {
     bar: ProgressBar,
-    /// When the last plain line was printed; None on a terminal.
-    plain: Option<std::sync::Mutex<std::time::Instant>>,
+    /// When the last plain line was printed, and at which position; None on a terminal.
+    plain: Option<std::sync::Mutex<(std::time::Instant, u64)>>,
     start: std::time::Instant,
 }
 
@@ -67,7 +67,7 @@ pub fn progress(len: u64, what: &str) -> Progress {
     let now = std::time::Instant::now();
     let terminal = std::io::stderr().is_terminal();
     Progress {
-        plain: (!terminal).then(|| std::sync::Mutex::new(now)),
+        plain: (!terminal).then(|| std::sync::Mutex::new((now, 0))),
         bar,
         start: now,
     }
@@ -116,13 +116,15 @@ impl Progress {
         self.bar.finish_and_clear();
     }
 
-    /// Off a terminal, prints the counts if [`PLAIN_EVERY`] has passed (or `force`).
+    /// Off a terminal, prints the counts if [`PLAIN_EVERY`] has passed (or, with `force`,
+    /// if they changed since the last line).
     fn tick(&self, force: bool) {
         let Some(last) = &self.plain else { return };
         let mut last = last.lock().unwrap_or_else(|p| p.into_inner());
-        if force || last.elapsed() >= PLAIN_EVERY {
-            *last = std::time::Instant::now();
-            let b = &self.bar;
+        let b = &self.bar;
+        let due = last.0.elapsed() >= PLAIN_EVERY;
+        if due || (force && b.position() != last.1) {
+            *last = (std::time::Instant::now(), b.position());
             let msg = b.message();
             eprintln!(
                 "{} {}/{} {}[{:.0} s]",
