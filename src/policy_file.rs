@@ -36,7 +36,7 @@ const MAX_HEADER_LEN: u64 = 100_000_000;
 
 /// The largest file accepted, in bytes (a 2 x 256 policy takes about 300 kB; this is
 /// room for networks a thousand times larger, and keeps a wrong file from filling memory).
-const MAX_FILE_LEN: u64 = 1 << 30;
+pub const MAX_FILE_LEN: u64 = 1 << 30;
 
 /// The key of causil's metadata inside the header's `__metadata__`.
 const META_KEY: &str = "causil";
@@ -288,7 +288,12 @@ pub fn load(path: &Path) -> Result<(NetPolicy, PolicyMeta)> {
     let mut bytes = Vec::with_capacity(len as usize);
     file.read_to_end(&mut bytes)
         .map_err(|e| Error::io(path, e))?;
-    decode(&bytes).map_err(|problem| Error::file(path, problem))
+    from_bytes(path, &bytes)
+}
+
+/// Parses a policy file's bytes, checked as [`load`] checks them; errors name `path`.
+pub fn from_bytes(path: &Path, bytes: &[u8]) -> Result<(NetPolicy, PolicyMeta)> {
+    decode(bytes).map_err(|problem| Error::file(path, problem))
 }
 
 /// Parses a whole file; errors are the problem, without the path.

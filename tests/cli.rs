@@ -321,3 +321,38 @@ fn eval_json_names_its_noise_and_every_episode() {
     assert_eq!(r["tcn"]["noise"]["sigma"], 2.0);
     assert_eq!(r["tcn"]["noise_from"], "flags");
 }
+
+/// A binary moved away from the source tree (as `cargo install` leaves it) still has its
+/// experts and models, run from an unrelated directory; the recording names the expert
+/// relative to the project, with no path of this machine.
+#[test]
+fn a_moved_binary_records_with_its_shipped_expert() {
+    let dir = tempfile::tempdir().unwrap();
+    let bin = dir.path().join("bin/causil");
+    std::fs::create_dir_all(bin.parent().unwrap()).unwrap();
+    std::fs::copy(env!("CARGO_BIN_EXE_causil"), &bin).unwrap();
+    let elsewhere = dir.path().join("elsewhere");
+    std::fs::create_dir_all(&elsewhere).unwrap();
+    let out = Command::new(&bin)
+        .args([
+            "record",
+            "--env",
+            "half-cheetah",
+            "--episodes",
+            "1",
+            "-o",
+            "x.mcap",
+        ])
+        .current_dir(&elsewhere)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let recording = causil::data::Recording::open(elsewhere.join("x.mcap")).unwrap();
+    assert_eq!(recording.info.expert, "models/experts/half-cheetah.policy");
+    let training = recording.info.expert_training.unwrap();
+    assert!(training.starts_with("sac without noise"), "{training}");
+}

@@ -400,17 +400,10 @@ fn mean_of(env: &dyn Env, policy: &dyn Policy, seed: u64) -> f64 {
     s.iter().map(|s| s.ret()).sum::<f64>() / s.len() as f64
 }
 
-/// A shipped expert loads, gives the same returns twice for a seed, and reaches its
-/// target (mean of 10 noiseless episodes), far above a uniform random policy. Fails with
-/// the training command while the file does not exist.
+/// A shipped expert (compiled into the binary) loads, gives the same returns twice for a
+/// seed, and reaches its target (mean of 10 noiseless episodes), far above a uniform
+/// random policy.
 fn check_shipped_expert(env_name: EnvName, target: f64) {
-    let path = causil::expert::shipped_path(env_name);
-    assert!(
-        path.is_file(),
-        "{} is missing: train it with causil expert train --env {env_name} --steps 600000 --seed 1 --run-dir runs/sac-{env_name} -o {}",
-        path.display(),
-        path.display()
-    );
     let env = env_name.make(None).unwrap();
     let expert = causil::expert::load(env.spec(), None).unwrap();
     let spec = env.spec().clone();

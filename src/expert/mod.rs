@@ -47,11 +47,20 @@ fn training(meta: &crate::policy_file::PolicyMeta) -> String {
     }
 }
 
-/// Where the shipped expert of `env` lives (`models/experts/<env>.policy`).
-pub fn shipped_path(env: EnvName) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("models/experts")
-        .join(format!("{}.policy", env.as_str()))
+/// The shipped expert of `env` (`models/experts/<env>.policy`), compiled into the binary
+/// like the models, so that an installed or moved binary has it: its name and bytes.
+pub fn shipped(env: EnvName) -> Option<(&'static str, &'static [u8])> {
+    match env {
+        EnvName::HalfCheetah => Some((
+            "models/experts/half-cheetah.policy",
+            include_bytes!("../../models/experts/half-cheetah.policy"),
+        )),
+        EnvName::Ant => Some((
+            "models/experts/ant.policy",
+            include_bytes!("../../models/experts/ant.policy"),
+        )),
+        EnvName::Lqg => None,
+    }
 }
 
 /// The expert for the environment of `spec`: the file `path` if given, else the shipped
@@ -69,26 +78,22 @@ pub fn load(spec: &EnvSpec, path: Option<&Path>) -> Result<Expert> {
             training: "the optimal controller of the LQG system (Riccati)".into(),
         });
     }
-    let (path, description) = match path {
-        Some(p) => (p.to_path_buf(), p.display().to_string()),
+    // The shipped expert is named relative to the project, so that no file written with
+    // it holds a path of this machine; its hash identifies it.
+    let (path, bytes, description) = match path {
+        Some(p) => {
+            crate::files::check_input(p, crate::policy_file::MAX_FILE_LEN, "a policy file")?;
+            let bytes = std::fs::read(p).map_err(|e| Error::io(p, e))?;
+            (p.to_path_buf(), bytes, p.display().to_string())
+        }
         None => {
-            let p = shipped_path(env);
-            if !p.is_file() {
-                return Err(Error::file(
-                    &p,
-                    format!(
-                        "no shipped expert for {env}: pass --expert FILE (train one with `causil expert train --env {env}`)"
-                    ),
-                ));
-            }
-            // Named relative to the project, so that no file written with it holds a path
-            // of this machine; its hash identifies it.
-            let name = format!("models/experts/{}.policy", env.as_str());
-            (p, name)
+            let (name, bytes) = shipped(env).ok_or_else(|| {
+                Error::Invalid(format!("no shipped expert for {env}: pass --expert FILE"))
+            })?;
+            (PathBuf::from(name), bytes.to_vec(), name.to_string())
         }
     };
-    let bytes = std::fs::read(&path).map_err(|e| Error::io(&path, e))?;
-    let (policy, meta) = crate::policy_file::load(&path)?;
+    let (policy, meta) = crate::policy_file::from_bytes(&path, &bytes)?;
     crate::policy_file::check_env(&meta, spec).map_err(|e| Error::file(&path, e.to_string()))?;
     Ok(Expert {
         policy: Box::new(policy),
