@@ -1,11 +1,11 @@
 """Tests of causil_py against files written by the causil binary.
 
-The binary is taken from $CAUSIL_BIN (default /work/main/target/release/causil). For each of
+The binary is taken from $CAUSIL_BIN (default: the project's target/release/causil). For each of
 LQG and half-cheetah, in a temporary directory: a small recording is made, a BC policy is
 trained on it, and what causil says about them (``inspect --json``, ``eval --json``,
 ``env info --json``) is compared with what causil_py reads and computes.
 
-Run: cd /work/main && PYTHONPATH=python python3 -m unittest discover -s python/tests -v
+Run from the project root: PYTHONPATH=python python3 -m unittest discover -s python/tests -v
 """
 
 import json
@@ -14,7 +14,6 @@ import os
 import shutil
 import subprocess
 import tempfile
-import time
 import unittest
 from pathlib import Path
 
@@ -24,17 +23,13 @@ from mcap.writer import Writer
 
 from causil_py import load_policy, load_recording, to_transitions
 
-CAUSIL_BIN = os.environ.get("CAUSIL_BIN", "/work/main/target/release/causil")
+CAUSIL_BIN = os.environ.get(
+    "CAUSIL_BIN",
+    os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "target", "release", "causil"),
+)
 REPO = Path(__file__).resolve().parents[2]
-#: How long to wait for the binary when it is missing (it may be being rebuilt).
-BINARY_WAIT_S = 180
-
-
 def causil(*args, cwd):
-    """Runs the causil binary; returns its stdout. Waits for the binary if it is missing."""
-    deadline = time.monotonic() + BINARY_WAIT_S
-    while not os.path.exists(CAUSIL_BIN) and time.monotonic() < deadline:
-        time.sleep(5)
+    """Runs the causil binary; returns its stdout."""
     if not os.path.exists(CAUSIL_BIN):
         raise RuntimeError(f"no causil binary at {CAUSIL_BIN} (set CAUSIL_BIN)")
     done = subprocess.run(
