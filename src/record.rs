@@ -54,11 +54,19 @@ pub fn record(
     // compressing one episode overlaps with simulating the next.
     let first = recorder.episodes();
     let (send, receive) = std::sync::mpsc::sync_channel::<Episode>(1);
+    // The scene of each step is drawn from its recorded state, restored in an env of its
+    // own on the writer's thread.
+    let mut scratch = recorder.info().scene.then(|| env.fork()).transpose()?;
+    let dt = env.spec().dt;
     let target = &mut *recorder;
     std::thread::scope(|scope| {
         let writer = scope.spawn(move || -> Result<()> {
             for episode in receive {
-                target.write_episode(&episode)?;
+                let scenes = match scratch.as_mut() {
+                    Some(env) => scenes(env.as_mut(), &episode, target.next_start_s(), dt)?,
+                    None => Vec::new(),
+                };
+                target.write_episode_scene(&episode, &scenes)?;
             }
             Ok(())
         });
@@ -140,6 +148,28 @@ impl Stats {
             max: values.iter().copied().fold(f64::NEG_INFINITY, f64::max),
         }
     }
+}
+
+/// The `foxglove.SceneUpdate` of every step of `episode`, from its recorded states
+/// restored into `env`; the episode's first step is at log time `start` seconds.
+fn scenes(
+    env: &mut dyn Env,
+    episode: &Episode,
+    start: f64,
+    dt: f64,
+) -> Result<Vec<serde_json::Value>> {
+    episode
+        .steps
+        .iter()
+        .map(|step| {
+            let state = step.state.as_ref().ok_or_else(|| {
+                Error::Invalid("a scene needs the recorded states (capture them)".into())
+            })?;
+            env.restore(state)?;
+            let time = start + step.t as f64 * dt;
+            Ok(crate::data::scene::scene_update(time, &env.geoms()))
+        })
+        .collect()
 }
 
 /// What a recording holds, as `causil inspect` prints it (text via `Display`, or JSON).

@@ -317,9 +317,16 @@ fn eval_json_names_its_noise_and_every_episode() {
     let episodes = r["noiseless"]["per_episode"].as_array().unwrap();
     assert_eq!(episodes.len(), 3);
     assert!(episodes.iter().all(|e| e["return"].is_f64()));
-    let r = eval(&["--sigma", "2"]);
+    let watched = dir.path().join("watch.mcap");
+    let r = eval(&["--sigma", "2", "--record-to", watched.to_str().unwrap()]);
     assert_eq!(r["tcn"]["noise"]["sigma"], 2.0);
     assert_eq!(r["tcn"]["noise_from"], "flags");
+    // --record-to: the policy's episodes under that noise, with the scene topic.
+    let recording = causil::data::Recording::open(&watched).unwrap();
+    assert!(recording.info.scene);
+    assert_eq!(recording.info.noise.sigma, 2.0);
+    assert_eq!(recording.episodes.len(), 3);
+    assert_eq!(recording.info.expert, policy.display().to_string());
 }
 
 /// A binary moved away from the source tree (as `cargo install` leaves it) still has its

@@ -990,3 +990,142 @@ fn the_small_recording_for_fuzzing_is_valid() {
     assert_eq!(recording.episodes.len(), 2);
     assert_eq!(recording.steps(), 24);
 }
+
+/// Asserts that `value` has every key in `keys`.
+fn has_keys(value: &serde_json::Value, keys: &[&str], what: &str) {
+    for key in keys {
+        assert!(value.get(key).is_some(), "{what} lacks {key}: {value}");
+    }
+}
+
+/// A primitive's pose, size and colour, with the fields the published
+/// `foxglove.SceneUpdate` schema requires.
+fn check_primitive(p: &serde_json::Value, extra: &[&str]) {
+    has_keys(p, &["pose", "size", "color"], "primitive");
+    has_keys(p, extra, "primitive");
+    has_keys(&p["pose"], &["position", "orientation"], "pose");
+    has_keys(&p["pose"]["position"], &["x", "y", "z"], "position");
+    has_keys(
+        &p["pose"]["orientation"],
+        &["x", "y", "z", "w"],
+        "orientation",
+    );
+    has_keys(&p["size"], &["x", "y", "z"], "size");
+    has_keys(&p["color"], &["r", "g", "b", "a"], "color");
+}
+
+/// `record --scene`: a `/scene` message per step in the published `foxglove.SceneUpdate`
+/// shape (every field its schema requires), whose cylinders (the half-cheetah's capsules)
+/// sit where MuJoCo's forward kinematics of the recorded qpos puts the capsule geoms, with
+/// their orientation; the rest of the file reads as before.
+#[test]
+fn the_scene_topic_draws_the_recorded_states() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("scene.mcap");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_causil"))
+        .args([
+            "record",
+            "--env",
+            "half-cheetah",
+            "--episodes",
+            "1",
+            "--scene",
+            "-o",
+        ])
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let recording = Recording::open(&path).unwrap();
+    assert!(recording.info.scene);
+    let steps = &recording.episodes[0].steps;
+    let bytes = fs::read(&path).unwrap();
+    let scenes: Vec<(String, serde_json::Value)> = mcap::MessageStream::new(&bytes)
+        .unwrap()
+        .map(|m| m.unwrap())
+        .filter(|m| m.channel.topic == "/scene")
+        .map(|m| {
+            let schema = m.channel.schema.as_ref().unwrap().name.clone();
+            (schema, serde_json::from_slice(&m.data).unwrap())
+        })
+        .collect();
+    assert_eq!(scenes.len(), steps.len());
+    let mut env = EnvName::HalfCheetah.make(None).unwrap();
+    let capsules = 8; // torso, head, and three segments per leg
+    for (step, (schema, scene)) in steps.iter().zip(&scenes).step_by(97) {
+        assert_eq!(schema, "foxglove.SceneUpdate");
+        has_keys(scene, &["deletions", "entities"], "SceneUpdate");
+        let entity = &scene["entities"][0];
+        has_keys(
+            entity,
+            &[
+                "timestamp",
+                "frame_id",
+                "id",
+                "lifetime",
+                "frame_locked",
+                "metadata",
+                "arrows",
+                "cubes",
+                "spheres",
+                "cylinders",
+                "lines",
+                "triangles",
+                "texts",
+                "models",
+            ],
+            "SceneEntity",
+        );
+        let nsec = entity["timestamp"]["nsec"].as_u64().unwrap();
+        assert!(nsec < 1_000_000_000 && entity["timestamp"]["sec"].is_u64());
+        let cylinders = entity["cylinders"].as_array().unwrap();
+        assert_eq!(cylinders.len(), capsules);
+        assert_eq!(entity["spheres"].as_array().unwrap().len(), 2 * capsules);
+        assert_eq!(entity["cubes"].as_array().unwrap().len(), 1, "the floor");
+        for c in cylinders {
+            check_primitive(c, &["bottom_scale", "top_scale"]);
+        }
+        env.restore(step.state.as_ref().unwrap()).unwrap();
+        let geoms: Vec<_> = env
+            .geoms()
+            .into_iter()
+            .filter(|g| g.shape.kind == 3)
+            .collect();
+        for (g, c) in geoms.iter().zip(cylinders) {
+            let p = &c["pose"]["position"];
+            let at = [&p["x"], &p["y"], &p["z"]].map(|v| v.as_f64().unwrap());
+            for k in 0..3 {
+                assert!(
+                    (at[k] - g.position[k]).abs() < 1e-12,
+                    "{at:?} vs {:?}",
+                    g.position
+                );
+            }
+            let o = &c["pose"]["orientation"];
+            let [x, y, z, w] = [&o["x"], &o["y"], &o["z"], &o["w"]].map(|v| v.as_f64().unwrap());
+            // The quaternion's rotation matrix, row-major, against MuJoCo's geom_xmat.
+            let m = [
+                1.0 - 2.0 * (y * y + z * z),
+                2.0 * (x * y - z * w),
+                2.0 * (x * z + y * w),
+                2.0 * (x * y + z * w),
+                1.0 - 2.0 * (x * x + z * z),
+                2.0 * (y * z - x * w),
+                2.0 * (x * z - y * w),
+                2.0 * (y * z + x * w),
+                1.0 - 2.0 * (x * x + y * y),
+            ];
+            for k in 0..9 {
+                assert!(
+                    (m[k] - g.rotation[k]).abs() < 1e-9,
+                    "{m:?} vs {:?}",
+                    g.rotation
+                );
+            }
+        }
+    }
+}

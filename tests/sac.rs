@@ -101,6 +101,9 @@ impl Env for PointMass {
     fn fork(&self) -> causil::Result<Box<dyn Env>> {
         Ok(Box::new(self.clone()))
     }
+    fn geoms(&self) -> Vec<causil::env::Geom> {
+        Vec::new()
+    }
 }
 
 /// Small networks and a short warm-up: enough for the point mass.

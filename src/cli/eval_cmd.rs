@@ -48,6 +48,13 @@ pub struct EvalArgs {
     /// Seed of the evaluation episodes.
     #[arg(long, default_value_t = 12345)]
     seed: u64,
+    /// Also record the policy's episodes under TCN (as `record` records an expert's, with
+    /// the `/scene` topic) to this MCAP file, to watch it in Foxglove beside another's.
+    #[arg(long)]
+    record_to: Option<PathBuf>,
+    /// Overwrite the --record-to file if it exists.
+    #[arg(long)]
+    force: bool,
     /// Print JSON instead of text.
     #[arg(long)]
     json: bool,
@@ -123,6 +130,9 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         }
         NoiseMode::None => None,
     };
+    if let Some(path) = &args.record_to {
+        record_policy(path, args.force, env.as_ref(), &policy, &name, tcn, &args)?;
+    }
     let mut errors = Vec::new();
     for file in &args.test {
         let recording = Recording::open(file)?;
@@ -170,5 +180,46 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
             e.steps
         );
     }
+    Ok(())
+}
+
+/// Records `args.episodes` episodes of the policy under `noise` into `path`, with the
+/// scene topic.
+fn record_policy(
+    path: &std::path::Path,
+    force: bool,
+    env: &dyn crate::env::Env,
+    policy: &crate::net_policy::NetPolicy,
+    name: &str,
+    noise: NoiseConfig,
+    args: &EvalArgs,
+) -> anyhow::Result<()> {
+    let bytes = std::fs::read(&args.policy).map_err(|e| crate::Error::io(&args.policy, e))?;
+    let info = crate::data::RecordingInfo {
+        scene: true,
+        ..crate::data::RecordingInfo::new(
+            env.spec(),
+            noise,
+            name,
+            crate::env::short_hash(&bytes),
+            args.seed,
+        )
+    };
+    let mut recorder = crate::data::Recorder::create(path, info, force)?;
+    let config = crate::record::RecordConfig {
+        episodes: args.episodes,
+        noise,
+        seed: args.seed,
+    };
+    let mut env = env.fork()?;
+    crate::record::record(
+        env.as_mut(),
+        policy,
+        &config,
+        &mut recorder,
+        super::interrupt_flag(),
+        &|_, _| {},
+    )?;
+    recorder.finish()?;
     Ok(())
 }

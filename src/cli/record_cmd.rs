@@ -37,6 +37,10 @@ pub struct RecordArgs {
     /// Overwrite the output if it exists.
     #[arg(long)]
     force: bool,
+    /// Also write a `/scene` topic: the robot at every step as a `foxglove.SceneUpdate`,
+    /// so the recording plays as the moving robot in Foxglove's 3D panel.
+    #[arg(long)]
+    scene: bool,
     /// Print a JSON summary of the recording.
     #[arg(long)]
     json: bool,
@@ -63,6 +67,7 @@ pub fn run_record(args: RecordArgs) -> anyhow::Result<()> {
     };
     let info = RecordingInfo {
         expert_training: Some(expert.training.clone()),
+        scene: args.scene,
         ..RecordingInfo::new(
             env.spec(),
             noise,

@@ -9,6 +9,7 @@
 mod dataset;
 mod messages;
 mod reader;
+pub mod scene;
 mod writer;
 
 use serde::{Deserialize, Serialize};
@@ -54,6 +55,9 @@ pub struct RecordingInfo {
     pub expert_training: Option<String>,
     /// The run's seed; episode k's seeds are `rollout::episode_seeds(seed, k)`.
     pub seed: u64,
+    /// Whether the file has a `/scene` topic (the robot as `foxglove.SceneUpdate`s).
+    #[serde(default)]
+    pub scene: bool,
     /// The causil version that wrote the file.
     pub tool_version: String,
 }
@@ -80,6 +84,7 @@ impl RecordingInfo {
             expert_hash: expert_hash.into(),
             expert_training: None,
             seed,
+            scene: false,
             tool_version: env!("CARGO_PKG_VERSION").to_string(),
         }
     }

@@ -10,10 +10,12 @@ use std::sync::Arc;
 
 use mcap::records::{MessageHeader, Metadata};
 use serde::Serialize;
+use serde_json::Value;
 
 use super::messages::{
     schemas, EpisodeMessage, StateMessage, StepMessage, INFO_KEY, METADATA_NAME,
 };
+use super::scene::{scene_schema, SCENE_SCHEMA, SCENE_TOPIC};
 use super::{Episode, RecordingInfo, StateSizes};
 use crate::error::{Error, Result};
 
@@ -62,6 +64,8 @@ pub struct Recorder {
     step: Topic,
     state: Topic,
     episode: Topic,
+    /// The `/scene` topic, when the info asks for it.
+    scene: Option<Topic>,
     /// Episodes written.
     episodes: usize,
     /// Log time at which the next episode starts, ns.
@@ -109,6 +113,7 @@ impl Recorder {
             step: Topic::default(),
             state: Topic::default(),
             episode: Topic::default(),
+            scene: None,
             episodes: 0,
             start_ns: 0,
             dt_ns,
@@ -159,6 +164,23 @@ impl Recorder {
                 .map_err(|e| mcap_error(&self.partial, e))?;
         }
         [self.step.id, self.state.id, self.episode.id] = ids;
+        if self.info.scene {
+            let channel = mcap::Channel {
+                topic: SCENE_TOPIC.into(),
+                schema: Some(Arc::new(mcap::Schema {
+                    name: SCENE_SCHEMA.into(),
+                    encoding: "jsonschema".into(),
+                    data: Cow::Owned(scene_schema().to_string().into_bytes()),
+                })),
+                message_encoding: "json".into(),
+                metadata: BTreeMap::new(),
+            };
+            let id = self
+                .mcap
+                .add_channel(&channel)
+                .map_err(|e| mcap_error(&self.partial, e))?;
+            self.scene = Some(Topic { id, sequence: 0 });
+        }
         Ok(())
     }
 
@@ -172,6 +194,12 @@ impl Recorder {
         &self.path
     }
 
+    /// The log time in seconds at which the next episode's first step goes (log times
+    /// are simulated time, cumulative across episodes).
+    pub fn next_start_s(&self) -> f64 {
+        self.start_ns as f64 * 1e-9
+    }
+
     /// Episodes written so far; the next episode's index.
     pub fn episodes(&self) -> usize {
         self.episodes
@@ -181,6 +209,12 @@ impl Recorder {
     /// finite; sizes as in the info; a state for every step) and writes it: its `/state` and
     /// `/step` messages, then its `/episode` record, then ends the chunk.
     pub fn write_episode(&mut self, episode: &Episode) -> Result<()> {
+        self.write_episode_scene(episode, &[])
+    }
+
+    /// [`Recorder::write_episode`] with the episode's `/scene` messages, one per step (a
+    /// `foxglove.SceneUpdate` each), required when the info asks for a scene.
+    pub fn write_episode_scene(&mut self, episode: &Episode, scenes: &[Value]) -> Result<()> {
         let refuse = |problem: String| {
             Error::file(
                 &self.path,
@@ -201,6 +235,17 @@ impl Recorder {
         let sizes = episode
             .check(&self.info, self.state_sizes)
             .map_err(refuse)?;
+        let scene_len = if self.info.scene {
+            episode.steps.len()
+        } else {
+            0
+        };
+        if scenes.len() != scene_len {
+            return Err(refuse(format!(
+                "{} scene messages for {scene_len} expected",
+                scenes.len()
+            )));
+        }
         self.mid_episode = true;
         // Log times only order the messages: saturating is fine.
         let (start, dt) = (self.start_ns, self.dt_ns);
@@ -215,6 +260,9 @@ impl Recorder {
             }
             let message = StepMessage::new(episode.index, step);
             self.step.write(mcap, partial, time, &message)?;
+            if let (Some(topic), Some(scene)) = (self.scene.as_mut(), scenes.get(step.t)) {
+                topic.write(mcap, partial, time, scene)?;
+            }
         }
         // The /episode record shares its last step's log time, so every message of episode
         // k comes before those of episode k + 1, which starts where k ended.

@@ -190,6 +190,24 @@ impl Env for Lqg {
         Ok(())
     }
 
+    /// The brick: a 10 cm cube at x = position, over a strip of ice.
+    fn geoms(&self) -> Vec<super::Geom> {
+        let identity = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
+        let shape = |kind, size, rgba| crate::sim::GeomShape { kind, size, rgba };
+        vec![
+            super::Geom {
+                shape: shape(6, [20.0, 0.5, 0.005], [0.8, 0.9, 1.0, 1.0]),
+                position: [0.0, 0.0, -0.005],
+                rotation: identity,
+            },
+            super::Geom {
+                shape: shape(6, [0.05; 3], [0.7, 0.3, 0.2, 1.0]),
+                position: [self.x[0], 0.0, 0.05],
+                rotation: identity,
+            },
+        ]
+    }
+
     fn fork(&self) -> Result<Box<dyn Env>> {
         Ok(Box::new(Lqg::new(self.config.clone())))
     }

@@ -207,6 +207,20 @@ pub trait Env: Send + Sync {
     fn restore(&mut self, state: &SimState) -> Result<()>;
     /// A fresh environment on the same model (for parallel work).
     fn fork(&self) -> Result<Box<dyn Env>>;
+    /// The body parts of the current state in the world frame, to draw it (the `/scene`
+    /// topic); valid after [`Env::reset`] or [`Env::restore`].
+    fn geoms(&self) -> Vec<Geom>;
+}
+
+/// A body part to draw: its shape and its pose in the world frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Geom {
+    /// Type, size and colour.
+    pub shape: crate::sim::GeomShape,
+    /// Position of its centre.
+    pub position: [f64; 3],
+    /// Rotation matrix, row-major.
+    pub rotation: [f64; 9],
 }
 
 /// SHA-256 of some bytes, as 16 hex digits (64 bits; names a model or a file).

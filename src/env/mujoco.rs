@@ -212,6 +212,19 @@ impl<R: Robot> Env for MjEnv<R> {
         Ok(())
     }
 
+    fn geoms(&self) -> Vec<super::Geom> {
+        let shapes = self.data.model().geom_shapes();
+        shapes
+            .into_iter()
+            .zip(self.data.geom_poses())
+            .map(|(shape, (position, rotation))| super::Geom {
+                shape,
+                position,
+                rotation,
+            })
+            .collect()
+    }
+
     fn fork(&self) -> Result<Box<dyn Env>> {
         let model = Arc::clone(self.data.model());
         let mut env = MjEnv::<R> {

@@ -30,6 +30,18 @@ use std::path::Path;
 use std::ptr::NonNull;
 use std::sync::{Arc, OnceLock};
 
+/// A geom's shape, as the model defines it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GeomShape {
+    /// MuJoCo's `mjtGeom` number (0 plane, 2 sphere, 3 capsule, 4 ellipsoid, 5 cylinder,
+    /// 6 box).
+    pub kind: i32,
+    /// The size parameters (radius, half-length, half-sizes: by type).
+    pub size: [f64; 3],
+    /// Red, green, blue, alpha in [0, 1].
+    pub rgba: [f32; 4],
+}
+
 /// Errors of the simulator layer.
 #[derive(Debug, thiserror::Error)]
 pub enum SimError {
@@ -239,6 +251,37 @@ impl Model {
     pub fn njnt(&self) -> usize {
         Self::count(self.raw().njnt)
     }
+    /// Number of geoms.
+    pub fn ngeom(&self) -> usize {
+        Self::count(self.raw().ngeom)
+    }
+
+    /// Every geom's shape: MuJoCo's type number (`mjtGeom`: 0 plane, 2 sphere, 3 capsule,
+    /// 4 ellipsoid, 5 cylinder, 6 box, ...), its three size parameters and its colour.
+    pub fn geom_shapes(&self) -> Vec<GeomShape> {
+        let (m, n) = (self.raw(), self.ngeom());
+        // SAFETY: MuJoCo allocates geom_type (ngeom), geom_size (ngeom x 3) and geom_rgba
+        // (ngeom x 4) with the model, which outlives these borrows.
+        let (kind, size, rgba) = unsafe {
+            (
+                std::slice::from_raw_parts(m.geom_type, n),
+                std::slice::from_raw_parts(m.geom_size, 3 * n),
+                std::slice::from_raw_parts(m.geom_rgba, 4 * n),
+            )
+        };
+        (0..n)
+            .map(|g| GeomShape {
+                kind: kind[g],
+                size: [size[3 * g], size[3 * g + 1], size[3 * g + 2]],
+                rgba: [
+                    rgba[4 * g],
+                    rgba[4 * g + 1],
+                    rgba[4 * g + 2],
+                    rgba[4 * g + 3],
+                ],
+            })
+            .collect()
+    }
     /// The physics timestep in seconds.
     pub fn timestep(&self) -> f64 {
         self.raw().opt.timestep
@@ -440,6 +483,27 @@ impl Data {
         // SAFETY: xpos holds nbody x 3 numbers; body < nbody.
         let p = unsafe { std::slice::from_raw_parts(self.raw().xpos.add(3 * body), 3) };
         [p[0], p[1], p[2]]
+    }
+
+    /// Every geom's position (3) and rotation matrix (3 x 3, row-major) in the world
+    /// frame, as of the last forward pass.
+    pub fn geom_poses(&self) -> Vec<([f64; 3], [f64; 9])> {
+        let n = self.model.ngeom();
+        // SAFETY: geom_xpos holds ngeom x 3 numbers and geom_xmat ngeom x 9 for the data's
+        // lifetime.
+        let (pos, mat) = unsafe {
+            (
+                std::slice::from_raw_parts(self.raw().geom_xpos, 3 * n),
+                std::slice::from_raw_parts(self.raw().geom_xmat, 9 * n),
+            )
+        };
+        (0..n)
+            .map(|g| {
+                let mut m = [0.0; 9];
+                m.copy_from_slice(&mat[9 * g..9 * g + 9]);
+                ([pos[3 * g], pos[3 * g + 1], pos[3 * g + 2]], m)
+            })
+            .collect()
     }
 
     /// External contact forces on each body (nbody x 6), valid after
