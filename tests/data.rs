@@ -1129,3 +1129,38 @@ fn the_scene_topic_draws_the_recorded_states() {
         }
     }
 }
+
+/// Seeds are written as decimal text (they use all 64 bits; JavaScript readers round
+/// JSON numbers beyond 2^53), and files that stored them as numbers still read.
+#[test]
+fn seeds_are_text_and_older_numeric_seeds_still_read() {
+    let dir = tempfile::tempdir().unwrap();
+    let good = record_lqg(&dir.path().join("good.mcap"), 2, 3);
+    let bytes = fs::read(&good).unwrap();
+    let episode: serde_json::Value = mcap::MessageStream::new(&bytes)
+        .unwrap()
+        .map(|m| m.unwrap())
+        .find(|m| m.channel.topic == "/episode")
+        .map(|m| serde_json::from_slice(&m.data).unwrap())
+        .unwrap();
+    let text = episode["env_seed"].as_str().expect("the seed is text");
+    let original = Recording::open(&good).unwrap();
+    assert_eq!(text, original.episodes[0].env_seed.to_string());
+    assert!(original.episodes.iter().any(|e| e.env_seed > 1 << 53));
+    let numeric = dir.path().join("numeric.mcap");
+    rewrite(
+        &good,
+        &numeric,
+        &Edit {
+            message: Some(("/episode", 0, |m| {
+                json_edit(m, |v| {
+                    let seed: u64 = v["env_seed"].as_str().unwrap().parse().unwrap();
+                    v["env_seed"] = seed.into();
+                })
+            })),
+            ..Edit::default()
+        },
+    );
+    let read = Recording::open(&numeric).unwrap();
+    assert_eq!(read.episodes, original.episodes);
+}

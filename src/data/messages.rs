@@ -101,7 +101,9 @@ pub(crate) struct StateMessage {
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub(crate) struct EpisodeMessage {
     pub episode: usize,
+    #[serde(with = "seed_text")]
     env_seed: u64,
+    #[serde(with = "seed_text")]
     noise_seed: u64,
     pub steps: usize,
     #[serde(rename = "return")]
@@ -233,12 +235,18 @@ pub(crate) fn schemas(info: &RecordingInfo) -> [(&'static str, &'static str, Val
             ("t", integer("Step index within the episode, from 0.")),
             (
                 "obs",
-                numbers("Observation before the step.", Some(info.obs_dim)),
+                numbers(
+                    &format!("Observation before the step{}.", named(&info.obs_names)),
+                    Some(info.obs_dim),
+                ),
             ),
             (
                 "action",
                 numbers(
-                    "Executed action before clamping: expert action plus noise.",
+                    &format!(
+                        "Executed action before clamping: expert action plus noise{}.",
+                        named(&info.act_names)
+                    ),
                     Some(info.act_dim),
                 ),
             ),
@@ -287,8 +295,8 @@ pub(crate) fn schemas(info: &RecordingInfo) -> [(&'static str, &'static str, Val
         "The end of an episode, written after its steps.",
         &[
             ("episode", integer("Episode index, from 0.")),
-            ("env_seed", integer("Seed of the environment reset.")),
-            ("noise_seed", integer("Seed of the noise process.")),
+            ("env_seed", seed("Seed of the environment reset")),
+            ("noise_seed", seed("Seed of the noise process")),
             ("steps", integer("Number of steps in the episode.")),
             ("return", number("Sum of all rewards.")),
             ("reward", reward_schema("Sum of the rewards, by term.")),
@@ -320,6 +328,52 @@ pub(crate) fn schemas(info: &RecordingInfo) -> [(&'static str, &'static str, Val
             top("causil.Episode", episode),
         ),
     ]
+}
+
+/// ": [0] name, [1] name, ..." for a description, or nothing without names.
+fn named(names: &[String]) -> String {
+    if names.is_empty() {
+        return String::new();
+    }
+    let list: Vec<String> = names
+        .iter()
+        .enumerate()
+        .map(|(i, n)| format!("[{i}] {n}"))
+        .collect();
+    format!(": {}", list.join(", "))
+}
+
+/// A seed: decimal text, since seeds use all 64 bits and JSON numbers beyond 2^53 lose
+/// precision in JavaScript readers (Foxglove).
+fn seed(description: &str) -> Value {
+    json!({
+        "type": "string",
+        "pattern": "^[0-9]+$",
+        "description": format!("{description}, as decimal text (it may exceed 2^53)."),
+    })
+}
+
+/// Seeds written as decimal text and read from text or (older files) numbers.
+mod seed_text {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(seed: &u64, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(&seed.to_string())
+    }
+
+    #[derive(Deserialize)]
+    #[serde(untagged)]
+    enum Seed {
+        Text(String),
+        Number(u64),
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<u64, D::Error> {
+        match Seed::deserialize(d)? {
+            Seed::Number(n) => Ok(n),
+            Seed::Text(t) => t.parse().map_err(serde::de::Error::custom),
+        }
+    }
 }
 
 fn reward_schema(description: &str) -> Value {

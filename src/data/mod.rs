@@ -58,6 +58,12 @@ pub struct RecordingInfo {
     /// Whether the file has a `/scene` topic (the robot as `foxglove.SceneUpdate`s).
     #[serde(default)]
     pub scene: bool,
+    /// What each observation number is (the env's names; empty in older files).
+    #[serde(default)]
+    pub obs_names: Vec<String>,
+    /// What each action number drives.
+    #[serde(default)]
+    pub act_names: Vec<String>,
     /// The causil version that wrote the file.
     pub tool_version: String,
 }
@@ -85,6 +91,8 @@ impl RecordingInfo {
             expert_training: None,
             seed,
             scene: false,
+            obs_names: spec.obs_names.clone(),
+            act_names: spec.act_names.clone(),
             tool_version: env!("CARGO_PKG_VERSION").to_string(),
         }
     }
