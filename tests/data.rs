@@ -1056,7 +1056,7 @@ fn the_scene_topic_draws_the_recorded_states() {
     assert_eq!(scenes.len(), steps.len());
     let mut env = EnvName::HalfCheetah.make(None).unwrap();
     let capsules = 8; // torso, head, and three segments per leg
-    for (step, (schema, scene)) in steps.iter().zip(&scenes).step_by(97) {
+    for (i, (step, (schema, scene))) in steps.iter().zip(&scenes).enumerate() {
         assert_eq!(schema, "foxglove.SceneUpdate");
         has_keys(scene, &["deletions", "entities"], "SceneUpdate");
         let entity = &scene["entities"][0];
@@ -1088,6 +1088,18 @@ fn the_scene_topic_draws_the_recorded_states() {
         assert_eq!(entity["cubes"].as_array().unwrap().len(), 1, "the floor");
         for c in cylinders {
             check_primitive(c, &["bottom_scale", "top_scale"]);
+        }
+        for p in entity["spheres"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .chain(entity["cubes"].as_array().unwrap())
+        {
+            check_primitive(p, &[]);
+        }
+        // Poses against the kinematics on every 97th step.
+        if i % 97 != 0 {
+            continue;
         }
         env.restore(step.state.as_ref().unwrap()).unwrap();
         let geoms: Vec<_> = env

@@ -116,14 +116,15 @@ impl Progress {
         self.bar.finish_and_clear();
     }
 
-    /// Off a terminal, prints the counts if [`PLAIN_EVERY`] has passed (or, with `force`,
-    /// if they changed since the last line).
+    /// Off a terminal, prints the counts if [`PLAIN_EVERY`] has passed since the last line
+    /// (or, with `force`, at the end of work that lasted that long, if they changed).
     fn tick(&self, force: bool) {
         let Some(last) = &self.plain else { return };
         let mut last = last.lock().unwrap_or_else(|p| p.into_inner());
         let b = &self.bar;
         let due = last.0.elapsed() >= PLAIN_EVERY;
-        if due || (force && b.position() != last.1) {
+        let long = self.start.elapsed() >= PLAIN_EVERY;
+        if due || (force && long && b.position() != last.1) {
             *last = (std::time::Instant::now(), b.position());
             let msg = b.message();
             eprintln!(
