@@ -352,11 +352,11 @@ fn sizes_that_cannot_fit_are_refused_before_allocating() {
     assert!(!rec.exists() && !dir.path().join("h.mcap.partial").exists());
 }
 
-#[test]
-fn a_second_interrupt_quits_at_once_and_cleanly() {
-    let dir = tempfile::tempdir().unwrap();
-    let data = lqg_recording(dir.path(), 4);
-    let policy = dir.path().join("p.policy");
+/// A DoubIL training on an LQG recording, sent `signals` SIGINTs one second into it (in its
+/// first stage, BC, whose budget is huge); its output and where its policy would go.
+fn interrupted_doubil(dir: &Path, signals: usize) -> (Output, PathBuf) {
+    let data = lqg_recording(dir, 4);
+    let policy = dir.join("p.policy");
     let child = causil()
         .args(["train", "--algo", "doubil", "--data", path_str(&data), "-o"])
         .arg(&policy)
@@ -364,11 +364,18 @@ fn a_second_interrupt_quits_at_once_and_cleanly() {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    wait_for(&dir.path().join("p.policy.log.jsonl"));
+    wait_for(&dir.join("p.policy.log.jsonl"));
     std::thread::sleep(Duration::from_millis(1000));
-    kill(&child, "-INT");
-    kill(&child, "-INT");
-    let output = child.wait_with_output().unwrap();
+    for _ in 0..signals {
+        kill(&child, "-INT");
+    }
+    (child.wait_with_output().unwrap(), policy)
+}
+
+#[test]
+fn a_second_interrupt_quits_at_once_and_cleanly() {
+    let dir = tempfile::tempdir().unwrap();
+    let (output, _) = interrupted_doubil(dir.path(), 2);
     assert_fails(&output, 130, &[]);
 }
 
@@ -475,19 +482,7 @@ fn training_that_diverges_at_once_writes_nothing() {
 #[test]
 fn doubil_interrupted_in_stage_one_writes_no_policy() {
     let dir = tempfile::tempdir().unwrap();
-    let data = lqg_recording(dir.path(), 4);
-    let policy = dir.path().join("p.policy");
-    let child = causil()
-        .args(["train", "--algo", "doubil", "--data", path_str(&data), "-o"])
-        .arg(&policy)
-        .args(["--steps", "100000000"])
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    wait_for(&dir.path().join("p.policy.log.jsonl"));
-    std::thread::sleep(Duration::from_millis(1000));
-    kill(&child, "-INT");
-    let output = child.wait_with_output().unwrap();
+    let (output, policy) = interrupted_doubil(dir.path(), 1);
     assert_fails(&output, 130, &["nothing written"]);
     assert!(!policy.exists());
 }
