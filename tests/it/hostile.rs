@@ -227,7 +227,14 @@ fn sigterm_during_train_keeps_the_log_and_marks_the_policy_interrupted() {
     let child = causil()
         .args(["train", "--algo", "bc", "--data", path_str(&data), "-o"])
         .arg(&policy)
-        .args(["--steps", "100000000", "--val-every", "200"])
+        .args([
+            "--steps",
+            "100000000",
+            "--val-every",
+            "200",
+            "--patience",
+            "0",
+        ])
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
@@ -360,7 +367,7 @@ fn interrupted_doubil(dir: &Path, signals: usize) -> (Output, PathBuf) {
     let child = causil()
         .args(["train", "--algo", "doubil", "--data", path_str(&data), "-o"])
         .arg(&policy)
-        .args(["--steps", "100000000"])
+        .args(["--steps", "100000000", "--patience", "0"])
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();

@@ -2,7 +2,7 @@
 //! K*. With temporally correlated noise BC's linear policy is biased away from K*, while
 //! the instrumental-variable learners recover it.
 
-mod common;
+use crate::common;
 
 use causil::algos::doubil::{self, Anchors, DoubilConfig};
 use causil::algos::{residuil, Algo, FitConfig, FitContext};

@@ -226,7 +226,7 @@ fn bad_models_are_clear_errors_and_write_nothing() {
     assert!(err.to_string().contains("/no/such/model.xml"), "{err}");
 
     // A valid model with the wrong actuators for the robot.
-    let xml = include_str!("../models/half_cheetah.xml")
+    let xml = include_str!("../../models/half_cheetah.xml")
         .replace(r#"<motor name="ffoot" joint="ffoot" gear="30"/>"#, "");
     let path = dir.path().join("five_motors.xml");
     std::fs::write(&path, xml).unwrap();
@@ -236,7 +236,7 @@ fn bad_models_are_clear_errors_and_write_nothing() {
 
     // The same file loads as a model, and the user's own half-cheetah loads as the env.
     let ours = dir.path().join("cheetah.xml");
-    std::fs::write(&ours, include_str!("../models/half_cheetah.xml")).unwrap();
+    std::fs::write(&ours, include_str!("../../models/half_cheetah.xml")).unwrap();
     let env = EnvName::HalfCheetah.make(Some(&ours)).unwrap();
     assert_eq!(env.spec().obs_dim, 17);
     assert!(EnvName::Ant.make(Some(&ours)).is_err());
@@ -247,7 +247,7 @@ fn bad_models_are_clear_errors_and_write_nothing() {
 
 #[test]
 fn a_diverging_simulation_is_an_error() {
-    let model = Model::from_xml(include_str!("../models/half_cheetah.xml")).unwrap();
+    let model = Model::from_xml(include_str!("../../models/half_cheetah.xml")).unwrap();
     let mut data = Data::new(&model).unwrap();
     data.qvel_mut()[3] = 1e300;
     let err = data.step(1).unwrap_err();

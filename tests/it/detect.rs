@@ -1,7 +1,7 @@
 //! `detect` on the LQG system, where the truth is known: it must flag confounded data and
 //! stay quiet on unconfounded data (no noise; independent noise without carry-over).
 
-mod common;
+use crate::common;
 
 use causil::algos::residuil::ResiduilConfig;
 use causil::algos::{Algo, FitConfig, FitContext};

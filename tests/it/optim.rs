@@ -146,11 +146,14 @@ fn adam_matches_torchs_adam_and_adamw_with_and_without_clipping() {
                 .add_fn(|h| h.relu())
                 .add(nn::linear(vs.root() / "b", 16, 2, Default::default()))
         };
-        let (vs_torch, vs_ours) = (
+        let (vs_torch, mut vs_ours) = (
             nn::VarStore::new(Device::Cpu),
             nn::VarStore::new(Device::Cpu),
         );
         let (net_torch, net_ours) = (net(&vs_torch), net(&vs_ours));
+        // The same weights in both, whatever other tests draw from torch's global
+        // generator meanwhile (the tests share one process).
+        vs_ours.copy(&vs_torch).expect("same variables");
         let (lr, wd) = (1e-2, 0.1);
         let mut torch_opt = match mode {
             DecayMode::L2 => nn::adam(0.9, 0.999, wd).build(&vs_torch, lr),

@@ -1,6 +1,6 @@
 //! Bad inputs to training and evaluation are clear errors, not panics or nonsense.
 
-mod common;
+use crate::common;
 
 use causil::algos::{Algo, FitConfig, FitContext};
 use causil::data::Recording;

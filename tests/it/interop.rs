@@ -5,7 +5,7 @@ use std::process::Command;
 
 use causil::noise::{NoiseConfig, NoiseDims};
 
-mod common;
+use crate::common;
 
 #[test]
 fn python_mcap_reads_a_recording() {

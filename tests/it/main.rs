@@ -1,0 +1,20 @@
+//! The integration tests, one binary (it links libtorch and MuJoCo once), a module per
+//! topic.
+
+mod cli;
+mod common;
+mod data;
+mod detect;
+mod doubil_stability;
+mod env;
+mod hostile;
+mod interop;
+mod iv_half_cheetah;
+mod kappa;
+mod learners;
+mod nets;
+mod optim;
+mod policy_file;
+mod sac;
+mod sweep;
+mod train_inputs;
