@@ -1,0 +1,746 @@
+//! Soft actor-critic (Haarnoja et al. 2018, with the automatic temperature of "SAC:
+//! Algorithms and Applications"), which trains the shipped experts, on the noiseless robots
+//! or with the TCN process in the loop (`noise`): then the environment executes the
+//! clamped `scale(y) + n_t`, the noise being part of the environment's dynamics (reset
+//! and seeded with each episode, like the robot), the buffer holds the actor's `y`, and
+//! the reward's control term is that of the commanded `scale(y)` (see [`Sac::step`]).
+//!
+//! Per env step, after `warmup` uniform random steps, one gradient step on a minibatch of
+//! `B` transitions `(s, y, r, s', d)` drawn uniformly from the replay buffer (`y` is the
+//! action in the actor's tanh space, `(-1, 1)^A`; the env executes it scaled to its box):
+//!
+//! ```text
+//! actor      pi(s) = (mu, log_std) (B x 2A),  u = mu + exp(log_std) eps,  y = tanh(u)
+//!            log pi(y|s) = sum_j [ -eps_j^2/2 - log_std_j - ln(2 pi)/2 - ln(1 - tanh(u_j)^2) ]
+//! alpha      L = -mean( log_alpha (log pi(y|s) - A) )         (target entropy -A)
+//! critics    q_hat = r + gamma (1 - d) [ min_k Qbar_k(s', y') - alpha log pi(y'|s') ],  y' ~ pi(s')
+//!            L = (mse(Q_1(s, y), q_hat) + mse(Q_2(s, y), q_hat)) / 2
+//! actor      L = mean( alpha log pi(y|s) - min_k Q_k(s, y) ),   y ~ pi(s), reparameterised
+//! targets    Qbar_k <- (1 - tau) Qbar_k + tau Q_k
+//! ```
+//!
+//! Every random number (warm-up actions, exploration noise, minibatch indices, the noise
+//! `eps` of the reparameterisation, the initial weights) comes from one seeded
+//! [`ChaCha8Rng`] whose position is checkpointed, so torch's global generator decides
+//! nothing. A run is resumable from its run directory ([`train`], [`Sac::load`]); the
+//! shipped policy is the deterministic `tanh(mu)`, scaled to the action box.
+//!
+//! This file is the algorithm (settings, networks, acting, the update); around it
+//! `replay` (the buffer), `checkpoint` (saving and restoring a run exactly), `run` (the
+//! training loop: logs, evaluations, the best policy) and `bench` (acting costs).
+
+use std::collections::BTreeMap;
+use std::fs;
+use std::io::{BufWriter, Read, Write};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+use serde::{Deserialize, Serialize};
+use tch::{nn, Device, Kind, Tensor};
+
+use crate::env::{Env, EnvName, EnvSpec, Reward};
+use crate::error::{Error, Result};
+use crate::eval::{evaluate, EvalConfig};
+use crate::net_policy::NetPolicy;
+use crate::nets::{ActionScale, Layer, Mlp, NetConfig, Normalizer, Output};
+use crate::noise::{NoiseConfig, Tcn};
+use crate::optim::{Adam, OAdamConfig};
+use crate::policy::Policy;
+use crate::policy_file::PolicyMeta;
+use crate::rollout::{episode_seeds, EpisodeSummary};
+use crate::seeds;
+use crate::sim::SimState;
+
+mod bench;
+mod checkpoint;
+mod replay;
+mod run;
+
+pub use checkpoint::*;
+pub use replay::*;
+pub use run::*;
+
+/// Bounds of the actor's log standard deviation (as Stable-Baselines3).
+const LOG_STD_MIN: f64 = -20.0;
+/// Upper bound of the actor's log standard deviation.
+const LOG_STD_MAX: f64 = 2.0;
+
+/// Settings of a SAC run. The defaults are the usual ones for the MuJoCo locomotion tasks
+/// (Stable-Baselines3's zoo: lr 3e-4, batch 256, gamma 0.99, tau 0.005, 10k random steps,
+/// one gradient step per env step, a buffer of 1M, 256x256 networks).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, clap::Args)]
+#[serde(deny_unknown_fields)]
+pub struct SacConfig {
+    /// Env steps to train for (the step budget).
+    #[arg(long, default_value_t = 1_000_000)]
+    pub steps: usize,
+    /// Seed of the weights, env resets, exploration, minibatches and evaluations.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Hidden layer widths of the actor and of each critic.
+    #[arg(long, value_delimiter = ',', default_value = "256,256")]
+    pub hidden: Vec<usize>,
+    /// Adam learning rate of the actor, the critics and the temperature.
+    #[arg(long, default_value_t = 3e-4)]
+    pub lr: f64,
+    /// Minibatch size of each gradient step.
+    #[arg(long, default_value_t = 256)]
+    pub batch: usize,
+    /// Discount factor gamma.
+    #[arg(long, default_value_t = 0.99)]
+    pub gamma: f64,
+    /// Polyak rate tau of the target critics (1: copy).
+    #[arg(long, default_value_t = 0.005)]
+    pub tau: f64,
+    /// Env steps with uniform random actions before learning starts (at least `batch`).
+    #[arg(long, default_value_t = 10_000)]
+    pub warmup: usize,
+    /// Gradient steps per env step once learning has started.
+    #[arg(long, default_value_t = 1)]
+    pub updates_per_step: usize,
+    /// Capacity of the replay buffer in transitions (oldest overwritten first).
+    #[arg(long, default_value_t = 1_000_000)]
+    pub buffer: usize,
+    /// Initial entropy temperature alpha (then tuned towards entropy -act_dim).
+    #[arg(long, default_value_t = 1.0)]
+    pub init_alpha: f64,
+    /// Evaluate the deterministic policy every this many env steps (0: only at the end).
+    #[arg(long, default_value_t = 20_000)]
+    pub eval_every: usize,
+    /// Episodes per evaluation (noiseless, and as many under the training noise if any).
+    #[arg(long, default_value_t = 10)]
+    pub eval_episodes: usize,
+    /// Stop once an evaluation's mean return reaches this (under the training noise when
+    /// there is one; default: train to the budget).
+    #[arg(long)]
+    pub target_return: Option<f64>,
+    /// Write a checkpoint into the run directory every this many minutes (and at the end
+    /// and on Ctrl-C).
+    #[arg(long, default_value_t = 5.0)]
+    pub checkpoint_minutes: f64,
+    /// Log training statistics every this many env steps.
+    #[arg(long, default_value_t = 1000)]
+    pub log_every: usize,
+    /// The TCN noise the environment adds to every action (none: the noiseless robot);
+    /// set from `expert train --noise tcn --sigma ...`.
+    #[arg(skip = NoiseConfig::none())]
+    #[serde(default = "NoiseConfig::none")]
+    pub noise: NoiseConfig,
+    /// Env steps over which the training noise grows linearly from sigma 0 to its full
+    /// sigma, each episode at the sigma of its first step (a curriculum: the robot learns
+    /// to move before it learns to move under the noise; 0: full noise from the start).
+    #[arg(long, default_value_t = 0)]
+    #[serde(default)]
+    pub noise_ramp: usize,
+}
+
+impl Default for SacConfig {
+    fn default() -> Self {
+        SacConfig {
+            steps: 1_000_000,
+            seed: 0,
+            hidden: vec![256, 256],
+            lr: 3e-4,
+            batch: 256,
+            gamma: 0.99,
+            tau: 0.005,
+            warmup: 10_000,
+            updates_per_step: 1,
+            buffer: 1_000_000,
+            init_alpha: 1.0,
+            eval_every: 20_000,
+            eval_episodes: 10,
+            target_return: None,
+            checkpoint_minutes: 5.0,
+            log_every: 1000,
+            noise: NoiseConfig::none(),
+            noise_ramp: 0,
+        }
+    }
+}
+
+impl SacConfig {
+    /// Checks the settings before any work.
+    pub fn validate(&self) -> Result<()> {
+        let finite_pos = |v: f64| v.is_finite() && v > 0.0;
+        let problem = if self.hidden.contains(&0) {
+            format!("hidden widths must be at least 1, got {:?}", self.hidden)
+        } else if !finite_pos(self.lr) {
+            format!("the learning rate must be finite and > 0, got {}", self.lr)
+        } else if self.batch == 0 {
+            "the batch must hold at least 1 transition".into()
+        } else if !(0.0..=1.0).contains(&self.gamma) {
+            format!("gamma must lie in [0, 1], got {}", self.gamma)
+        } else if !(self.tau > 0.0 && self.tau <= 1.0) {
+            format!("tau must lie in (0, 1], got {}", self.tau)
+        } else if self.warmup < self.batch {
+            format!(
+                "the warm-up ({}) must fill at least one batch ({})",
+                self.warmup, self.batch
+            )
+        } else if self.buffer < self.batch {
+            format!(
+                "the buffer ({}) must hold at least one batch ({})",
+                self.buffer, self.batch
+            )
+        } else if self.updates_per_step == 0 {
+            "at least one gradient step per env step".into()
+        } else if !finite_pos(self.init_alpha) {
+            format!("the initial alpha must be > 0, got {}", self.init_alpha)
+        } else if self.eval_episodes == 0 {
+            "an evaluation needs at least one episode".into()
+        } else if self.target_return.is_some_and(|t| !t.is_finite()) {
+            "the target return must be finite".into()
+        } else if !finite_pos(self.checkpoint_minutes) {
+            format!(
+                "the checkpoint interval must be > 0 minutes, got {}",
+                self.checkpoint_minutes
+            )
+        } else if self.log_every == 0 {
+            "log at least every 1 step (--log-every >= 1)".into()
+        } else if let Err(e) = self.noise.validate() {
+            e.to_string()
+        } else {
+            return Ok(());
+        };
+        Err(Error::Invalid(format!("sac: {problem}")))
+    }
+
+    /// The training noise of an episode that starts at env step `step`: `noise` with its
+    /// sigma scaled by `min(1, step / noise_ramp)`.
+    pub fn episode_noise(&self, step: usize) -> NoiseConfig {
+        let share = if self.noise_ramp == 0 {
+            1.0
+        } else {
+            (step as f64 / self.noise_ramp as f64).min(1.0)
+        };
+        NoiseConfig {
+            sigma: self.noise.sigma * share,
+            ..self.noise
+        }
+    }
+
+    fn net(&self, output: Output) -> NetConfig {
+        NetConfig {
+            hidden: self.hidden.clone(),
+            output,
+        }
+    }
+}
+
+/// Where the time of a run went, in seconds.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Timings {
+    /// Stepping the env (and resetting it at episode ends).
+    pub env_s: f64,
+    /// Choosing the action to explore with (actor inference, noise).
+    pub act_s: f64,
+    /// Drawing minibatches from the replay buffer and building their tensors.
+    pub sample_s: f64,
+    /// Temperature loss and step.
+    pub alpha_s: f64,
+    /// Critic target, loss, backward and Adam step.
+    pub critic_s: f64,
+    /// Actor forward, loss through the critics, backward and Adam step.
+    pub actor_s: f64,
+    /// Polyak update of the target critics.
+    pub polyak_s: f64,
+}
+
+impl Timings {
+    /// Time spent in gradient steps (sample, alpha, critic, actor, polyak).
+    pub fn update_s(&self) -> f64 {
+        self.sample_s + self.alpha_s + self.critic_s + self.actor_s + self.polyak_s
+    }
+}
+
+/// Microseconds per call of the ways to sample the actor for one observation.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ActingTimes {
+    /// A no-grad torch forward (what training uses).
+    pub torch_no_grad: f64,
+    /// A [`NetPolicy`] forward with weights exported beforehand.
+    pub net_policy: f64,
+    /// Exporting the weights to a fresh [`NetPolicy`], then its forward.
+    pub net_policy_with_export: f64,
+}
+
+/// The statistics of one gradient step.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct UpdateStats {
+    /// Critic loss (the mean of the two critics' squared errors).
+    pub critic_loss: f64,
+    /// Actor loss.
+    pub actor_loss: f64,
+    /// Temperature loss.
+    pub alpha_loss: f64,
+    /// The temperature used in this step.
+    pub alpha: f64,
+    /// Mean `-log pi(y|s)` over the batch (the entropy estimate).
+    pub entropy: f64,
+    /// Mean `Q_1(s, y)` over the batch.
+    pub q: f64,
+}
+
+/// The episode in progress.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct Episode {
+    /// Episode index within the run (seeds its reset).
+    index: u64,
+    /// Steps taken in it.
+    t: usize,
+    /// The current observation (obs_dim).
+    obs: Vec<f64>,
+    /// The reward so far, by term.
+    reward: Reward,
+}
+
+/// A SAC learner: its networks, optimisers, replay buffer, env and RNG.
+pub struct Sac {
+    config: SacConfig,
+    env: Box<dyn Env>,
+    spec: EnvSpec,
+    scale: ActionScale,
+    actor_vs: nn::VarStore,
+    /// `s (B x obs_dim) -> (mu, log_std) (B x 2A)`.
+    actor: Mlp,
+    critic_vs: nn::VarStore,
+    /// `(s, y) (B x (obs_dim + A)) -> Q (B x 1)`, twice.
+    critics: [Mlp; 2],
+    target_vs: nn::VarStore,
+    targets: [Mlp; 2],
+    /// `(target, critic)` variable pairs for the Polyak update, by name.
+    polyak_pairs: Vec<(Tensor, Tensor)>,
+    alpha_vs: nn::VarStore,
+    /// `ln alpha` (1).
+    log_alpha: Tensor,
+    actor_opt: Adam,
+    critic_opt: Adam,
+    alpha_opt: Adam,
+    replay: Replay,
+    rng: ChaCha8Rng,
+    /// The environment's action noise (`config.noise`), reset with each episode.
+    tcn: Tcn,
+    step: usize,
+    updates: usize,
+    episode: Episode,
+    batch: HostBatch,
+    idx: Vec<usize>,
+    timings: Timings,
+}
+
+impl Sac {
+    /// A fresh learner on `env` (its first episode reset), weights drawn from the seed.
+    pub fn new(env: Box<dyn Env>, config: SacConfig) -> Result<Sac> {
+        config.validate()?;
+        let seed = config.seed;
+        let mut sac = Sac::build(env, config)?;
+        crate::algos::seeded_init(&mut sac.actor, seeds::derive(seed, "sac-actor", 0))?;
+        for (k, q) in sac.critics.iter_mut().enumerate() {
+            crate::algos::seeded_init(q, seeds::derive(seed, "sac-critic", k as u64))?;
+        }
+        sac.target_vs.copy(&sac.critic_vs)?;
+        Ok(sac)
+    }
+
+    /// Networks, optimisers and buffer, with torch's default weights; the env reset for
+    /// episode 0.
+    fn build(mut env: Box<dyn Env>, config: SacConfig) -> Result<Sac> {
+        let spec = env.spec().clone();
+        let (o, a) = (spec.obs_dim, spec.act_dim);
+        let scale = ActionScale::from_box(&spec.act_low, &spec.act_high)?;
+        let actor_vs = nn::VarStore::new(Device::Cpu);
+        let actor = Mlp::new(&actor_vs.root(), o, 2 * a, &config.net(Output::Identity))?;
+        let critic_net = config.net(Output::Identity);
+        let critic_vs = nn::VarStore::new(Device::Cpu);
+        let critics = [
+            Mlp::new(&(critic_vs.root() / "q1"), o + a, 1, &critic_net)?,
+            Mlp::new(&(critic_vs.root() / "q2"), o + a, 1, &critic_net)?,
+        ];
+        let mut target_vs = nn::VarStore::new(Device::Cpu);
+        let targets = [
+            Mlp::new(&(target_vs.root() / "q1"), o + a, 1, &critic_net)?,
+            Mlp::new(&(target_vs.root() / "q2"), o + a, 1, &critic_net)?,
+        ];
+        target_vs.freeze();
+        let sources = critic_vs.variables();
+        let mut polyak_pairs: Vec<(String, Tensor, Tensor)> = target_vs
+            .variables()
+            .into_iter()
+            .map(|(name, t)| {
+                let s = sources[&name].shallow_clone();
+                (name, t, s)
+            })
+            .collect();
+        polyak_pairs.sort_by(|x, y| x.0.cmp(&y.0));
+        let alpha_vs = nn::VarStore::new(Device::Cpu);
+        let log_alpha =
+            alpha_vs
+                .root()
+                .var("log_alpha", &[1], nn::Init::Const(config.init_alpha.ln()));
+        let adam = OAdamConfig::adam(config.lr);
+        let (reset_seed, noise_seed) = episode_seeds(config.seed, 0);
+        let obs = env.reset(reset_seed)?;
+        let mut tcn = Tcn::new(config.episode_noise(0), a);
+        tcn.reset(noise_seed);
+        Ok(Sac {
+            tcn,
+            actor_opt: Adam::new(&actor_vs, adam)?,
+            critic_opt: Adam::new(&critic_vs, adam)?,
+            alpha_opt: Adam::new(&alpha_vs, adam)?,
+            replay: Replay::new(o, a, config.buffer),
+            rng: ChaCha8Rng::seed_from_u64(seeds::derive(config.seed, "sac", 0)),
+            step: 0,
+            updates: 0,
+            episode: Episode {
+                index: 0,
+                t: 0,
+                obs,
+                reward: Reward::default(),
+            },
+            batch: HostBatch::default(),
+            idx: Vec::with_capacity(config.batch),
+            timings: Timings::default(),
+            polyak_pairs: polyak_pairs.into_iter().map(|(_, t, s)| (t, s)).collect(),
+            config,
+            env,
+            spec,
+            scale,
+            actor_vs,
+            actor,
+            critic_vs,
+            critics,
+            target_vs,
+            targets,
+            alpha_vs,
+            log_alpha,
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &SacConfig {
+        &self.config
+    }
+
+    /// Env steps taken.
+    pub fn steps(&self) -> usize {
+        self.step
+    }
+
+    /// Gradient steps taken.
+    pub fn updates(&self) -> usize {
+        self.updates
+    }
+
+    /// The replay buffer.
+    pub fn replay(&self) -> &Replay {
+        &self.replay
+    }
+
+    /// Where the time went so far.
+    pub fn timings(&self) -> Timings {
+        self.timings
+    }
+
+    /// The word position of the learner's RNG (how many 32-bit words it has drawn).
+    pub fn rng_position(&self) -> u128 {
+        self.rng.get_word_pos()
+    }
+
+    /// Every variable (actor, critics, target critics, temperature) by a qualified name,
+    /// as f32 numbers in row-major order.
+    pub fn parameters(&self) -> BTreeMap<String, Vec<f32>> {
+        let stores = [
+            ("actor", &self.actor_vs),
+            ("critic", &self.critic_vs),
+            ("target", &self.target_vs),
+            ("alpha", &self.alpha_vs),
+        ];
+        stores
+            .iter()
+            .flat_map(|(prefix, vs)| {
+                vs.variables().into_iter().map(move |(name, t)| {
+                    (
+                        format!("{prefix}.{name}"),
+                        Vec::<f32>::from(&t.detach().contiguous()),
+                    )
+                })
+            })
+            .collect()
+    }
+
+    /// The deterministic policy `a = scale(tanh(mu(s)))`: the actor's mean rows only.
+    pub fn policy(&self) -> Result<NetPolicy> {
+        let a = self.spec.act_dim;
+        let mut layers = self.actor.export();
+        let last: &mut Layer = layers.last_mut().expect("the actor has layers");
+        last.weight.truncate(a * last.in_dim);
+        last.bias.truncate(a);
+        last.out_dim = a;
+        NetPolicy::new(
+            Normalizer::identity(self.spec.obs_dim),
+            &layers,
+            Output::Tanh,
+            Some(self.scale.clone()),
+        )
+    }
+
+    /// The metadata of [`Sac::policy`]'s file: algo "sac", config this run's, noise the
+    /// training noise if any.
+    pub fn policy_meta(&self) -> Result<PolicyMeta> {
+        let config =
+            serde_json::to_value(&self.config).map_err(|e| Error::Invalid(e.to_string()))?;
+        Ok(PolicyMeta {
+            noise: (self.config.noise.sigma > 0.0).then_some(self.config.noise),
+            ..PolicyMeta::new(&self.spec, self.config.net(Output::Tanh), "sac", config)
+        })
+    }
+
+    /// Evaluates the deterministic policy over `episodes` episodes under `noise`, seeded
+    /// by `seed` (in forks of the env; the training episode is untouched).
+    pub fn evaluate(
+        &self,
+        episodes: usize,
+        noise: NoiseConfig,
+        seed: u64,
+    ) -> Result<Vec<EpisodeSummary>> {
+        let policy = self.policy()?;
+        evaluate(
+            self.env.as_ref(),
+            &policy,
+            &EvalConfig {
+                episodes,
+                noise,
+                seed,
+            },
+        )
+    }
+
+    /// The action to explore with, in tanh space (act_dim): uniform during the warm-up,
+    /// then a sample of the actor.
+    fn explore(&mut self) -> Vec<f32> {
+        let a = self.spec.act_dim;
+        if self.step < self.config.warmup {
+            return (0..a).map(|_| self.rng.gen_range(-1.0f32..1.0)).collect();
+        }
+        let out = self.actor_out(&self.episode.obs);
+        self.squash_sample(&out)
+    }
+
+    /// The actor's output `(mu, log_std)` (2A) for one observation, by a no-grad torch
+    /// forward (faster than exporting the weights to a [`NetPolicy`] after every update:
+    /// see [`Sac::bench_acting`]).
+    fn actor_out(&self, obs: &[f64]) -> Vec<f32> {
+        let obs: Vec<f32> = obs.iter().map(|&x| x as f32).collect();
+        let out = tch::no_grad(|| {
+            self.actor
+                .forward(&Tensor::of_slice(&obs).view([1, obs.len() as i64]))
+        });
+        Vec::<f32>::from(&out)
+    }
+
+    /// `tanh(mu + exp(log_std) eps)` (A) from the actor's output `out` (2A), `eps` from the
+    /// learner's RNG.
+    fn squash_sample(&mut self, out: &[f32]) -> Vec<f32> {
+        let a = self.spec.act_dim;
+        (0..a)
+            .map(|j| {
+                let eps: f32 = self.rng.sample(StandardNormal);
+                let log_std = f64::from(out[a + j]).clamp(LOG_STD_MIN, LOG_STD_MAX) as f32;
+                (out[j] + log_std.exp() * eps).tanh()
+            })
+            .collect()
+    }
+
+    /// One env step (then, after the warm-up, `updates_per_step` gradient steps). Returns
+    /// the episode that this step finished, if any, and the statistics of the last
+    /// gradient step, if any.
+    pub fn step(&mut self) -> Result<(Option<EpisodeSummary>, Option<UpdateStats>)> {
+        let t0 = Instant::now();
+        let y = self.explore();
+        let t1 = Instant::now();
+        let commanded: Vec<f64> = y
+            .iter()
+            .zip(self.scale.offset.iter().zip(&self.scale.scale))
+            .map(|(&y, (o, s))| o + s * f64::from(y))
+            .collect();
+        let step = if self.config.noise.sigma > 0.0 {
+            let noise = self.tcn.sample();
+            let executed: Vec<f64> = commanded.iter().zip(&noise).map(|(a, n)| a + n).collect();
+            let mut step = self.env.step(&executed)?;
+            // The learner pays the control cost of what it commands, not of the noise: the
+            // wind's energy is not the pilot's. Charged for the noise (about 3.2 per step
+            // for the ant at sigma 2, against a healthy bonus of 1) SAC learns to fall.
+            step.reward.control = self.spec.control_reward(&commanded);
+            step
+        } else {
+            self.env.step(&commanded)?
+        };
+        let reward = step.reward.total();
+        if !reward.is_finite() {
+            return Err(Error::Diverged(format!(
+                "the env returned a non-finite reward at step {}",
+                self.step
+            )));
+        }
+        self.replay
+            .push(&self.episode.obs, &y, reward, &step.obs, step.terminated);
+        self.step += 1;
+        let ep = &mut self.episode;
+        ep.t += 1;
+        ep.reward.accumulate(&step.reward);
+        ep.obs = step.obs;
+        let mut finished = None;
+        if step.terminated || step.truncated {
+            finished = Some(EpisodeSummary {
+                steps: ep.t,
+                reward: ep.reward,
+                terminated: step.terminated,
+            });
+            ep.index += 1;
+            ep.t = 0;
+            ep.reward = Reward::default();
+            let (reset_seed, noise_seed) = episode_seeds(self.config.seed, ep.index);
+            ep.obs = self.env.reset(reset_seed)?;
+            self.tcn = Tcn::new(self.config.episode_noise(self.step), self.spec.act_dim);
+            self.tcn.reset(noise_seed);
+        }
+        let t2 = Instant::now();
+        self.timings.act_s += (t1 - t0).as_secs_f64();
+        self.timings.env_s += (t2 - t1).as_secs_f64();
+        let mut stats = None;
+        if self.step >= self.config.warmup {
+            for _ in 0..self.config.updates_per_step {
+                stats = Some(self.update()?);
+            }
+        }
+        Ok((finished, stats))
+    }
+
+    /// `(y, log pi(y|s))` for observations `obs` (B x obs_dim) and noise `eps` (B x A):
+    /// `y` is B x A, the log-probability B x 1.
+    fn sample_pi(&self, obs: &Tensor, eps: &Tensor) -> (Tensor, Tensor) {
+        let a = self.spec.act_dim as i64;
+        let out = self.actor.forward(obs);
+        let mu = out.narrow(1, 0, a);
+        let log_std = out.narrow(1, a, a).clamp(LOG_STD_MIN, LOG_STD_MAX);
+        let u = &mu + log_std.exp() * eps;
+        let y = u.tanh();
+        // ln(1 - tanh(u)^2) = 2 (ln 2 - u - softplus(-2u)), stable for large |u|.
+        let log_det = (std::f64::consts::LN_2 - &u - (&u * -2.0).softplus()) * 2.0;
+        let log_gauss = eps.square() * -0.5 - &log_std - 0.5 * (2.0 * std::f64::consts::PI).ln();
+        let logp = (log_gauss - log_det).sum_dim_intlist(Some(&[1i64][..]), true, Kind::Float);
+        (y, logp)
+    }
+
+    /// `min(Q_1, Q_2)` of `nets` at `(s, y)`: B x 1.
+    fn min_q(nets: &[Mlp; 2], obs: &Tensor, y: &Tensor) -> Tensor {
+        let sa = Tensor::cat(&[obs, y], 1);
+        nets[0].forward(&sa).minimum(&nets[1].forward(&sa))
+    }
+
+    /// One gradient step on a fresh minibatch.
+    fn update(&mut self) -> Result<UpdateStats> {
+        let t0 = Instant::now();
+        let (o, a) = (self.spec.obs_dim as i64, self.spec.act_dim as i64);
+        let b = self.config.batch;
+        let n = self.replay.len();
+        self.idx.clear();
+        for _ in 0..b {
+            self.idx.push(self.rng.gen_range(0..n));
+        }
+        self.replay.gather(&self.idx, &mut self.batch);
+        for _ in 0..2 * b * a as usize {
+            self.batch.eps.push(self.rng.sample(StandardNormal));
+        }
+        let bt = b as i64;
+        let obs = Tensor::of_slice(&self.batch.obs).view([bt, o]);
+        let act = Tensor::of_slice(&self.batch.act).view([bt, a]);
+        let reward = Tensor::of_slice(&self.batch.reward).view([bt, 1]);
+        let next_obs = Tensor::of_slice(&self.batch.next_obs).view([bt, o]);
+        let not_done = 1.0 - Tensor::of_slice(&self.batch.done).view([bt, 1]);
+        let eps = Tensor::of_slice(&self.batch.eps).view([2, bt, a]);
+        let t1 = Instant::now();
+
+        // Temperature, with the actor's sample of this step.
+        let (y_pi, logp_pi) = self.sample_pi(&obs, &eps.get(0));
+        let logp_detached = logp_pi.detach();
+        let alpha = self.log_alpha.exp().detach();
+        let target_entropy = -(a as f64);
+        let alpha_loss = -(&self.log_alpha * (&logp_detached + target_entropy)).mean(Kind::Float);
+        self.alpha_opt.zero_grad();
+        alpha_loss.backward();
+        self.alpha_opt.step();
+        let t2 = Instant::now();
+
+        // Critics.
+        let q_hat = tch::no_grad(|| {
+            let (y_next, logp_next) = self.sample_pi(&next_obs, &eps.get(1));
+            let q_next = Self::min_q(&self.targets, &next_obs, &y_next) - &alpha * logp_next;
+            reward + not_done * q_next * self.config.gamma
+        });
+        let sa = Tensor::cat(&[&obs, &act], 1);
+        let q1 = self.critics[0].forward(&sa);
+        let q2 = self.critics[1].forward(&sa);
+        let critic_loss = (q1.mse_loss(&q_hat, tch::Reduction::Mean)
+            + q2.mse_loss(&q_hat, tch::Reduction::Mean))
+            * 0.5;
+        self.critic_opt.zero_grad();
+        critic_loss.backward();
+        self.critic_opt.step();
+        let t3 = Instant::now();
+
+        // Actor, through the updated critics (whose weights need no gradient here).
+        set_requires_grad(&self.critic_vs, false);
+        let q_pi = Self::min_q(&self.critics, &obs, &y_pi);
+        let actor_loss = (&alpha * &logp_pi - q_pi).mean(Kind::Float);
+        self.actor_opt.zero_grad();
+        actor_loss.backward();
+        self.actor_opt.step();
+        set_requires_grad(&self.critic_vs, true);
+        let t4 = Instant::now();
+
+        tch::no_grad(|| {
+            for (target, source) in &mut self.polyak_pairs {
+                let _ = target.lerp_(source, self.config.tau);
+            }
+        });
+        let t5 = Instant::now();
+        self.updates += 1;
+        let timings = &mut self.timings;
+        timings.sample_s += (t1 - t0).as_secs_f64();
+        timings.alpha_s += (t2 - t1).as_secs_f64();
+        timings.critic_s += (t3 - t2).as_secs_f64();
+        timings.actor_s += (t4 - t3).as_secs_f64();
+        timings.polyak_s += (t5 - t4).as_secs_f64();
+        let stats = UpdateStats {
+            critic_loss: critic_loss.double_value(&[]),
+            actor_loss: actor_loss.double_value(&[]),
+            alpha_loss: alpha_loss.double_value(&[]),
+            alpha: alpha.double_value(&[0]),
+            entropy: -logp_detached.mean(Kind::Float).double_value(&[]),
+            q: q1.detach().mean(Kind::Float).double_value(&[]),
+        };
+        if ![stats.critic_loss, stats.actor_loss, stats.alpha_loss]
+            .iter()
+            .all(|v| v.is_finite())
+        {
+            return Err(Error::Diverged(format!(
+                "non-finite loss at gradient step {}: {stats:?}",
+                self.updates
+            )));
+        }
+        Ok(stats)
+    }
+}
+
+/// Sets `requires_grad` on every variable of a store.
+fn set_requires_grad(vs: &nn::VarStore, on: bool) {
+    for t in vs.trainable_variables() {
+        let _ = t.set_requires_grad(on);
+    }
+}
