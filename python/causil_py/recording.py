@@ -54,8 +54,9 @@ class Episode:
             ``qacc_warmstart`` -> (T, n) float64: the simulator state before each step.
         obs_with_final: (T + 1, obs_dim) float64, ``obs`` followed by the observation
             after the last step; None when the file has no ``final_obs``.
-        record: the ``/episode`` message as decoded JSON (``env_seed``, ``noise_seed``,
-            ``steps``, ``return``, ``reward`` by term, ``terminated``, ...).
+        record: the ``/episode`` message as decoded JSON (``env_seed``, ``noise_seed``:
+            decimal text in newer files, numbers in older ones; ``steps``, ``return``,
+            ``reward`` by term, ``terminated``, ...).
     """
 
     index: int
