@@ -36,12 +36,7 @@ fn training(meta: &crate::policy_file::PolicyMeta) -> String {
     match serde_json::from_value::<crate::noise::NoiseConfig>(meta.config["noise"].clone()) {
         Ok(n) if n.sigma > 0.0 => format!(
             "sac under TCN sigma {}, H {}, {} noise (budget {steps} steps)",
-            n.sigma,
-            n.horizon,
-            serde_json::to_value(n.dims)
-                .ok()
-                .and_then(|v| v.as_str().map(String::from))
-                .unwrap_or_default()
+            n.sigma, n.horizon, n.dims
         ),
         _ => format!("sac without noise (budget {steps} steps)"),
     }

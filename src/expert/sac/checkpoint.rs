@@ -155,12 +155,8 @@ impl Sac {
         }
         fs::rename(&tmp, &dir).map_err(|e| Error::io(&dir, e))?;
         let latest = run_dir.join(LATEST);
-        let latest_tmp = run_dir.join(format!(".{LATEST}.tmp-{}", std::process::id()));
-        write_json_synced(
-            &latest_tmp,
-            &serde_json::json!({ "checkpoint": name, "step": self.step }),
-        )?;
-        fs::rename(&latest_tmp, &latest).map_err(|e| Error::io(&latest, e))?;
+        let pointer = serde_json::json!({ "checkpoint": name, "step": self.step });
+        crate::files::write_atomic(&latest, pointer.to_string().as_bytes())?;
         // Older checkpoints are no longer named by latest.json.
         for entry in fs::read_dir(run_dir).map_err(|e| Error::io(run_dir, e))? {
             let entry = entry.map_err(|e| Error::io(run_dir, e))?;
