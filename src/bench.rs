@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use crate::env::{Ant, Env, EnvName, HalfCheetah, Robot};
+use crate::env::{Ant, Env, EnvName, HalfCheetah, Lander, Robot};
 use crate::error::Result;
 use crate::sim::Data;
 
@@ -85,6 +85,7 @@ pub fn sim(name: EnvName, steps: usize) -> Result<SimBench> {
     let model = crate::sim::Model::from_xml(match name {
         EnvName::HalfCheetah => HalfCheetah::XML,
         EnvName::Ant => Ant::XML,
+        EnvName::Lander => Lander::XML,
         EnvName::Lqg => {
             return Err(crate::Error::Invalid(
                 "the sim benchmark is for the MuJoCo robots".into(),

@@ -117,7 +117,7 @@ pub struct TrainBenchArgs {
 #[derive(Args)]
 pub struct SimBenchArgs {
     /// Robots to measure.
-    #[arg(long, value_enum, num_args = 1.., default_values_t = [EnvName::HalfCheetah, EnvName::Ant])]
+    #[arg(long, value_enum, num_args = 1.., default_values_t = [EnvName::HalfCheetah, EnvName::Ant, EnvName::Lander])]
     env: Vec<EnvName>,
     /// Env steps per measurement round.
     #[arg(long, default_value_t = 5000)]

@@ -38,7 +38,7 @@ impl Robot for Ant {
     ];
     const CTRL_COST: f64 = 0.5;
 
-    fn x_position(data: &Data) -> f64 {
+    fn progress(data: &Data) -> f64 {
         data.xpos(TORSO)[0]
     }
 

@@ -19,7 +19,7 @@ impl Robot for HalfCheetah {
         &["bthigh", "bshin", "bfoot", "fthigh", "fshin", "ffoot"];
     const CTRL_COST: f64 = 0.1;
 
-    fn x_position(data: &Data) -> f64 {
+    fn progress(data: &Data) -> f64 {
         data.qpos()[0]
     }
 

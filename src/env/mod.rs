@@ -7,6 +7,7 @@
 
 mod ant;
 mod half_cheetah;
+mod lander;
 pub mod lqg;
 mod mujoco;
 
@@ -16,6 +17,7 @@ use serde::{Deserialize, Serialize};
 
 pub use ant::Ant;
 pub use half_cheetah::HalfCheetah;
+pub use lander::Lander;
 pub use mujoco::{MjEnv, Robot};
 
 use crate::error::Result;
@@ -29,6 +31,9 @@ pub enum EnvName {
     HalfCheetah,
     /// Four-legged ant (obs 105, act 8).
     Ant,
+    /// Planar lander with main and side engines, after Gymnasium's LunarLanderContinuous
+    /// (obs 8, act 2).
+    Lander,
     /// The sliding brick of the paper's appendix B.3 (obs 2, act 1), with a known optimal
     /// linear controller.
     Lqg,
@@ -40,23 +45,30 @@ impl EnvName {
         match self {
             EnvName::HalfCheetah => "half-cheetah",
             EnvName::Ant => "ant",
+            EnvName::Lander => "lander",
             EnvName::Lqg => "lqg",
         }
     }
 
     /// Parses the name written by [`EnvName::as_str`].
     pub fn parse(name: &str) -> Option<EnvName> {
-        [EnvName::HalfCheetah, EnvName::Ant, EnvName::Lqg]
-            .into_iter()
-            .find(|e| e.as_str() == name)
+        [
+            EnvName::HalfCheetah,
+            EnvName::Ant,
+            EnvName::Lander,
+            EnvName::Lqg,
+        ]
+        .into_iter()
+        .find(|e| e.as_str() == name)
     }
 
-    /// The default confounding noise scale sigma: the paper's 3 for half-cheetah and 2 for
-    /// the ant; 1 (the paper's standard normal) for the LQG system.
+    /// The default confounding noise scale sigma: the paper's 3 for half-cheetah, 2 for
+    /// the ant and 0.5 for the lander; 1 (the paper's standard normal) for the LQG system.
     pub fn default_sigma(self) -> f64 {
         match self {
             EnvName::HalfCheetah => 3.0,
             EnvName::Ant => 2.0,
+            EnvName::Lander => 0.5,
             EnvName::Lqg => 1.0,
         }
     }
@@ -67,6 +79,7 @@ impl EnvName {
         Ok(match self {
             EnvName::HalfCheetah => Box::new(MjEnv::<HalfCheetah>::load(model)?),
             EnvName::Ant => Box::new(MjEnv::<Ant>::load(model)?),
+            EnvName::Lander => Box::new(MjEnv::<Lander>::load(model)?),
             EnvName::Lqg => {
                 if let Some(path) = model {
                     return Err(crate::Error::Invalid(format!(
@@ -153,13 +166,14 @@ impl EnvSpec {
 /// The reward of one step, by term; costs are negative.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct Reward {
-    /// Forward progress: x velocity of the root (LQG: minus the state cost).
+    /// Forward progress: x velocity of the root (LQG: minus the state cost; lander: the
+    /// change of its shaping potential).
     pub forward: f64,
-    /// Minus the control cost, on the clamped action.
+    /// Minus the control cost, on the clamped action (lander: minus the fuel).
     pub control: f64,
     /// Minus the contact cost (ant).
     pub contact: f64,
-    /// The healthy bonus (ant).
+    /// The healthy bonus (ant); the outcome (lander: +100 landed, -100 crashed).
     pub healthy: f64,
 }
 
@@ -185,7 +199,7 @@ pub struct Step {
     pub obs: Vec<f64>,
     /// The reward, by term.
     pub reward: Reward,
-    /// The episode ended in a terminal state (ant unhealthy).
+    /// The episode ended in a terminal state (ant unhealthy, lander landed or crashed).
     pub terminated: bool,
     /// The episode reached its step limit.
     pub truncated: bool,
@@ -203,6 +217,11 @@ pub trait Env: Send + Sync {
     fn observe(&self) -> Vec<f64>;
     /// The full state, enough to continue bit for bit.
     fn state(&self) -> SimState;
+    /// The reward's control term of an action (clamped to the action box), as a step with
+    /// it would charge.
+    fn control_reward(&self, action: &[f64]) -> f64 {
+        self.spec().control_reward(action)
+    }
     /// Restores a captured state; the step count follows from its time.
     fn restore(&mut self, state: &SimState) -> Result<()>;
     /// A fresh environment on the same model (for parallel work).

@@ -1,5 +1,6 @@
-//! The MuJoCo robots' shared env loop: frame skip, reset noise, clamping, step counting.
-//! What differs between robots (observation, reward, health) is the [`Robot`] trait.
+//! The MuJoCo robots' shared env loop: frame skip, reset, clamping, step counting.
+//! What differs between robots (observation, reward, health, how an action drives the
+//! actuators) is the [`Robot`] trait.
 
 use std::marker::PhantomData;
 use std::path::Path;
@@ -13,11 +14,9 @@ use super::{short_hash, Env, EnvName, EnvSpec, Reward, Step};
 use crate::error::{Error, Result};
 use crate::sim::{Data, Model, SimState};
 
-/// Physics steps per env step for both robots.
-const FRAME_SKIP: usize = 5;
 /// Episode length in env steps.
 const MAX_STEPS: usize = 1000;
-/// Reset noise: qpos = qpos0 + U(-s, s), qvel = s N(0, 1).
+/// Reset noise of the walkers: qpos = qpos0 + U(-s, s), qvel = s N(0, 1).
 const RESET_NOISE: f64 = 0.1;
 
 /// What makes one MuJoCo robot: its model, layout, observation, reward and health rule.
@@ -30,13 +29,41 @@ pub trait Robot: Send + Sync + 'static {
     const OBS_DIM: usize;
     /// Every joint's name, in model order.
     const JOINTS: &'static [&'static str];
-    /// The joint each actuator drives, in actuator order.
+    /// The joint (or site) each actuator drives, in actuator order.
     const ACTUATED: &'static [&'static str];
-    /// Weight of the control cost `w |clamp(a)|^2`.
+    /// Weight of the control cost `w |clamp(a)|^2` (0 where [`Robot::control_reward`] is
+    /// not quadratic).
     const CTRL_COST: f64;
+    /// Physics steps per env step.
+    const FRAME_SKIP: usize = 5;
 
-    /// The root's x position, whose change per dt is the forward reward.
-    fn x_position(data: &Data) -> f64;
+    /// The quantity whose change is the forward reward: the root's x position for the
+    /// walkers (per second: [`Robot::forward_reward`]).
+    fn progress(data: &Data) -> f64;
+    /// The forward reward of a step from the progress before and after it: by default the
+    /// change per second.
+    fn forward_reward(before: f64, after: f64, dt: f64) -> f64 {
+        (after - before) / dt
+    }
+    /// Writes the actuators' controls for a clamped action (by default the action itself).
+    fn actuate(action: &[f64], ctrl: &mut [f64]) {
+        ctrl.copy_from_slice(action);
+    }
+    /// The reward's control term for a clamped action: by default `-CTRL_COST |a|^2`.
+    fn control_reward(action: &[f64]) -> f64 {
+        -Self::CTRL_COST * action.iter().map(|a| a * a).sum::<f64>()
+    }
+    /// Puts `data` (already reset to the model's reference) in an episode's random initial
+    /// state. By default the walkers': qpos = qpos0 + U(-0.1, 0.1), qvel = 0.1 N(0, 1).
+    fn initial_state(data: &mut Data, rng: &mut ChaCha8Rng) {
+        let qpos0 = data.model().qpos0().to_vec();
+        for (q, q0) in data.qpos_mut().iter_mut().zip(qpos0) {
+            *q = q0 + rng.gen_range(-RESET_NOISE..RESET_NOISE);
+        }
+        for v in data.qvel_mut() {
+            *v = RESET_NOISE * rng.sample::<f64, _>(StandardNormal);
+        }
+    }
     /// Appends the observation of `data` to `out`.
     fn observe(data: &Data, out: &mut Vec<f64>);
     /// What each number of the observation is (OBS_DIM names), from the model's names.
@@ -46,6 +73,11 @@ pub trait Robot: Send + Sync + 'static {
     /// The contact cost and healthy bonus of the state after a step, and whether the
     /// episode terminates there.
     fn health(data: &Data) -> (Reward, bool);
+    /// The step's reward from all its terms and whether it ended the episode: by default
+    /// the terms as they are.
+    fn step_reward(terms: Reward, _terminated: bool) -> Reward {
+        terms
+    }
 }
 
 /// A MuJoCo robot as an [`Env`].
@@ -81,8 +113,8 @@ impl<R: Robot> MjEnv<R> {
             name: R::NAME,
             obs_dim: R::OBS_DIM,
             act_dim: model.nu(),
-            dt: model.timestep() * FRAME_SKIP as f64,
-            frame_skip: FRAME_SKIP,
+            dt: model.timestep() * R::FRAME_SKIP as f64,
+            frame_skip: R::FRAME_SKIP,
             act_low,
             act_high,
             max_steps: MAX_STEPS,
@@ -131,7 +163,7 @@ fn check_layout<R: Robot>(model: &Model, source: &str) -> Result<()> {
             R::JOINTS
         )));
     }
-    let actuated = model.actuator_joints();
+    let actuated = model.actuator_targets();
     if actuated != R::ACTUATED {
         return Err(layout_error(format!(
             "actuators drive {actuated:?}, expected {:?}",
@@ -155,13 +187,7 @@ impl<R: Robot> Env for MjEnv<R> {
     fn reset(&mut self, seed: u64) -> Result<Vec<f64>> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         self.data.reset();
-        let qpos0 = self.data.model().qpos0().to_vec();
-        for (q, q0) in self.data.qpos_mut().iter_mut().zip(qpos0) {
-            *q = q0 + rng.gen_range(-RESET_NOISE..RESET_NOISE);
-        }
-        for v in self.data.qvel_mut() {
-            *v = RESET_NOISE * rng.sample::<f64, _>(StandardNormal);
-        }
+        R::initial_state(&mut self.data, &mut rng);
         self.data.forward()?;
         R::after_step(&mut self.data);
         self.steps = 0;
@@ -171,15 +197,16 @@ impl<R: Robot> Env for MjEnv<R> {
     fn step(&mut self, action: &[f64]) -> Result<Step> {
         self.spec.check_action(action)?;
         let clamped = self.spec.clamp(action);
-        self.data.ctrl_mut().copy_from_slice(&clamped);
-        let x_before = R::x_position(&self.data);
+        R::actuate(&clamped, self.data.ctrl_mut());
+        let before = R::progress(&self.data);
         self.data.step(self.spec.frame_skip)?;
         R::after_step(&mut self.data);
-        let x_after = R::x_position(&self.data);
+        let after = R::progress(&self.data);
         self.steps += 1;
         let (mut reward, terminated) = R::health(&self.data);
-        reward.forward = (x_after - x_before) / self.spec.dt;
-        reward.control = self.spec.control_reward(&clamped);
+        reward.forward = R::forward_reward(before, after, self.spec.dt);
+        reward.control = R::control_reward(&clamped);
+        let reward = R::step_reward(reward, terminated);
         let obs = self.observe();
         if !(reward.total().is_finite() && obs.iter().all(|v| v.is_finite())) {
             return Err(Error::Invalid(format!(
@@ -203,6 +230,10 @@ impl<R: Robot> Env for MjEnv<R> {
 
     fn state(&self) -> SimState {
         self.data.capture()
+    }
+
+    fn control_reward(&self, action: &[f64]) -> f64 {
+        R::control_reward(&self.spec.clamp(action))
     }
 
     fn restore(&mut self, state: &SimState) -> Result<()> {

@@ -54,7 +54,7 @@ pub fn shipped(env: EnvName) -> Option<(&'static str, &'static [u8])> {
             "models/experts/ant.policy",
             include_bytes!("../../models/experts/ant.policy"),
         )),
-        EnvName::Lqg => None,
+        EnvName::Lander | EnvName::Lqg => None,
     }
 }
 

@@ -362,22 +362,28 @@ impl Model {
             .collect()
     }
 
-    /// Each actuator's transmission, as the name of the joint it drives (empty for any
-    /// other transmission).
-    pub fn actuator_joints(&self) -> Vec<String> {
+    /// Each actuator's transmission, as the name of the joint or site it drives (empty for
+    /// any other transmission).
+    pub fn actuator_targets(&self) -> Vec<String> {
         let m = self.raw();
+        let nsite = Self::count(m.nsite);
         (0..self.nu())
             .map(|i| {
                 // SAFETY: actuator_trntype holds nu entries and actuator_trnid nu x 2; i < nu.
                 let (kind, id) =
                     unsafe { (*m.actuator_trntype.add(i), *m.actuator_trnid.add(2 * i)) };
-                if kind as u32 == ffi::mjTRN_JOINT && id >= 0 && (id as usize) < self.njnt() {
-                    self.name(ffi::mjOBJ_JOINT, id as usize)
-                } else {
-                    String::new()
+                match (kind as u32, usize::try_from(id)) {
+                    (ffi::mjTRN_JOINT, Ok(j)) if j < self.njnt() => self.name(ffi::mjOBJ_JOINT, j),
+                    (ffi::mjTRN_SITE, Ok(s)) if s < nsite => self.name(ffi::mjOBJ_SITE, s),
+                    _ => String::new(),
                 }
             })
             .collect()
+    }
+
+    /// The index of the geom with this name.
+    pub fn geom_id(&self, name: &str) -> Option<usize> {
+        (0..self.ngeom()).find(|&g| self.name(ffi::mjOBJ_GEOM, g) == name)
     }
 }
 
@@ -512,6 +518,23 @@ impl Data {
         let len = 6 * self.model.nbody();
         // SAFETY: cfrc_ext holds nbody x 6 numbers for the data's lifetime.
         unsafe { std::slice::from_raw_parts(self.raw().cfrc_ext, len) }
+    }
+
+    /// The geom pairs in contact, as found by the collision pass of the last physics step
+    /// (or forward pass).
+    pub fn contacts(&self) -> Vec<[usize; 2]> {
+        let d = self.raw();
+        let n = usize::try_from(d.ncon).unwrap_or(0);
+        if n == 0 {
+            return Vec::new();
+        }
+        // SAFETY: MuJoCo keeps the ncon active contacts at the start of the contact array,
+        // which it allocates for at least that many with the data.
+        let contacts = unsafe { std::slice::from_raw_parts(d.contact, n) };
+        contacts
+            .iter()
+            .map(|c| [c.geom1 as usize, c.geom2 as usize])
+            .collect()
     }
 
     fn divergence_count(&self) -> c_int {

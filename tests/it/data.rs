@@ -222,7 +222,7 @@ fn record_writes_what_a_direct_rollout_produces() {
 #[test]
 fn restoring_a_recorded_state_replays_the_next_observation_exactly_to_the_final_one() {
     let dir = tempfile::tempdir().unwrap();
-    for name in [EnvName::HalfCheetah, EnvName::Ant] {
+    for name in [EnvName::HalfCheetah, EnvName::Ant, EnvName::Lander] {
         let mut env = name.make(None).unwrap();
         let policy = random_policy(&*env, 9);
         let path = record_with(

@@ -136,7 +136,7 @@ fn reward_terms_add_up() {
 
 #[test]
 fn same_seed_same_episode() {
-    for name in [EnvName::HalfCheetah, EnvName::Ant] {
+    for name in [EnvName::HalfCheetah, EnvName::Ant, EnvName::Lander] {
         let run = || {
             let mut env = name.make(None).unwrap();
             let mut trace = env.reset(42).unwrap();
@@ -154,7 +154,7 @@ fn same_seed_same_episode() {
 
 #[test]
 fn restore_then_step_is_bit_identical() {
-    for name in [EnvName::HalfCheetah, EnvName::Ant] {
+    for name in [EnvName::HalfCheetah, EnvName::Ant, EnvName::Lander] {
         let mut env = name.make(None).unwrap();
         env.reset(5).unwrap();
         let actions = rollout_actions(env.as_mut(), 300, 3);
@@ -275,7 +275,12 @@ fn restore_rejects_a_state_of_another_model() {
 /// number, none empty or repeated.
 #[test]
 fn observations_and_actions_are_named() {
-    for name in [EnvName::HalfCheetah, EnvName::Ant, EnvName::Lqg] {
+    for name in [
+        EnvName::HalfCheetah,
+        EnvName::Ant,
+        EnvName::Lander,
+        EnvName::Lqg,
+    ] {
         let env = name.make(None).unwrap();
         let spec = env.spec();
         for (names, len) in [

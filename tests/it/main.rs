@@ -11,6 +11,7 @@ mod hostile;
 mod interop;
 mod iv_half_cheetah;
 mod kappa;
+mod lander;
 mod learners;
 mod nets;
 mod optim;

@@ -575,7 +575,7 @@ impl Sac {
             // The learner pays the control cost of what it commands, not of the noise: the
             // wind's energy is not the pilot's. Charged for the noise (about 3.2 per step
             // for the ant at sigma 2, against a healthy bonus of 1) SAC learns to fall.
-            step.reward.control = self.spec.control_reward(&commanded);
+            step.reward.control = self.env.control_reward(&commanded);
             step
         } else {
             self.env.step(&commanded)?
