@@ -6,7 +6,7 @@ use clap::{Args, Subcommand, ValueEnum};
 use serde::Serialize;
 
 use super::output::{outln, print_json, progress};
-use crate::env::{EnvName, EnvSpec, Reward};
+use crate::env::{Env, EnvName, EnvSpec, Reward};
 use crate::eval::mean_se;
 use crate::noise::{NoiseConfig, Tcn};
 use crate::policy::{Policy, RandomPolicy, ZeroPolicy};
@@ -151,6 +151,10 @@ pub struct RolloutReport {
     pub length_mean: f64,
     /// Mean of each reward term per episode.
     pub terms_mean: Reward,
+    /// The env's goal state, if it has one (the lander's "landed").
+    pub goal: Option<&'static str>,
+    /// Episodes that reached it.
+    pub reached: usize,
     /// Every episode's return, length, ending and reward terms.
     pub per_episode: Vec<EpisodeRow>,
 }
@@ -179,8 +183,8 @@ pub fn plus_minus(se: f64, episodes: usize) -> String {
 }
 
 impl RolloutReport {
-    /// Summarises episodes.
-    pub fn new(env: EnvName, policy: String, per_episode: Vec<EpisodeSummary>) -> Self {
+    /// Summarises episodes run on `env`.
+    pub fn new(env: &dyn Env, policy: String, per_episode: Vec<EpisodeSummary>) -> Self {
         let returns: Vec<f64> = per_episode.iter().map(EpisodeSummary::ret).collect();
         let (return_mean, return_se) = mean_se(&returns);
         let n = per_episode.len().max(1) as f64;
@@ -195,7 +199,12 @@ impl RolloutReport {
             healthy: terms.healthy / n,
         };
         RolloutReport {
-            env,
+            env: env.spec().name,
+            goal: env.goal(),
+            reached: per_episode
+                .iter()
+                .filter(|e| env.succeeded(e.terminated, &e.reward))
+                .count(),
             policy,
             episodes: per_episode.len(),
             return_mean,
@@ -232,6 +241,9 @@ impl RolloutReport {
             t.contact,
             t.healthy
         );
+        if let Some(goal) = self.goal {
+            outln!("  {goal}: {} of {} episodes", self.reached, self.episodes);
+        }
         Ok(())
     }
 
@@ -317,7 +329,7 @@ pub fn run(cmd: EnvCommand) -> anyhow::Result<()> {
                 Baseline::Zero => "zero",
                 Baseline::Random => "random",
             };
-            let report = RolloutReport::new(spec.name, name.into(), episodes);
+            let report = RolloutReport::new(env.as_ref(), name.into(), episodes);
             if args.json {
                 print_json(&report)
             } else {

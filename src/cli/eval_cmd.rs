@@ -107,7 +107,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
             seed: args.seed,
         };
         let episodes = evaluate(env.as_ref(), &policy, &config)?;
-        Ok(RolloutReport::new(meta.env, name.clone(), episodes))
+        Ok(RolloutReport::new(env.as_ref(), name.clone(), episodes))
     };
     let noiseless = match args.noise {
         NoiseMode::None | NoiseMode::Both => Some(run(NoiseConfig::none())?),

@@ -64,7 +64,7 @@ pub struct ProfileArgs {
 /// Arguments of `expert train`.
 #[derive(Args)]
 pub struct TrainArgs {
-    /// The robot (half-cheetah or ant).
+    /// The robot (half-cheetah, ant or lander).
     #[arg(long, value_enum)]
     env: EnvName,
     /// A user MJCF file for the same robot instead of the shipped model.
@@ -189,7 +189,7 @@ pub fn run(cmd: ExpertCommand) -> anyhow::Result<()> {
 fn check_robot(env: EnvName) -> anyhow::Result<()> {
     if env == EnvName::Lqg {
         anyhow::bail!(
-            "SAC experts are for the robots (half-cheetah, ant); the lqg system's expert is its optimal controller"
+            "SAC experts are for the MuJoCo robots (half-cheetah, ant, lander); the lqg system's expert is its optimal controller"
         );
     }
     Ok(())

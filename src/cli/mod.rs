@@ -107,8 +107,8 @@ pub fn at_least_one() -> clap::builder::RangedU64ValueParser<usize> {
 /// The confounding noise of a recording or an evaluation.
 #[derive(Args)]
 pub struct NoiseArgs {
-    /// Standard deviation of each noise draw (default: 3 for half-cheetah, 2 for ant, 1
-    /// for lqg, as in the paper).
+    /// Standard deviation of each noise draw (default: 3 for half-cheetah, 2 for ant, 0.5
+    /// for lander, 1 for lqg, as in the paper).
     #[arg(long)]
     pub(crate) sigma: Option<f64>,
     /// How many past draws each step's noise carries (H): a_t = pi(s_t) + u_t + ... + u_{t-H}.

@@ -69,7 +69,7 @@ struct RunArgs {
     /// The learners to train in each cell [default: all].
     #[arg(long, value_enum, num_args = 1..)]
     algos: Vec<crate::algos::Algo>,
-    /// Noise scales sigma [default: 3 for half-cheetah, 2 for ant, 1 for lqg].
+    /// Noise scales sigma [default: 3 for half-cheetah, 2 for ant, 0.5 for lander, 1 for lqg].
     #[arg(long, num_args = 1..)]
     sigma: Vec<f64>,
     /// How many past draws each step's noise carries (H): a_t = pi(s_t) + u_t + ... + u_{t-H}.

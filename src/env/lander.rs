@@ -102,6 +102,7 @@ impl Robot for Lander {
     const ACTUATED: &'static [&'static str] = &["main_engine", "side_engines"];
     const CTRL_COST: f64 = 0.0;
     const FRAME_SKIP: usize = 4;
+    const GOAL: Option<&'static str> = Some("landed");
 
     fn progress(data: &Data) -> f64 {
         let mut obs = Vec::with_capacity(Self::OBS_DIM);
@@ -177,6 +178,11 @@ impl Robot for Lander {
             ..Reward::default()
         };
         (reward, crashed || at_rest)
+    }
+
+    fn succeeded(terminated: bool, episode: &Reward) -> bool {
+        // The outcome is paid on the terminal step alone: +100 there is a landing.
+        terminated && episode.healthy > 0.0
     }
 
     fn step_reward(terms: Reward, terminated: bool) -> Reward {

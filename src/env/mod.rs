@@ -222,6 +222,16 @@ pub trait Env: Send + Sync {
     fn control_reward(&self, action: &[f64]) -> f64 {
         self.spec().control_reward(action)
     }
+    /// The name of the task's goal state, if it has one: the lander's "landed" (at rest on
+    /// its legs); the walkers and the LQG system have none.
+    fn goal(&self) -> Option<&'static str> {
+        None
+    }
+    /// Whether an episode that ended so (in a terminal state or not, with these summed
+    /// reward terms) reached the goal state.
+    fn succeeded(&self, _terminated: bool, _episode: &Reward) -> bool {
+        false
+    }
     /// Restores a captured state; the step count follows from its time.
     fn restore(&mut self, state: &SimState) -> Result<()>;
     /// A fresh environment on the same model (for parallel work).

@@ -73,6 +73,13 @@ pub trait Robot: Send + Sync + 'static {
     /// The contact cost and healthy bonus of the state after a step, and whether the
     /// episode terminates there.
     fn health(data: &Data) -> (Reward, bool);
+    /// The name of the task's goal state, if it has one (the walkers have none).
+    const GOAL: Option<&'static str> = None;
+    /// Whether an episode that ended so (in a terminal state or not, with these summed
+    /// reward terms) reached the goal state.
+    fn succeeded(_terminated: bool, _episode: &Reward) -> bool {
+        false
+    }
     /// The step's reward from all its terms and whether it ended the episode: by default
     /// the terms as they are.
     fn step_reward(terms: Reward, _terminated: bool) -> Reward {
@@ -234,6 +241,14 @@ impl<R: Robot> Env for MjEnv<R> {
 
     fn control_reward(&self, action: &[f64]) -> f64 {
         R::control_reward(&self.spec.clamp(action))
+    }
+
+    fn goal(&self) -> Option<&'static str> {
+        R::GOAL
+    }
+
+    fn succeeded(&self, terminated: bool, episode: &Reward) -> bool {
+        R::succeeded(terminated, episode)
     }
 
     fn restore(&mut self, state: &SimState) -> Result<()> {

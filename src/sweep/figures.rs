@@ -41,6 +41,8 @@ pub struct Point {
     pub forward_tcn: Estimate,
     /// Return without noise.
     pub return_noiseless: Estimate,
+    /// Share of episodes under TCN that reached the env's goal (the lander's landing rate).
+    pub success_tcn: Estimate,
 }
 
 /// The quantities the figures show, one panel each.
@@ -52,16 +54,18 @@ enum Panel {
     ReturnTcn,
     ForwardTcn,
     ReturnNoiseless,
+    SuccessTcn,
 }
 
 impl Panel {
-    const ALL: [Panel; 6] = [
+    const ALL: [Panel; 7] = [
         Panel::ActionErrorNoisy,
         Panel::ActionErrorNoiseless,
         Panel::ActionErrorNoisyClamped,
         Panel::ReturnTcn,
         Panel::ForwardTcn,
         Panel::ReturnNoiseless,
+        Panel::SuccessTcn,
     ];
 
     /// File name part.
@@ -73,6 +77,7 @@ impl Panel {
             Panel::ReturnTcn => "return-tcn",
             Panel::ForwardTcn => "forward-tcn",
             Panel::ReturnNoiseless => "return-noiseless",
+            Panel::SuccessTcn => "success-tcn",
         }
     }
 
@@ -85,6 +90,7 @@ impl Panel {
             Panel::ReturnTcn => "return under TCN",
             Panel::ForwardTcn => "forward reward under TCN",
             Panel::ReturnNoiseless => "return without noise",
+            Panel::SuccessTcn => "goal reached under TCN (lander: landed)",
         }
     }
 
@@ -96,6 +102,7 @@ impl Panel {
             Panel::ActionErrorNoisyClamped => "action error |clamp(π(s)) − π_E(s)|² (mean ± s.e.)",
             Panel::ReturnTcn | Panel::ReturnNoiseless => "return per episode (mean ± s.e.)",
             Panel::ForwardTcn => "forward reward per episode (mean ± s.e.)",
+            Panel::SuccessTcn => "share of episodes (mean ± s.e.)",
         }
     }
 
@@ -109,6 +116,7 @@ impl Panel {
             Panel::ReturnTcn => (s.tcn.mean, s.tcn.se),
             Panel::ForwardTcn => (s.tcn.terms.forward, s.tcn.terms_se.forward),
             Panel::ReturnNoiseless => (s.noiseless.mean, s.noiseless.se),
+            Panel::SuccessTcn => (s.tcn.success, 0.0),
         }
     }
 
@@ -120,6 +128,7 @@ impl Panel {
             Panel::ReturnTcn => p.return_tcn,
             Panel::ForwardTcn => p.forward_tcn,
             Panel::ReturnNoiseless => p.return_noiseless,
+            Panel::SuccessTcn => p.success_tcn,
         }
     }
 
@@ -224,7 +233,9 @@ pub fn summarize(rows: &[Row], train_hash: Option<&str>) -> Result<Vec<Point>> {
                         let (mean, se) = panel.of_scores(&row.scores);
                         let n = match panel {
                             Panel::ReturnNoiseless => row.scores.noiseless.episodes,
-                            Panel::ReturnTcn | Panel::ForwardTcn => row.scores.tcn.episodes,
+                            Panel::ReturnTcn | Panel::ForwardTcn | Panel::SuccessTcn => {
+                                row.scores.tcn.episodes
+                            }
                             _ => 1,
                         };
                         return Estimate { mean, se, n };
@@ -250,6 +261,7 @@ pub fn summarize(rows: &[Row], train_hash: Option<&str>) -> Result<Vec<Point>> {
                 return_tcn: estimate(Panel::ReturnTcn),
                 forward_tcn: estimate(Panel::ForwardTcn),
                 return_noiseless: estimate(Panel::ReturnNoiseless),
+                success_tcn: estimate(Panel::SuccessTcn),
             }
         })
         .collect())
@@ -302,6 +314,13 @@ pub fn figures(points: &[Point]) -> Vec<Figure> {
         envs
     });
     for env in envs {
+        // The goal panel only where the env has a goal state.
+        let has_goal = env.make(None).is_ok_and(|e| e.goal().is_some());
+        let panels = || {
+            Panel::ALL
+                .into_iter()
+                .filter(move |&p| p != Panel::SuccessTcn || has_goal)
+        };
         let of_env: Vec<&Point> = points.iter().filter(|p| p.env == env).collect();
         let expert = |sigma: f64| {
             of_env
@@ -310,7 +329,7 @@ pub fn figures(points: &[Point]) -> Vec<Figure> {
         };
         let learned = || of_env.iter().filter(|p| p.size.is_some());
         for sigma in distinct(learned().map(|p| p.sigma)) {
-            for panel in Panel::ALL {
+            for panel in panels() {
                 let series = learners()
                     .map(|learner| Series {
                         name: learner.label().into(),
@@ -358,7 +377,7 @@ pub fn figures(points: &[Point]) -> Vec<Figure> {
             if sigmas.len() < 2 {
                 continue;
             }
-            for panel in Panel::ALL {
+            for panel in panels() {
                 let line = |learner: Learner, size: Option<usize>| Series {
                     name: learner.label().into(),
                     points: sigmas
@@ -377,7 +396,7 @@ pub fn figures(points: &[Point]) -> Vec<Figure> {
                 let mut series: Vec<Series> = learners().map(|l| line(l, Some(size))).collect();
                 let mut reference_lines = Vec::new();
                 match panel {
-                    Panel::ReturnTcn | Panel::ForwardTcn => {
+                    Panel::ReturnTcn | Panel::ForwardTcn | Panel::SuccessTcn => {
                         series.push(line(Learner::Expert, None))
                     }
                     Panel::ReturnNoiseless => {

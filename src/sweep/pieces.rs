@@ -17,11 +17,15 @@ pub struct Returns {
     pub terms_se: Reward,
     /// Mean episode length in steps.
     pub steps: f64,
+    /// Share of episodes that reached the task's goal (the lander's landing rate; 0 for
+    /// the walkers, which have none; absent in rows written before it was measured).
+    #[serde(default)]
+    pub success: f64,
 }
 
 impl Returns {
-    /// The statistics of evaluated episodes (at least one).
-    pub fn of(episodes: &[EpisodeSummary]) -> Result<Returns> {
+    /// The statistics of episodes evaluated on `env` (at least one).
+    pub fn of(env: &dyn Env, episodes: &[EpisodeSummary]) -> Result<Returns> {
         if episodes.is_empty() {
             return Err(Error::Invalid("no evaluation episodes".into()));
         }
@@ -50,20 +54,31 @@ impl Returns {
                 healthy: healthy.1,
             },
             steps: stat(&|e| e.steps as f64).0,
+            success: stat(&|e| f64::from(u8::from(env.succeeded(e.terminated, &e.reward)))).0,
         })
     }
 
     /// Evaluates `policy` on forks of `env` as `config` says, and summarises.
     pub fn measure(env: &dyn Env, policy: &dyn Policy, config: &EvalConfig) -> Result<Returns> {
-        Returns::of(&evaluate(env, policy, config)?)
+        Returns::of(env, &evaluate(env, policy, config)?)
     }
 
     /// Every number, for the finiteness check before a row is written.
-    pub(super) fn numbers(&self) -> [f64; 11] {
+    pub(super) fn numbers(&self) -> [f64; 12] {
         let (t, s) = (&self.terms, &self.terms_se);
         [
-            self.mean, self.se, t.forward, t.control, t.contact, t.healthy, s.forward, s.control,
-            s.contact, s.healthy, self.steps,
+            self.mean,
+            self.se,
+            t.forward,
+            t.control,
+            t.contact,
+            t.healthy,
+            s.forward,
+            s.control,
+            s.contact,
+            s.healthy,
+            self.steps,
+            self.success,
         ]
     }
 }
