@@ -88,7 +88,8 @@ pub struct FitConfig {
     /// Fraction of the episodes held out for validation.
     #[arg(long, default_value_t = 0.1)]
     pub val_fraction: f64,
-    /// Validate every this many steps.
+    /// Validate every this many steps (or every 20 passes over the training rows, if that
+    /// comes first: small datasets).
     #[arg(long, default_value_t = 1000)]
     pub val_every: usize,
     /// Stop after this many validations without improvement (0: never stop early).
@@ -452,6 +453,13 @@ impl WeightAverage {
 /// declared astray.
 const ASTRAY: f64 = 10.0;
 
+/// Passes over the training rows after which a fit validates even if its `val_every`
+/// steps have not come: a small dataset is otherwise overfit before its first validation
+/// (the lander's 5 demonstrations, about 800 training rows, pass 160 times in the default
+/// 1000 steps at batch 128, and held-out BC error is then above the untrained network's).
+/// From 6400 training rows on (every half-cheetah grid) the 1000 steps come first.
+const VAL_PASSES: usize = 20;
+
 #[derive(Serialize)]
 struct LogRow<'a> {
     stage: &'a str,
@@ -483,6 +491,10 @@ pub(crate) fn fit(
             config.batch
         )));
     }
+    let val_every = config
+        .val_every
+        .min((VAL_PASSES * n_rows).div_ceil(config.batch))
+        .max(1);
     let start = Instant::now();
     let mut batches = Minibatches::new(
         n_rows,
@@ -512,12 +524,12 @@ pub(crate) fn fit(
         if select == Select::Average && steps > average_from && steps % AVERAGE_EVERY == 0 {
             average.add(&learner.policy().export());
         }
-        if steps % config.val_every == 0 || steps == config.steps {
+        if steps % val_every == 0 || steps == config.steps {
             let val = learner.validate();
             let row = LogRow {
                 stage,
                 step: steps,
-                train_loss: loss_sum / config.val_every as f64,
+                train_loss: loss_sum / val_every as f64,
                 val_objective: val.objective,
                 val_bc_mse: val.bc_mse,
                 elapsed_s: start.elapsed().as_secs_f64(),

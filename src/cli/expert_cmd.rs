@@ -91,7 +91,8 @@ pub struct TrainArgs {
     /// Noise the environment adds to the expert's actions while it trains: none (the
     /// noiseless robot), or the TCN process (--sigma, --noise-horizon, --noise-dims), so
     /// that the expert learns to keep going under it. Evaluations then run both noiseless
-    /// and under this noise, and the best policy is chosen under the noise.
+    /// and under this noise, and the best policy is chosen under the noise (by its return
+    /// less the control cost of the executed actions, which is mostly the noise's).
     #[arg(long, value_enum, default_value = "none")]
     noise: TrainNoise,
     #[command(flatten)]

@@ -54,7 +54,11 @@ pub fn shipped(env: EnvName) -> Option<(&'static str, &'static [u8])> {
             "models/experts/ant.policy",
             include_bytes!("../../models/experts/ant.policy"),
         )),
-        EnvName::Lander | EnvName::Lqg => None,
+        EnvName::Lander => Some((
+            "models/experts/lander.policy",
+            include_bytes!("../../models/experts/lander.policy"),
+        )),
+        EnvName::Lqg => None,
     }
 }
 

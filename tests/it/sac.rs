@@ -460,3 +460,59 @@ fn the_noise_ramp_grows_linearly_to_the_full_sigma() {
     };
     assert_eq!(flat.episode_noise(0).sigma, 2.0);
 }
+
+/// Under the training noise, the best policy is chosen by its return less the control
+/// cost of the executed actions (the noise's, mostly): each evaluation logs that number,
+/// and best.policy is the evaluation's with the largest one.
+#[test]
+fn a_noisy_run_selects_on_its_return_without_the_noises_control_cost() {
+    causil::nets::init_torch(1).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let run_dir = dir.path().join("run");
+    let never = AtomicBool::new(false);
+    let config = SacConfig {
+        eval_every: 300,
+        warmup: 200,
+        noise: NoiseConfig {
+            sigma: 1.0,
+            horizon: 1,
+            dims: NoiseDims::Shared,
+        },
+        ..small_config(900, 4)
+    };
+    let out = sac::train(
+        Box::new(PointMass::with_ctrl_cost(0.5)),
+        config,
+        &run_dir,
+        false,
+        &never,
+        &|_| {},
+    )
+    .unwrap();
+    let log = std::fs::read_to_string(run_dir.join("log.jsonl")).unwrap();
+    let evals: Vec<serde_json::Value> = log
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+        .filter(|v| v["kind"] == "eval")
+        .collect();
+    assert_eq!(evals.len(), 3);
+    let mut best: Option<(f64, u64)> = None;
+    for e in &evals {
+        let noisy = &e["noisy"];
+        let n = noisy["returns"].as_array().unwrap().len() as f64;
+        let control = noisy["reward_sum"]["control"].as_f64().unwrap();
+        assert!(control < 0.0, "the noise costs control: {control}");
+        let expected = noisy["mean_return"].as_f64().unwrap() - control / n;
+        let selected = e["selected_return"].as_f64().unwrap();
+        assert!(
+            (selected - expected).abs() < 1e-9,
+            "{selected} vs {expected}"
+        );
+        let step = e["step"].as_u64().unwrap();
+        if best.is_none_or(|(b, _)| selected >= b) {
+            best = Some((selected, step));
+        }
+    }
+    let (value, step) = best.unwrap();
+    assert_eq!(out.best_eval, Some((value, step as usize)));
+}

@@ -115,7 +115,8 @@ pub struct SacConfig {
     #[arg(long, default_value_t = 10)]
     pub eval_episodes: usize,
     /// Stop once an evaluation's mean return reaches this (under the training noise when
-    /// there is one; default: train to the budget).
+    /// there is one, less the control cost of the noisy actions; default: train to the
+    /// budget).
     #[arg(long)]
     pub target_return: Option<f64>,
     /// Write a checkpoint into the run directory every this many minutes (and at the end

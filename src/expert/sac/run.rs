@@ -208,12 +208,15 @@ pub fn train(
 }
 
 /// Evaluates `sac`'s deterministic policy on the run's evaluation episodes, noiseless
-/// and, for a run with noise, under its training noise; logs both and returns the mean
-/// return that selects the best policy and meets the target: under the training noise
-/// when there is one (what the expert is trained for), else noiseless.
+/// and, for a run with noise, under its training noise; logs both and returns the number
+/// that selects the best policy and meets the target. Without noise, the mean return.
+/// Under the training noise (what the expert is trained for), the mean return less its
+/// control term: that term is charged on the executed actions, which the noise dominates
+/// (about -3.2 per step for the ant at sigma 2, against a healthy bonus of 1), so with it
+/// the longest-lived policies would score worst and be passed over.
 fn evaluate_and_log(sac: &Sac, log: &mut BufWriter<fs::File>, log_path: &Path) -> Result<f64> {
     let config = sac.config();
-    let summary = |noise: NoiseConfig| -> Result<(f64, serde_json::Value)> {
+    let summary = |noise: NoiseConfig| -> Result<(f64, f64, serde_json::Value)> {
         let episodes = sac.evaluate(config.eval_episodes, noise, eval_seed(config.seed))?;
         let n = episodes.len() as f64;
         let returns: Vec<f64> = episodes.iter().map(|s| s.ret()).collect();
@@ -225,14 +228,14 @@ fn evaluate_and_log(sac: &Sac, log: &mut BufWriter<fs::File>, log_path: &Path) -
             "mean_length": episodes.iter().map(|s| s.steps as f64).sum::<f64>() / n,
             "reward_sum": reward,
         });
-        Ok((mean, json))
+        Ok((mean, mean - reward.control / n, json))
     };
-    let (clean_mean, mut line) = summary(NoiseConfig::none())?;
+    let (clean_mean, _, mut line) = summary(NoiseConfig::none())?;
     let mut selected = clean_mean;
     if config.noise.sigma > 0.0 {
-        let (noisy_mean, noisy) = summary(config.noise)?;
+        let (_, noisy_without_control, noisy) = summary(config.noise)?;
         line["noisy"] = noisy;
-        selected = noisy_mean;
+        selected = noisy_without_control;
     }
     line["kind"] = "eval".into();
     line["step"] = sac.steps().into();
