@@ -404,9 +404,9 @@ fn mean_of(env: &dyn Env, policy: &dyn Policy, seed: u64) -> f64 {
 }
 
 /// A shipped expert (compiled into the binary) loads, gives the same returns twice for a
-/// seed, and reaches its target (mean of 10 noiseless episodes), far above a uniform
-/// random policy.
-fn check_shipped_expert(env_name: EnvName, target: f64) {
+/// seed, and reaches its target (mean of 10 noiseless episodes), at least `margin` above
+/// a uniform random policy.
+fn check_shipped_expert(env_name: EnvName, target: f64, margin: f64) {
     let env = env_name.make(None).unwrap();
     let expert = causil::expert::load(env.spec(), None).unwrap();
     let spec = env.spec().clone();
@@ -421,19 +421,26 @@ fn check_shipped_expert(env_name: EnvName, target: f64) {
         "{env_name}: the expert returns {first:.0}, below its target {target}"
     );
     assert!(
-        first > random + 1000.0,
+        first > random + margin,
         "{env_name}: the expert ({first:.0}) does not clearly beat random ({random:.0})"
     );
 }
 
 #[test]
 fn the_shipped_half_cheetah_expert_runs() {
-    check_shipped_expert(EnvName::HalfCheetah, 6000.0);
+    check_shipped_expert(EnvName::HalfCheetah, 6000.0, 1000.0);
 }
 
 #[test]
 fn the_shipped_ant_expert_runs() {
-    check_shipped_expert(EnvName::Ant, 3000.0);
+    check_shipped_expert(EnvName::Ant, 3000.0, 1000.0);
+}
+
+/// The lander's expert lands: Gymnasium's "solved" is a mean return of 200 (random
+/// actions: about -80).
+#[test]
+fn the_shipped_lander_expert_runs() {
+    check_shipped_expert(EnvName::Lander, 200.0, 200.0);
 }
 
 /// The noise curriculum: an episode starting at step s runs at sigma min(1, s / ramp) of
