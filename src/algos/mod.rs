@@ -501,8 +501,10 @@ pub(crate) fn fit(
         config.batch,
         crate::seeds::derive(config.seed, stage, 1),
     );
+    // The untrained network is no candidate: the first validation replaces it (on a few
+    // noisy episodes it can score better than any trained one, and would be returned).
     let mut best = (learner.validate(), 0usize, learner.policy().export());
-    let mut best_bc = best.0.bc_mse;
+    let mut best_bc = f64::INFINITY;
     let mut since_best = 0;
     let mut loss_sum = 0.0;
     let mut stop = Stop::Finished;
@@ -546,7 +548,7 @@ pub(crate) fn fit(
                 break;
             }
             best_bc = best_bc.min(val.bc_mse);
-            if val.objective < best.0.objective {
+            if best.1 == 0 || val.objective < best.0.objective {
                 best = (val, steps, learner.policy().export());
                 since_best = 0;
             } else {
