@@ -270,59 +270,12 @@ fn shuffle(items: &mut [usize], seed: u64) {
     items.shuffle(&mut rand_chacha::ChaCha8Rng::seed_from_u64(seed));
 }
 
-/// The CDF of Student's t distribution with `nu` degrees of freedom at `t`, by Simpson's
-/// rule on the density from 0 (accurate to ~1e-9 for the small nu used here).
+/// The CDF of Student's t distribution with `nu` degrees of freedom at `t` (statrs).
 pub fn student_t_cdf(t: f64, nu: f64) -> f64 {
-    if !t.is_finite() {
-        return if t > 0.0 { 1.0 } else { 0.0 };
-    }
-    let norm = (ln_gamma((nu + 1.0) / 2.0) - ln_gamma(nu / 2.0)).exp()
-        / (nu * std::f64::consts::PI).sqrt();
-    let density = |x: f64| norm * (1.0 + x * x / nu).powf(-(nu + 1.0) / 2.0);
-    // Integrate in the variable x = tan(theta) so heavy tails converge.
-    let theta = t.abs().atan();
-    let steps = 2000;
-    let h = theta / steps as f64;
-    let f = |th: f64| {
-        let c = th.cos();
-        density(th.tan()) / (c * c)
-    };
-    let mut sum = f(0.0) + f(theta);
-    for i in 1..steps {
-        sum += f(i as f64 * h) * if i % 2 == 1 { 4.0 } else { 2.0 };
-    }
-    let half = sum * h / 3.0;
-    if t >= 0.0 {
-        0.5 + half
-    } else {
-        0.5 - half
-    }
-}
-
-/// ln Gamma(x) for x > 0 (Lanczos, g = 7).
-fn ln_gamma(x: f64) -> f64 {
-    const C: [f64; 9] = [
-        0.999_999_999_999_809_9,
-        676.520_368_121_885_1,
-        -1_259.139_216_722_402_8,
-        771.323_428_777_653_1,
-        -176.615_029_162_140_6,
-        12.507_343_278_686_905,
-        -0.138_571_095_265_720_12,
-        9.984_369_578_019_572e-6,
-        1.505_632_735_149_311_6e-7,
-    ];
-    if x < 0.5 {
-        let pi = std::f64::consts::PI;
-        return (pi / (pi * x).sin()).ln() - ln_gamma(1.0 - x);
-    }
-    let x = x - 1.0;
-    let mut a = C[0];
-    for (i, c) in C.iter().enumerate().skip(1) {
-        a += c / (x + i as f64);
-    }
-    let t = x + 7.5;
-    0.5 * (2.0 * std::f64::consts::PI).ln() + (x + 0.5) * t.ln() - t + a.ln()
+    use statrs::distribution::{ContinuousCDF, StudentsT};
+    StudentsT::new(0.0, 1.0, nu)
+        .expect("degrees of freedom are positive: detect runs at least 2 splits")
+        .cdf(t)
 }
 
 #[cfg(test)]
