@@ -17,10 +17,10 @@
 //! ending the episode; as in Gymnasium the outcome is then the step's whole reward (a
 //! crash earns nothing for the speed it loses). The legs are rigid, their ground contact
 //! soft (a 0.1 s spring, like Gymnasium's sprung leg joints): landing much faster than
-//! 3 m/s puts the hull on the ground. The shaping before a step is computed from the data as it stands; after a
-//! restore its leg contacts are those of a fresh collision pass, so the first reward after
-//! a restore can differ from the original run's when a leg touched down within the last
-//! physics substep; states and observations are unaffected.
+//! 3 m/s puts the hull on the ground. The shaping before a step is computed from the data
+//! as it stands; after a restore its leg contacts are those of a fresh collision pass, so
+//! the first reward after a restore can differ from the original run's when a leg touched
+//! down within the last physics substep; states and observations are unaffected.
 
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
@@ -67,24 +67,18 @@ fn engines(action: &[f64]) -> (f64, f64, f64) {
     }
 }
 
-/// Whether each leg touches the floor.
-fn leg_contacts(data: &Data) -> [bool; 2] {
+/// Which of the named geoms touch the floor, as of the last collision pass.
+fn on_floor<const N: usize>(data: &Data, geoms: [&str; N]) -> [bool; N] {
     let model = data.model();
-    let ids = ["floor", "left_leg", "right_leg"].map(|n| model.geom_id(n));
-    let touching = |leg: Option<usize>| {
-        data.contacts().iter().any(|&[a, b]| {
-            (Some(a), Some(b)) == (ids[0], leg) || (Some(b), Some(a)) == (ids[0], leg)
+    let floor = model.geom_id("floor");
+    let contacts = data.contacts();
+    geoms.map(|name| {
+        let geom = model.geom_id(name);
+        contacts.iter().any(|&[a, b]| {
+            let pair = (Some(a), Some(b));
+            pair == (floor, geom) || pair == (geom, floor)
         })
-    };
-    [touching(ids[1]), touching(ids[2])]
-}
-
-fn hull_touches_floor(data: &Data) -> bool {
-    let model = data.model();
-    let (floor, hull) = (model.geom_id("floor"), model.geom_id("hull"));
-    data.contacts()
-        .iter()
-        .any(|&[a, b]| (Some(a), Some(b)) == (floor, hull) || (Some(b), Some(a)) == (floor, hull))
+    })
 }
 
 /// The potential whose change is the shaping reward, of an observation.
@@ -133,7 +127,7 @@ impl Robot for Lander {
 
     fn observe(data: &Data, out: &mut Vec<f64>) {
         let (q, v) = (data.qpos(), data.qvel());
-        let legs = leg_contacts(data);
+        let legs = on_floor(data, ["left_leg", "right_leg"]);
         out.extend_from_slice(&[
             q[0] / HALF_WIDTH,
             (q[1] - STANDING_HEIGHT) / HALF_HEIGHT,
@@ -163,9 +157,9 @@ impl Robot for Lander {
 
     fn health(data: &Data) -> (Reward, bool) {
         let (q, v) = (data.qpos(), data.qvel());
-        let crashed = hull_touches_floor(data) || q[0].abs() >= HALF_WIDTH;
-        let legs = leg_contacts(data);
-        let at_rest = legs[0] && legs[1] && v[0].hypot(v[1]) < REST_SPEED && v[2].abs() < REST_TURN;
+        let [hull, left, right] = on_floor(data, ["hull", "left_leg", "right_leg"]);
+        let crashed = hull || q[0].abs() >= HALF_WIDTH;
+        let at_rest = left && right && v[0].hypot(v[1]) < REST_SPEED && v[2].abs() < REST_TURN;
         let outcome = if crashed {
             -100.0
         } else if at_rest {
