@@ -1,33 +1,46 @@
 //! causil: causal imitation learning under temporally correlated noise (TCN), with MuJoCo
 //! in the loop.
 //!
-//! Dependencies point one way: `cli -> {record, eval, algos} -> {rollout, data, policy,
-//! noise} -> env -> sim`. All `unsafe` lives in [`sim`].
+//! The crate is built in layers; each module imports only from the layers below it (a test,
+//! `layout::no_module_imports_from_a_layer_above`, checks it):
+//!
+//! 1. [`sim`]: MuJoCo through bindgen, exact state save and restore, and the CPU's
+//!    floating-point flags. All `unsafe` lives here.
+//! 2. [`env`]: the `Env` trait, the MuJoCo robots, the LQG system and the TCN process.
+//! 3. [`nn`]: MLPs, input normalisers and optimisers on libtorch.
+//! 4. [`policy`]: the `Policy` trait, baselines, the network policy, its file format and
+//!    the shipped experts.
+//! 5. [`data`]: rollouts, evaluation, recording demonstrations, and the MCAP recordings
+//!    with their validated reader and the learners' datasets.
+//! 6. [`learn`]: the learners (BC, DoubIL, ResiduIL, 2SLS) with their shared fit loop,
+//!    training from a recording, and SAC for the experts.
+//! 7. [`analysis`]: confounding detection, the kappa study, experts under the noise,
+//!    figures and benchmarks.
+//! 8. [`experiments`]: the sweep over the paper's grid and the demo.
+//! 9. [`cli`]: the command line.
+//!
+//! [`error`], [`files`] (atomic writes) and [`seeds`] serve every layer.
 
-pub mod env;
 pub mod error;
-pub mod policy;
+pub mod files;
+pub mod seeds;
+
 pub mod sim;
 
-pub use error::{Error, Result};
-pub mod algos;
-pub mod bench;
-pub mod cli;
+pub mod env;
+
+pub mod nn;
+
+pub mod policy;
+
 pub mod data;
-pub mod demo;
-pub mod detect;
-pub mod eval;
-pub mod expert;
-pub mod files;
-pub mod kappa;
-pub mod net_policy;
-pub mod nets;
-pub mod noise;
-pub mod optim;
-pub mod plot;
-pub mod policy_file;
-pub mod record;
-pub mod rollout;
-pub mod seeds;
-pub mod sweep;
-pub mod train;
+
+pub mod learn;
+
+pub mod analysis;
+
+pub mod experiments;
+
+pub mod cli;
+
+pub use error::{Error, Result};

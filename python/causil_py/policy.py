@@ -1,6 +1,6 @@
 """Reading causil policy files (safetensors) and running them as causil does.
 
-The layout (see causil's ``src/policy_file.rs``): float32 tensors ``layers.<i>.weight``
+The layout (see causil's ``src/policy/file.rs``): float32 tensors ``layers.<i>.weight``
 (out x in), ``layers.<i>.bias`` (out), ``obs_mean`` and ``obs_std`` (obs_dim), and
 optionally ``act_offset`` and ``act_scale`` (act_dim, both or neither); the header's
 ``__metadata__`` maps ``causil`` to the policy metadata as JSON (``format_version``,

@@ -6,9 +6,9 @@ use clap::Args;
 
 use super::interrupt_flag;
 use super::output::{outln, print_json, progress};
-use crate::algos::FitContext;
-use crate::demo::{run, DemoConfig};
 use crate::env::EnvName;
+use crate::experiments::demo::{run, DemoConfig};
+use crate::learn::FitContext;
 
 /// Records confounded half-cheetah demonstrations with the shipped expert (20 at the
 /// paper's sigma 3), trains BC, DoubIL, ResiduIL, 2SLS and the oracle (the network fitted
@@ -50,7 +50,7 @@ pub struct DemoArgs {
 }
 
 pub fn run_demo(args: DemoArgs) -> anyhow::Result<()> {
-    crate::nets::init_torch(1)?;
+    crate::nn::nets::init_torch(1)?;
     let base = if args.quick {
         DemoConfig::quick(args.output)
     } else {

@@ -7,9 +7,9 @@ use clap::Args;
 use super::interrupt_flag;
 use super::output::{outln, print_json, progress};
 use super::LearnerArgs;
-use crate::algos::{Algo, FitContext};
+use crate::analysis::detect::{detect, DetectConfig};
 use crate::data::Recording;
-use crate::detect::{detect, DetectConfig};
+use crate::learn::{Algo, FitContext};
 
 /// Tests a recording for temporally correlated noise: fits BC and an IV learner on two
 /// halves of the episodes, cross-fits their gap on held-out states (an estimate of
@@ -48,7 +48,7 @@ pub struct DetectArgs {
 }
 
 pub fn run(args: DetectArgs) -> anyhow::Result<()> {
-    crate::nets::init_torch(1)?;
+    crate::nn::nets::init_torch(1)?;
     let recording = Recording::open(&args.data)?;
     let config = DetectConfig {
         iv: args.iv,

@@ -6,11 +6,12 @@ use clap::{Args, Subcommand, ValueEnum};
 use serde::Serialize;
 
 use super::output::{outln, print_json, progress};
+use crate::data::eval::mean_se;
+use crate::data::rollout::{episode_seeds, run_episode, EpisodeSummary};
+use crate::env::noise::{NoiseConfig, Tcn};
 use crate::env::{Env, EnvName, EnvSpec, Reward};
-use crate::eval::mean_se;
-use crate::noise::{NoiseConfig, Tcn};
-use crate::policy::{Policy, RandomPolicy, ZeroPolicy};
-use crate::rollout::{episode_seeds, run_episode, EpisodeSummary};
+use crate::policy::baselines::{RandomPolicy, ZeroPolicy};
+use crate::policy::Policy;
 
 #[derive(Subcommand)]
 pub enum EnvCommand {
@@ -345,7 +346,7 @@ pub fn bench(cmd: BenchCommand) -> anyhow::Result<()> {
         BenchCommand::Sim(args) => {
             let mut results = Vec::new();
             for env in args.env {
-                let r = crate::bench::sim(env, args.steps)?;
+                let r = crate::analysis::bench::sim(env, args.steps)?;
                 if !args.json {
                     outln!(
                         "{:<13} env {:>9.0} steps/s   bare mj_step loop {:>9.0} steps/s ({:>8.0} mj_step/s)   ratio {:.3}",
@@ -366,7 +367,7 @@ pub fn bench(cmd: BenchCommand) -> anyhow::Result<()> {
         BenchCommand::Record(args) => {
             let mut results = Vec::new();
             for env in args.env {
-                let r = crate::bench::record(env, args.episodes)?;
+                let r = crate::analysis::bench::record(env, args.episodes)?;
                 if !args.json {
                     outln!(
                         "{:<13} record {:>8.0} steps/s   bare env loop {:>8.0} steps/s   ratio {:.3}   {:.0} kB per 1000 steps",
@@ -385,11 +386,11 @@ pub fn bench(cmd: BenchCommand) -> anyhow::Result<()> {
             Ok(())
         }
         BenchCommand::Train(args) => {
-            let peer = args.peer.then(|| crate::bench::Peer {
+            let peer = args.peer.then(|| crate::analysis::bench::Peer {
                 python: args.peer_python.clone(),
                 script: args.peer_script.clone(),
             });
-            let r = crate::bench::train(args.episodes, args.steps, peer.as_ref())?;
+            let r = crate::analysis::bench::train(args.episodes, args.steps, peer.as_ref())?;
             if args.json {
                 return print_json(&r);
             }

@@ -8,9 +8,9 @@ use serde::Serialize;
 use super::env_cmd::RolloutReport;
 use super::output::{outln, print_json};
 use super::NoiseArgs;
+use crate::data::eval::{action_error, evaluate, EvalConfig};
 use crate::data::Recording;
-use crate::eval::{action_error, evaluate, EvalConfig};
-use crate::noise::NoiseConfig;
+use crate::env::noise::NoiseConfig;
 
 /// Which noise the evaluation episodes run under.
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -91,9 +91,9 @@ struct TcnReport {
 }
 
 pub fn run(args: EvalArgs) -> anyhow::Result<()> {
-    let (policy, meta) = crate::policy_file::load(&args.policy)?;
+    let (policy, meta) = crate::policy::file::load(&args.policy)?;
     let env = meta.env.make(args.model.as_deref())?;
-    crate::policy_file::check_env(&meta, env.spec())?;
+    crate::policy::file::check_env(&meta, env.spec())?;
     // Without --sigma, the noise of the policy's own training data (if its file says).
     let (tcn, noise_from) = match meta.noise {
         Some(noise) if args.tcn.sigma.is_none() => (noise, "policy"),
@@ -189,7 +189,7 @@ fn record_policy(
     path: &std::path::Path,
     force: bool,
     env: &dyn crate::env::Env,
-    policy: &crate::net_policy::NetPolicy,
+    policy: &crate::policy::network::NetPolicy,
     name: &str,
     noise: NoiseConfig,
     args: &EvalArgs,
@@ -206,13 +206,13 @@ fn record_policy(
         )
     };
     let mut recorder = crate::data::Recorder::create(path, info, force)?;
-    let config = crate::record::RecordConfig {
+    let config = crate::data::record::RecordConfig {
         episodes: args.episodes,
         noise,
         seed: args.seed,
     };
     let mut env = env.fork()?;
-    crate::record::record(
+    crate::data::record::record(
         env.as_mut(),
         policy,
         &config,

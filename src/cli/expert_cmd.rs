@@ -9,7 +9,7 @@ use serde::Serialize;
 use super::interrupt_flag;
 use super::output::{outln, print_json, progress};
 use crate::env::EnvName;
-use crate::expert::sac::{self, Finish, Sac, SacConfig, Timings};
+use crate::learn::sac::{self, Finish, Sac, SacConfig, Timings};
 
 /// The Stable-Baselines3 SAC reference: env + update steps per second on half-cheetah from
 /// Python on a 2-core machine like ours (one torch thread).
@@ -51,7 +51,7 @@ pub struct ProfileArgs {
     noise_horizon: usize,
     /// One draw per step shared by every action dimension, or one per dimension.
     #[arg(long, value_enum, default_value = "shared")]
-    noise_dims: crate::noise::NoiseDims,
+    noise_dims: crate::env::noise::NoiseDims,
     /// Also draw the return, forward and length figures into this folder
     /// (`<env>-experts-{return,forward,length}.png`).
     #[arg(long)]
@@ -205,7 +205,7 @@ fn train(args: TrainArgs) -> anyhow::Result<()> {
             if args.noise_args.sigma.is_some() {
                 anyhow::bail!("--sigma sets the training noise: pass --noise tcn with it");
             }
-            crate::noise::NoiseConfig::none()
+            crate::env::noise::NoiseConfig::none()
         }
         TrainNoise::Tcn => args.noise_args.config(args.env)?,
     };
@@ -215,7 +215,7 @@ fn train(args: TrainArgs) -> anyhow::Result<()> {
         );
     }
     config.validate()?;
-    crate::nets::init_torch(args.threads)?;
+    crate::nn::nets::init_torch(args.threads)?;
     let run_dir = args
         .run_dir
         .clone()
@@ -240,7 +240,7 @@ fn train(args: TrainArgs) -> anyhow::Result<()> {
         );
         return Err(crate::Error::Interrupted.into());
     }
-    crate::policy_file::save(&args.output, &outcome.policy, &outcome.meta)?;
+    crate::policy::file::save(&args.output, &outcome.policy, &outcome.meta)?;
     let report = TrainReport {
         output: args.output.display().to_string(),
         run_dir: run_dir.display().to_string(),
@@ -272,7 +272,7 @@ fn train(args: TrainArgs) -> anyhow::Result<()> {
 fn profile(args: ProfileArgs) -> anyhow::Result<()> {
     check_robot(args.env)?;
     let env = args.env.make(None)?;
-    let noise = crate::noise::NoiseConfig {
+    let noise = crate::env::noise::NoiseConfig {
         sigma: 0.0,
         horizon: args.noise_horizon,
         dims: args.noise_dims,
@@ -285,12 +285,12 @@ fn profile(args: ProfileArgs) -> anyhow::Result<()> {
     let bar = progress((files.len() * args.sigmas.len()) as u64, "profile");
     let mut rows = Vec::new();
     for file in &files {
-        let expert = crate::expert::load(env.spec(), file.as_deref())?;
+        let expert = crate::policy::experts::load(env.spec(), file.as_deref())?;
         for &sigma in &args.sigmas {
             if interrupt_flag().load(std::sync::atomic::Ordering::SeqCst) {
                 return Err(crate::Error::Interrupted.into());
             }
-            rows.extend(crate::expert::profile::profile(
+            rows.extend(crate::analysis::profile::profile(
                 env.as_ref(),
                 expert.policy.as_ref(),
                 (&expert.description, &expert.hash),
@@ -305,7 +305,7 @@ fn profile(args: ProfileArgs) -> anyhow::Result<()> {
     bar.finish_and_clear();
     if let Some(dir) = &args.plot_dir {
         std::fs::create_dir_all(dir).map_err(|e| crate::Error::io(dir, e))?;
-        for (stem, plot) in crate::expert::profile::figures(args.env.as_str(), &rows) {
+        for (stem, plot) in crate::analysis::profile::figures(args.env.as_str(), &rows) {
             plot.render(&dir.join(format!("{}-experts-{stem}.png", args.env)))?;
         }
     }
@@ -341,7 +341,7 @@ fn profile(args: ProfileArgs) -> anyhow::Result<()> {
 
 fn bench(args: BenchArgs) -> anyhow::Result<()> {
     check_robot(args.env)?;
-    crate::nets::init_torch(args.threads)?;
+    crate::nn::nets::init_torch(args.threads)?;
     let config = SacConfig {
         warmup: args.warmup,
         steps: args.warmup + args.steps,

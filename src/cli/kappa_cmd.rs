@@ -8,8 +8,8 @@ use clap::Args;
 use serde::Serialize;
 
 use super::output::{outln, print_json};
-use crate::kappa::{kappa, kappa_stationary, parse_horizons, KappaConfig, KappaRow};
-use crate::plot::{ImageFormat, LinePlot, Series};
+use crate::analysis::kappa::{kappa, kappa_stationary, parse_horizons, KappaConfig, KappaRow};
+use crate::analysis::plot::{ImageFormat, LinePlot, Series};
 
 /// Computes the bound `kappa(H) <= sqrt(lambda_max(E[s s^T]) / lambda_min(E[E[s_t|s_{t-H}]
 /// E[s_t|s_{t-H}]^T]))` on the LQG system with `a_t = K* s_t + u_t + ... + u_{t-H}`, by

@@ -18,8 +18,8 @@ use std::sync::OnceLock;
 
 use clap::{Args, Parser, Subcommand};
 
+use crate::env::noise::{NoiseConfig, NoiseDims};
 use crate::env::EnvName;
-use crate::noise::{NoiseConfig, NoiseDims};
 
 /// Causal imitation learning under temporally correlated noise, with MuJoCo in the loop.
 ///
@@ -70,24 +70,24 @@ enum Command {
 #[derive(Args)]
 pub struct LearnerArgs {
     #[command(flatten)]
-    fit: crate::algos::FitConfig,
+    fit: crate::learn::FitConfig,
     #[command(flatten)]
-    doubil: crate::algos::doubil::DoubilConfig,
+    doubil: crate::learn::doubil::DoubilConfig,
     #[command(flatten)]
-    residuil: crate::algos::residuil::ResiduilConfig,
+    residuil: crate::learn::residuil::ResiduilConfig,
     #[command(flatten)]
-    tsls: crate::algos::tsls::TslsConfig,
+    tsls: crate::learn::tsls::TslsConfig,
 }
 
 impl LearnerArgs {
     /// The training config of `algo` with these settings.
     pub fn config(
         self,
-        algo: crate::algos::Algo,
+        algo: crate::learn::Algo,
         horizon: Option<usize>,
         model: Option<std::path::PathBuf>,
-    ) -> crate::train::TrainConfig {
-        crate::train::TrainConfig {
+    ) -> crate::learn::train::TrainConfig {
+        crate::learn::train::TrainConfig {
             algo,
             horizon,
             fit: self.fit,
@@ -236,10 +236,10 @@ mod tests {
     use clap::Parser;
 
     use super::LearnerArgs;
-    use crate::algos::doubil::DoubilConfig;
-    use crate::algos::residuil::ResiduilConfig;
-    use crate::algos::tsls::TslsConfig;
-    use crate::algos::FitConfig;
+    use crate::learn::doubil::DoubilConfig;
+    use crate::learn::residuil::ResiduilConfig;
+    use crate::learn::tsls::TslsConfig;
+    use crate::learn::FitConfig;
 
     #[derive(Parser)]
     struct Probe {
@@ -250,7 +250,7 @@ mod tests {
     #[derive(Parser)]
     struct SacProbe {
         #[command(flatten)]
-        sac: crate::expert::sac::SacConfig,
+        sac: crate::learn::sac::SacConfig,
     }
 
     /// The defaults are written twice, in the clap attributes (what `train` and `sweep`
@@ -263,6 +263,6 @@ mod tests {
         assert_eq!(parsed.residuil, ResiduilConfig::default());
         assert_eq!(parsed.tsls, TslsConfig::default());
         let sac = SacProbe::parse_from(["probe"]).sac;
-        assert_eq!(sac, crate::expert::sac::SacConfig::default());
+        assert_eq!(sac, crate::learn::sac::SacConfig::default());
     }
 }

@@ -6,9 +6,9 @@ use clap::Args;
 
 use super::output::{outln, print_json, progress};
 use super::{interrupt_flag, NoiseArgs};
+use crate::data::record::{record, summary, RecordConfig};
 use crate::data::{Recorder, Recording, RecordingInfo};
 use crate::env::EnvName;
-use crate::record::{record, summary, RecordConfig};
 
 /// Records confounded expert demonstrations to an MCAP file.
 #[derive(Args)]
@@ -58,7 +58,7 @@ pub struct InspectArgs {
 
 pub fn run_record(args: RecordArgs) -> anyhow::Result<()> {
     let mut env = args.env.make(args.model.as_deref())?;
-    let expert = crate::expert::load(env.spec(), args.expert.as_deref())?;
+    let expert = crate::policy::experts::load(env.spec(), args.expert.as_deref())?;
     let noise = args.noise.config(args.env)?;
     let config = RecordConfig {
         episodes: args.episodes,

@@ -10,9 +10,9 @@ use clap::{Args, Subcommand};
 
 use super::output::{outln, print_json, progress};
 use super::{interrupt_flag, LearnerArgs};
+use crate::env::noise::NoiseDims;
 use crate::env::EnvName;
-use crate::noise::NoiseDims;
-use crate::sweep::{self, Event, Hooks, LearnerSettings, Shard, SweepConfig};
+use crate::experiments::sweep::{self, Event, Hooks, LearnerSettings, Shard, SweepConfig};
 
 /// Runs the paper's experiment: for every noise scale, dataset seed, data size and learner
 /// (BC, DoubIL, ResiduIL, 2SLS and the oracle by default; `--algos` picks), train on
@@ -68,7 +68,7 @@ struct RunArgs {
     seeds: Option<usize>,
     /// The learners to train in each cell [default: all].
     #[arg(long, value_enum, num_args = 1..)]
-    algos: Vec<crate::algos::Algo>,
+    algos: Vec<crate::learn::Algo>,
     /// Noise scales sigma [default: 3 for half-cheetah, 2 for ant, 0.5 for lander, 1 for lqg].
     #[arg(long, num_args = 1..)]
     sigma: Vec<f64>,
@@ -162,7 +162,7 @@ fn run_cells(args: RunArgs) -> anyhow::Result<()> {
     let (Some(env), Some(results)) = (args.env, args.results) else {
         anyhow::bail!("--env and --results are required");
     };
-    crate::nets::init_torch(args.threads)?;
+    crate::nn::nets::init_torch(args.threads)?;
     let base = SweepConfig::new(env, results.clone());
     let config = SweepConfig {
         sigmas: if args.sigma.is_empty() {
@@ -237,7 +237,7 @@ fn run_cells(args: RunArgs) -> anyhow::Result<()> {
             bar.inc(1);
         }
     };
-    let fit = |stage: &str, step: usize, total: usize, _: &crate::algos::Validation| {
+    let fit = |stage: &str, step: usize, total: usize, _: &crate::learn::Validation| {
         bar.set_message(format!("{}: {stage} {step}/{total}", current.borrow()));
     };
     // The first Ctrl-C lets the current cell finish; the second quits at once (the

@@ -10,10 +10,10 @@ use serde::Serialize;
 use super::interrupt_flag;
 use super::output::{outln, print_json, progress};
 use super::LearnerArgs;
-use crate::algos::{Algo, FitContext, FitReport, Stop};
 use crate::data::Recording;
 use crate::env::short_hash;
-use crate::train::train;
+use crate::learn::train::train;
+use crate::learn::{Algo, FitContext, FitReport, Stop};
 
 /// Trains BC, DoubIL, ResiduIL, 2SLS or the oracle (the network fitted to the clean expert
 /// actions, a reference) on an MCAP recording and writes a policy file.
@@ -79,7 +79,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
             log_path.display()
         );
     }
-    crate::nets::init_torch(args.threads)?;
+    crate::nn::nets::init_torch(args.threads)?;
     let recording = Recording::open(&args.data)?;
     let bytes = std::fs::read(&args.data).map_err(|e| crate::Error::io(&args.data, e))?;
     let config = match (&args.config_from, args.algo) {
@@ -111,8 +111,8 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
 }
 
 /// The training configuration a policy file stores.
-fn stored_config(path: &std::path::Path) -> anyhow::Result<crate::train::TrainConfig> {
-    let (_, meta) = crate::policy_file::load(path)?;
+fn stored_config(path: &std::path::Path) -> anyhow::Result<crate::learn::train::TrainConfig> {
+    let (_, meta) = crate::policy::file::load(path)?;
     serde_json::from_value(meta.config).map_err(|e| {
         anyhow::anyhow!(
             "{}: holds no training configuration causil can re-run ({} policy: {e})",
@@ -135,7 +135,7 @@ fn train_and_save(
     json: bool,
     recording: &Recording,
     bytes: &[u8],
-    config: &crate::train::TrainConfig,
+    config: &crate::learn::train::TrainConfig,
     log: &mut BufWriter<File>,
     log_path: &std::path::Path,
 ) -> anyhow::Result<()> {
@@ -165,7 +165,7 @@ fn train_and_save(
     };
     bar.finish_and_clear();
     let interrupted = outcome.stages.iter().any(|s| s.stop == Stop::Interrupted);
-    crate::policy_file::save(output, &outcome.policy, &outcome.meta)?;
+    crate::policy::file::save(output, &outcome.policy, &outcome.meta)?;
     let report = Report {
         output: output.display().to_string(),
         algo: config.algo,

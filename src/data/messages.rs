@@ -5,8 +5,8 @@ use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 
 use super::{Episode, RecordingInfo};
+use crate::data::rollout::{EpisodeSummary, StepRecord};
 use crate::env::Reward;
-use crate::rollout::{EpisodeSummary, StepRecord};
 use crate::sim::SimState;
 
 /// Topic of the per-step records.
@@ -461,7 +461,7 @@ mod tests {
         let spec = crate::env::lqg::Lqg::new(Default::default());
         let info = RecordingInfo::new(
             crate::env::Env::spec(&spec),
-            crate::noise::NoiseConfig::none(),
+            crate::env::noise::NoiseConfig::none(),
             "test",
             "0",
             0,

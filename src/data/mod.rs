@@ -7,8 +7,11 @@
 //! is simulated time, accumulated across the recording, so episodes follow each other.
 
 mod dataset;
+pub mod eval;
 mod messages;
 mod reader;
+pub mod record;
+pub mod rollout;
 pub mod scene;
 mod writer;
 
@@ -18,9 +21,9 @@ pub use dataset::Dataset;
 pub use reader::Recording;
 pub use writer::Recorder;
 
+use crate::data::rollout::{EpisodeSummary, StepRecord};
+use crate::env::noise::NoiseConfig;
 use crate::env::{EnvName, EnvSpec, Reward};
-use crate::noise::NoiseConfig;
-use crate::rollout::{EpisodeSummary, StepRecord};
 use crate::sim::SimState;
 
 /// The version of the recording layout this build writes and reads.

@@ -12,7 +12,6 @@ use serde::{Deserialize, Serialize};
 
 use super::{short_hash, Env, EnvName, EnvSpec, Reward, Step};
 use crate::error::Result;
-use crate::policy::Policy;
 use crate::sim::SimState;
 
 /// The LQG system's constants.
@@ -210,36 +209,6 @@ impl Env for Lqg {
 
     fn fork(&self) -> Result<Box<dyn Env>> {
         Ok(Box::new(Lqg::new(self.config.clone())))
-    }
-}
-
-/// The optimal controller `a = K* x` of an LQG system: its expert.
-pub struct LqgExpert {
-    /// The gain K* (1 x 2).
-    pub gain: RowVector2<f64>,
-}
-
-impl LqgExpert {
-    /// The optimal controller of `config`.
-    pub fn new(config: &LqgConfig) -> Self {
-        LqgExpert {
-            gain: config.optimal_gain(),
-        }
-    }
-}
-
-impl Policy for LqgExpert {
-    fn obs_dim(&self) -> usize {
-        2
-    }
-    fn act_dim(&self) -> usize {
-        1
-    }
-    fn act_batch(&self, obs: &[f64], n: usize) -> Vec<f64> {
-        obs.chunks_exact(2)
-            .take(n)
-            .map(|x| self.gain[0] * x[0] + self.gain[1] * x[1])
-            .collect()
     }
 }
 

@@ -10,6 +10,7 @@ mod half_cheetah;
 mod lander;
 pub mod lqg;
 mod mujoco;
+pub mod noise;
 
 use std::path::Path;
 

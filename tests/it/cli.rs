@@ -4,9 +4,9 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 use causil::env::EnvName;
-use causil::net_policy::NetPolicy;
-use causil::nets::NetConfig;
-use causil::policy_file::{save, PolicyMeta};
+use causil::nn::nets::NetConfig;
+use causil::policy::file::{save, PolicyMeta};
+use causil::policy::network::NetPolicy;
 
 fn causil() -> Command {
     Command::new(env!("CARGO_BIN_EXE_causil"))

@@ -2,10 +2,10 @@
 
 use std::sync::atomic::AtomicBool;
 
+use causil::data::record::{record, RecordConfig};
 use causil::data::{Recorder, Recording, RecordingInfo};
+use causil::env::noise::NoiseConfig;
 use causil::env::EnvName;
-use causil::noise::NoiseConfig;
-use causil::record::{record, RecordConfig};
 
 /// Records `episodes` LQG episodes (200 steps each) of the optimal controller under
 /// `noise` into `dir/lqg.mcap` and reads them back.
@@ -16,7 +16,7 @@ pub fn lqg_recording(
     seed: u64,
 ) -> Recording {
     let mut env = EnvName::Lqg.make(None).unwrap();
-    let expert = causil::expert::load(env.spec(), None).unwrap();
+    let expert = causil::policy::experts::load(env.spec(), None).unwrap();
     let path = dir.join("lqg.mcap");
     let info = RecordingInfo::new(env.spec(), noise, &expert.description, &expert.hash, seed);
     let mut recorder = Recorder::create(&path, info, true).unwrap();

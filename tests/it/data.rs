@@ -10,13 +10,14 @@ use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{mpsc, Arc, OnceLock};
 use std::time::Duration;
 
+use causil::data::record::{record, summary, RecordConfig};
+use causil::data::rollout;
 use causil::data::{Dataset, Episode, Recorder, Recording, RecordingInfo};
-use causil::env::lqg::{Lqg, LqgConfig, LqgExpert};
+use causil::env::lqg::{Lqg, LqgConfig};
+use causil::env::noise::{NoiseConfig, NoiseDims, Tcn};
 use causil::env::{Env, EnvName};
-use causil::noise::{NoiseConfig, NoiseDims, Tcn};
-use causil::policy::{Policy, RandomPolicy};
-use causil::record::{record, summary, RecordConfig};
-use causil::rollout;
+use causil::policy::baselines::{LqgExpert, RandomPolicy};
+use causil::policy::Policy;
 use proptest::prelude::*;
 
 fn noise() -> NoiseConfig {

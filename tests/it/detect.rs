@@ -3,11 +3,11 @@
 
 use crate::common;
 
-use causil::algos::residuil::ResiduilConfig;
-use causil::algos::{Algo, FitConfig, FitContext};
-use causil::detect::{detect, DetectConfig, DetectReport};
-use causil::noise::{NoiseConfig, NoiseDims};
-use causil::train::TrainConfig;
+use causil::analysis::detect::{detect, DetectConfig, DetectReport};
+use causil::env::noise::{NoiseConfig, NoiseDims};
+use causil::learn::residuil::ResiduilConfig;
+use causil::learn::train::TrainConfig;
+use causil::learn::{Algo, FitConfig, FitContext};
 
 fn run(noise: NoiseConfig, seed: u64) -> DetectReport {
     let dir = tempfile::tempdir().unwrap();

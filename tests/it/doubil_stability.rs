@@ -8,15 +8,15 @@
 
 use std::sync::atomic::AtomicBool;
 
-use causil::algos::doubil::{DoubilConfig, Stage2Init};
-use causil::algos::{Algo, FitConfig, FitContext, Select, Stop};
+use causil::data::record::{record, RecordConfig};
 use causil::data::{Recorder, Recording, RecordingInfo};
+use causil::env::noise::{NoiseConfig, NoiseDims};
 use causil::env::EnvName;
-use causil::net_policy::NetPolicy;
-use causil::nets::NetConfig;
-use causil::noise::{NoiseConfig, NoiseDims};
-use causil::record::{record, RecordConfig};
-use causil::train::{train, TrainConfig};
+use causil::learn::doubil::{DoubilConfig, Stage2Init};
+use causil::learn::train::{train, TrainConfig};
+use causil::learn::{Algo, FitConfig, FitContext, Select, Stop};
+use causil::nn::nets::NetConfig;
+use causil::policy::network::NetPolicy;
 
 /// Six half-cheetah episodes of a fixed random 2x256 MLP "expert" under sigma-3 TCN.
 fn noisy_cheetah(dir: &std::path::Path) -> Recording {

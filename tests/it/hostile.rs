@@ -248,7 +248,7 @@ fn sigterm_during_train_keeps_the_log_and_marks_the_policy_interrupted() {
     for line in lines.lines() {
         serde_json::from_str::<serde_json::Value>(line).unwrap();
     }
-    let (_, meta) = causil::policy_file::load(&policy).unwrap();
+    let (_, meta) = causil::policy::file::load(&policy).unwrap();
     let note = meta
         .interrupted
         .expect("the policy says it was interrupted");
@@ -559,9 +559,9 @@ fn a_policy_of_another_model_is_refused() {
 #[test]
 fn non_finite_activations_are_an_error() {
     use causil::env::EnvName;
-    use causil::net_policy::NetPolicy;
-    use causil::nets::{Layer, NetConfig, Normalizer, Output as Out};
-    use causil::policy_file::{save, PolicyMeta};
+    use causil::nn::nets::{Layer, NetConfig, Normalizer, Output as Out};
+    use causil::policy::file::{save, PolicyMeta};
+    use causil::policy::network::NetPolicy;
     let dir = tempfile::tempdir().unwrap();
     let spec = EnvName::Lqg.make(None).unwrap().spec().clone();
     // 3e38 x 3e38 overflows f32 in the hidden layer; ReLU as max(v, 0) used to hide the

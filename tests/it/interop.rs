@@ -3,7 +3,7 @@
 use std::path::Path;
 use std::process::Command;
 
-use causil::noise::{NoiseConfig, NoiseDims};
+use causil::env::noise::{NoiseConfig, NoiseDims};
 
 use crate::common;
 

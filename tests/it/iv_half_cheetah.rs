@@ -12,14 +12,14 @@
 
 use std::sync::atomic::AtomicBool;
 
-use causil::algos::{Algo, FitConfig, FitContext};
+use causil::data::eval::action_error;
+use causil::data::record::RecordConfig;
 use causil::data::Recording;
+use causil::env::noise::{NoiseConfig, NoiseDims};
 use causil::env::EnvName;
-use causil::eval::action_error;
-use causil::noise::{NoiseConfig, NoiseDims};
-use causil::record::RecordConfig;
-use causil::sweep::record_expert;
-use causil::train::{train, TrainConfig};
+use causil::experiments::sweep::record_expert;
+use causil::learn::train::{train, TrainConfig};
+use causil::learn::{Algo, FitConfig, FitContext};
 
 const NOISE: NoiseConfig = NoiseConfig {
     sigma: 3.0,
@@ -29,7 +29,8 @@ const NOISE: NoiseConfig = NoiseConfig {
 
 fn recording(dir: &std::path::Path, name: &str, episodes: usize, seed: u64) -> Recording {
     let expert =
-        causil::expert::load(EnvName::HalfCheetah.make(None).unwrap().spec(), None).unwrap();
+        causil::policy::experts::load(EnvName::HalfCheetah.make(None).unwrap().spec(), None)
+            .unwrap();
     let config = RecordConfig {
         episodes,
         noise: NOISE,
@@ -48,7 +49,7 @@ fn recording(dir: &std::path::Path, name: &str, episodes: usize, seed: u64) -> R
 /// Action errors on 5 held-out noisy episodes of BC, DoubIL, ResiduIL and the oracle,
 /// linear policies with the learners' defaults otherwise, trained on 20 demonstrations.
 fn errors(seed: u64) -> [f64; 4] {
-    causil::nets::init_torch(1).unwrap();
+    causil::nn::nets::init_torch(1).unwrap();
     let dir = tempfile::tempdir().unwrap();
     let data = recording(dir.path(), "train.mcap", 20, 1000 + seed);
     let test = recording(dir.path(), "test.mcap", 5, 99);
@@ -73,7 +74,7 @@ fn errors(seed: u64) -> [f64; 4] {
 }
 
 fn share(e: [f64; 4], learner: usize) -> f64 {
-    causil::eval::bias_removed(e[0], e[learner], e[3])
+    causil::data::eval::bias_removed(e[0], e[learner], e[3])
 }
 
 #[test]

@@ -3,7 +3,7 @@
 
 use std::process::Command;
 
-use causil::kappa::{kappa, kappa_stationary, parse_horizons, KappaConfig};
+use causil::analysis::kappa::{kappa, kappa_stationary, parse_horizons, KappaConfig};
 use causil::Error;
 
 /// Rollouts per horizon in these tests: a quarter of the paper's 1000, enough for the

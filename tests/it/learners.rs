@@ -4,16 +4,17 @@
 
 use crate::common;
 
-use causil::algos::doubil::{self, Anchors, DoubilConfig};
-use causil::algos::{residuil, Algo, FitConfig, FitContext};
-use causil::env::lqg::{LqgConfig, LqgExpert};
+use causil::data::rollout::{episode_seeds, run_episode};
+use causil::env::lqg::LqgConfig;
+use causil::env::noise::{NoiseConfig, NoiseDims, Tcn};
 use causil::env::EnvName;
-use causil::net_policy::NetPolicy;
-use causil::noise::{NoiseConfig, NoiseDims, Tcn};
+use causil::learn::doubil::{self, Anchors, DoubilConfig};
+use causil::learn::train::{train, TrainConfig};
+use causil::learn::{residuil, Algo, FitConfig, FitContext};
+use causil::policy::baselines::LqgExpert;
+use causil::policy::network::NetPolicy;
 use causil::policy::Policy;
-use causil::rollout::{episode_seeds, run_episode};
 use causil::sim::SimState;
-use causil::train::{train, TrainConfig};
 
 /// LQG rows for t >= H: the instrument z = s_{t-H} with its state, s_t, the recorded
 /// action a_t and the noise in it.

@@ -12,6 +12,7 @@ mod interop;
 mod iv_half_cheetah;
 mod kappa;
 mod lander;
+mod layout;
 mod learners;
 mod nets;
 mod optim;

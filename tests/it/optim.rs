@@ -1,7 +1,7 @@
 //! Optimistic Adam: the update rule, the bilinear game, and the bookkeeping.
 
-use causil::nets::{Mlp, NetConfig};
-use causil::optim::{Adam, DecayMode, OAdam, OAdamConfig};
+use causil::nn::nets::{Mlp, NetConfig};
+use causil::nn::optim::{Adam, DecayMode, OAdam, OAdamConfig};
 use tch::{nn, Device, Kind, Tensor};
 
 /// How both players of the bilinear game update.

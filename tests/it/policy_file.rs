@@ -5,10 +5,11 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use causil::env::{EnvName, EnvSpec};
-use causil::net_policy::NetPolicy;
-use causil::nets::{ActionScale, Layer, NetConfig, Normalizer, Output};
+use causil::nn::nets::{ActionScale, Layer, NetConfig, Normalizer, Output};
+use causil::policy;
+use causil::policy::file::PolicyMeta;
+use causil::policy::network::NetPolicy;
 use causil::policy::Policy;
-use causil::policy_file::{self, PolicyMeta};
 use causil::Error;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -66,7 +67,7 @@ fn saved_policy(dir: &Path) -> (PathBuf, NetPolicy, PolicyMeta, Vec<u8>) {
     let policy = random_policy(spec.obs_dim, spec.act_dim, &net, true, 1);
     let meta = meta_for(&spec, net);
     let path = dir.join("cheetah.policy");
-    policy_file::save(&path, &policy, &meta).expect("save");
+    policy::file::save(&path, &policy, &meta).expect("save");
     let bytes = std::fs::read(&path).expect("read");
     (path, policy, meta, bytes)
 }
@@ -138,7 +139,7 @@ fn load_error(dir: &Path, bytes: &[u8]) -> String {
 
 /// The message of the File error that loading `path` gives.
 fn load_path_error(path: &Path) -> String {
-    match policy_file::load(path) {
+    match policy::file::load(path) {
         Ok(_) => panic!("{} loaded, but it is broken", path.display()),
         Err(Error::File { path: p, problem }) => {
             assert_eq!(p, path, "the error names the file");
@@ -160,7 +161,7 @@ fn assert_mentions(message: &str, needle: &str) {
 fn save_load_round_trip_is_bit_identical() {
     let dir = tempfile::tempdir().expect("tempdir");
     let (path, policy, meta, bytes) = saved_policy(dir.path());
-    let (loaded, loaded_meta) = policy_file::load(&path).expect("load");
+    let (loaded, loaded_meta) = policy::file::load(&path).expect("load");
     assert_eq!(loaded_meta, meta);
     assert_eq!(loaded, policy);
     let bits = |p: &NetPolicy| -> Vec<u32> {
@@ -184,8 +185,8 @@ fn save_load_round_trip_is_bit_identical() {
     let policy = random_policy(lqg.obs_dim, lqg.act_dim, &net, false, 2);
     let meta = meta_for(&lqg, net);
     let path = dir.path().join("lqg.policy");
-    policy_file::save(&path, &policy, &meta).expect("save");
-    let (loaded, loaded_meta) = policy_file::load(&path).expect("load");
+    policy::file::save(&path, &policy, &meta).expect("save");
+    let (loaded, loaded_meta) = policy::file::load(&path).expect("load");
     assert_eq!((loaded, loaded_meta), (policy, meta));
 }
 
@@ -194,7 +195,7 @@ fn save_replaces_atomically_and_checks_the_metadata() {
     let dir = tempfile::tempdir().expect("tempdir");
     let (path, policy, meta, _) = saved_policy(dir.path());
     // Saving again over the file leaves exactly that file: no temporary behind.
-    policy_file::save(&path, &policy, &meta).expect("save again");
+    policy::file::save(&path, &policy, &meta).expect("save again");
     let names: Vec<String> = std::fs::read_dir(dir.path())
         .expect("dir")
         .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
@@ -202,23 +203,23 @@ fn save_replaces_atomically_and_checks_the_metadata() {
     assert_eq!(names, ["cheetah.policy"]);
 
     let missing = dir.path().join("no/such/dir/x.policy");
-    let err = policy_file::save(&missing, &policy, &meta).expect_err("no dir");
+    let err = policy::file::save(&missing, &policy, &meta).expect_err("no dir");
     assert!(matches!(err, Error::Io { .. }), "{err:?}");
 
     let mut wrong = meta.clone();
     wrong.obs_dim = 105;
-    let err = policy_file::save(&path, &policy, &wrong)
+    let err = policy::file::save(&path, &policy, &wrong)
         .expect_err("meta mismatch")
         .to_string();
     assert_mentions(&err, "metadata says 105 -> 6, but the policy maps 17 -> 6");
     let mut wrong = meta;
     wrong.net.hidden = vec![256];
-    let err = policy_file::save(&path, &policy, &wrong)
+    let err = policy::file::save(&path, &policy, &wrong)
         .expect_err("net mismatch")
         .to_string();
     assert_mentions(&err, "metadata says the net is");
     assert!(
-        policy_file::load(&path).is_ok(),
+        policy::file::load(&path).is_ok(),
         "refused saves leave the file intact"
     );
 }
@@ -323,7 +324,7 @@ fn inconsistent_tensors_are_refused() {
     assert_mentions(&load_path_error(&path), "unexpected tensor extra");
     write_raw(&path, &tensors(256, false), Some(&meta_json));
     assert!(
-        policy_file::load(&path).is_ok(),
+        policy::file::load(&path).is_ok(),
         "the hand-written file is otherwise fine"
     );
 
@@ -419,14 +420,14 @@ fn check_env_names_the_mismatch() {
     let cheetah = spec(EnvName::HalfCheetah);
     let ant = spec(EnvName::Ant);
     let meta = meta_for(&ant, NetConfig::default());
-    policy_file::check_env(&meta, &ant).expect("the ant policy fits the ant");
-    let e = policy_file::check_env(&meta, &cheetah)
+    policy::file::check_env(&meta, &ant).expect("the ant policy fits the ant");
+    let e = policy::file::check_env(&meta, &cheetah)
         .expect_err("wrong env")
         .to_string();
     assert_mentions(&e, "policy trained for ant, but the env is half-cheetah");
     let mut other_model = ant.clone();
     other_model.obs_dim = 27;
-    let e = policy_file::check_env(&meta, &other_model)
+    let e = policy::file::check_env(&meta, &other_model)
         .expect_err("wrong size")
         .to_string();
     assert_mentions(
@@ -473,6 +474,6 @@ fn python_safetensors_reads_the_file_and_writes_one_causil_reads() {
     );
 
     // safetensors' own writer orders tensors its way; causil reads it back identical.
-    let (again, again_meta) = policy_file::load(&copy).expect("load the Python copy");
+    let (again, again_meta) = policy::file::load(&copy).expect("load the Python copy");
     assert_eq!((again, again_meta), (policy, meta));
 }

@@ -4,12 +4,13 @@
 
 use std::sync::atomic::AtomicBool;
 
+use causil::data::eval::{evaluate, EvalConfig};
+use causil::data::rollout::episode_seeds;
+use causil::env::noise::{NoiseConfig, NoiseDims, Tcn};
 use causil::env::{Env, EnvName, EnvSpec, Reward, Step};
-use causil::eval::{evaluate, EvalConfig};
-use causil::expert::sac::{self, Finish, Sac, SacConfig};
-use causil::noise::{NoiseConfig, NoiseDims, Tcn};
-use causil::policy::{Policy, RandomPolicy};
-use causil::rollout::episode_seeds;
+use causil::learn::sac::{self, Finish, Sac, SacConfig};
+use causil::policy::baselines::RandomPolicy;
+use causil::policy::Policy;
 use causil::sim::SimState;
 use rand::{Rng, SeedableRng};
 
@@ -146,7 +147,7 @@ impl Policy for Greedy {
 /// stop there.
 #[test]
 fn sac_solves_the_point_mass() {
-    causil::nets::init_torch(1).unwrap();
+    causil::nn::nets::init_torch(1).unwrap();
     let env = PointMass::new();
     let config = EvalConfig {
         episodes: 50,
@@ -157,7 +158,7 @@ fn sac_solves_the_point_mass() {
         let s = evaluate(&env, policy, &config).unwrap();
         s.iter().map(|s| s.ret()).sum::<f64>() / s.len() as f64
     };
-    let zero = mean(&causil::policy::ZeroPolicy {
+    let zero = mean(&causil::policy::baselines::ZeroPolicy {
         obs_dim: 1,
         act_dim: 1,
     });
@@ -186,7 +187,7 @@ fn sac_solves_the_point_mass() {
 /// hide a resume that drops optimiser state, which shifts weights by far more than
 /// rounding).
 fn check_resume(config: SacConfig, split: usize) {
-    causil::nets::init_torch(1).unwrap();
+    causil::nn::nets::init_torch(1).unwrap();
     let n = config.steps;
     let mut straight = Sac::new(Box::new(PointMass::new()), config.clone()).unwrap();
     while straight.steps() < n {
@@ -315,7 +316,7 @@ fn noise_is_part_of_the_environment() {
 /// with a larger budget continues from the checkpoint's step to the new budget.
 #[test]
 fn train_logs_checkpoints_and_resumes() {
-    causil::nets::init_torch(1).unwrap();
+    causil::nn::nets::init_torch(1).unwrap();
     let dir = tempfile::tempdir().unwrap();
     let run_dir = dir.path().join("run");
     let never = AtomicBool::new(false);
@@ -408,7 +409,7 @@ fn mean_of(env: &dyn Env, policy: &dyn Policy, seed: u64) -> f64 {
 /// a uniform random policy.
 fn check_shipped_expert(env_name: EnvName, target: f64, margin: f64) {
     let env = env_name.make(None).unwrap();
-    let expert = causil::expert::load(env.spec(), None).unwrap();
+    let expert = causil::policy::experts::load(env.spec(), None).unwrap();
     let spec = env.spec().clone();
     let first = mean_of(env.as_ref(), expert.policy.as_ref(), 1234);
     let again = mean_of(env.as_ref(), expert.policy.as_ref(), 1234);
@@ -473,7 +474,7 @@ fn the_noise_ramp_grows_linearly_to_the_full_sigma() {
 /// and best.policy is the evaluation's with the largest one.
 #[test]
 fn a_noisy_run_selects_on_its_return_without_the_noises_control_cost() {
-    causil::nets::init_torch(1).unwrap();
+    causil::nn::nets::init_torch(1).unwrap();
     let dir = tempfile::tempdir().unwrap();
     let run_dir = dir.path().join("run");
     let never = AtomicBool::new(false);

@@ -8,11 +8,11 @@ use std::path::Path;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::OnceLock;
 
-use causil::algos::{Algo, Validation};
 use causil::env::EnvName;
-use causil::sweep::{
+use causil::experiments::sweep::{
     self, read_results, Event, Hooks, Learner, Row, Shard, SweepConfig, SweepReport,
 };
+use causil::learn::{Algo, Validation};
 
 /// Cells of the tiny grid: one expert row, then 2 seeds x 2 sizes x 3 learners.
 const CELLS: usize = 21;
@@ -28,7 +28,7 @@ fn scratch(name: &str) -> tempfile::TempDir {
 
 /// The tiny LQG sweep writing to `dir/results.jsonl`.
 fn tiny(dir: &Path) -> SweepConfig {
-    causil::nets::init_torch(1).unwrap();
+    causil::nn::nets::init_torch(1).unwrap();
     let mut config = SweepConfig::new(EnvName::Lqg, dir.join("results.jsonl"));
     config.sizes = vec![4, 6];
     config.seeds = 2;
@@ -274,7 +274,7 @@ fn abort_in_the_middle_of_a_cell_drops_only_that_cell() {
     assert_eq!(report.ran, 3);
     let rows = read_results(&config.results).unwrap();
     assert_eq!(rows.len(), 3);
-    let residuil = Learner::Algo(causil::algos::Algo::Residuil);
+    let residuil = Learner::Algo(causil::learn::Algo::Residuil);
     assert!(rows.iter().all(|row| row.key.learner != residuil));
     let (resumed, _) = run(&config);
     assert_eq!((resumed.ran, resumed.plan.finished), (CELLS - 3, 3));
@@ -293,7 +293,7 @@ fn stop_lets_the_current_cell_finish_then_resumes() {
     let rows = read_results(&config.results).unwrap();
     assert_eq!(
         rows[3].key.learner,
-        Learner::Algo(causil::algos::Algo::Residuil)
+        Learner::Algo(causil::learn::Algo::Residuil)
     );
     // The finished cell is the one an uninterrupted sweep writes.
     assert_eq!(scores(&rows[3..4]), scores(&r.rows[3..4]));

@@ -2,11 +2,11 @@
 
 use crate::common;
 
-use causil::algos::{Algo, FitConfig, FitContext};
 use causil::data::Recording;
+use causil::env::noise::{NoiseConfig, NoiseDims};
 use causil::env::EnvName;
-use causil::noise::{NoiseConfig, NoiseDims};
-use causil::train::{train, TrainConfig};
+use causil::learn::train::{train, TrainConfig};
+use causil::learn::{Algo, FitConfig, FitContext};
 
 fn lqg_recording(dir: &std::path::Path, episodes: usize) -> Recording {
     let noise = NoiseConfig {
@@ -106,17 +106,18 @@ fn a_policy_for_another_env_is_refused() {
     let data = lqg_recording(dir.path(), 3);
     let outcome = train(&data, "test", &config(Algo::Bc), &mut FitContext::quiet()).unwrap();
     let path = dir.path().join("lqg.policy");
-    causil::policy_file::save(&path, &outcome.policy, &outcome.meta).unwrap();
-    let e = causil::expert::load(EnvName::HalfCheetah.make(None).unwrap().spec(), Some(&path))
-        .err()
-        .unwrap()
-        .to_string();
+    causil::policy::file::save(&path, &outcome.policy, &outcome.meta).unwrap();
+    let e =
+        causil::policy::experts::load(EnvName::HalfCheetah.make(None).unwrap().spec(), Some(&path))
+            .err()
+            .unwrap()
+            .to_string();
     assert!(
         e.contains("trained for lqg") && e.contains("half-cheetah"),
         "{e}"
     );
     // And its metadata names what it was trained on.
-    let (_, meta) = causil::policy_file::load(&path).unwrap();
+    let (_, meta) = causil::policy::file::load(&path).unwrap();
     assert_eq!(meta.algo, "bc");
     assert_eq!(meta.data_hash.as_deref(), Some("test"));
     assert_eq!(meta.config["horizon"], 1);

@@ -4,11 +4,11 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::analysis::plot::{LinePlot, Series};
+use crate::data::eval::{evaluate, mean_se, EvalConfig};
+use crate::env::noise::NoiseConfig;
 use crate::env::Env;
 use crate::error::Result;
-use crate::eval::{evaluate, mean_se, EvalConfig};
-use crate::noise::NoiseConfig;
-use crate::plot::{LinePlot, Series};
 use crate::policy::Policy;
 
 /// One expert under one noise scale, over `episodes` episodes.
@@ -59,7 +59,7 @@ pub fn profile(
                 seed,
             };
             let runs = evaluate(env, policy, &config)?;
-            let of = |f: &dyn Fn(&crate::rollout::EpisodeSummary) -> f64| {
+            let of = |f: &dyn Fn(&crate::data::rollout::EpisodeSummary) -> f64| {
                 mean_se(&runs.iter().map(f).collect::<Vec<f64>>())
             };
             let (return_mean, return_se) = of(&|e| e.ret());

@@ -1,26 +1,14 @@
-//! Policies: observation in, action out, batched. Shared by experts, learners and the
-//! simple baselines of `env rollout`.
+//! Simple policies: the zero and random baselines of `env rollout` and the LQG system's
+//! optimal controller (its expert).
 
 use std::sync::Mutex;
 
+use nalgebra::RowVector2;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-/// A deterministic map from observations to actions. `Sync`, so parallel rollouts share
-/// one policy.
-pub trait Policy: Send + Sync {
-    /// Observation length.
-    fn obs_dim(&self) -> usize;
-    /// Action length.
-    fn act_dim(&self) -> usize;
-    /// Actions for `n` observations: `obs` is `n x obs_dim` row-major, the result
-    /// `n x act_dim` row-major.
-    fn act_batch(&self, obs: &[f64], n: usize) -> Vec<f64>;
-    /// The action for one observation (obs_dim -> act_dim).
-    fn act(&self, obs: &[f64]) -> Vec<f64> {
-        self.act_batch(obs, 1)
-    }
-}
+use super::Policy;
+use crate::env::lqg::LqgConfig;
 
 /// Always the zero action.
 pub struct ZeroPolicy {
@@ -74,6 +62,36 @@ impl Policy for RandomPolicy {
         (0..n)
             .flat_map(|_| self.low.iter().zip(&self.high))
             .map(|(&lo, &hi)| rng.gen_range(lo..=hi))
+            .collect()
+    }
+}
+
+/// The optimal controller `a = K* x` of an LQG system: its expert.
+pub struct LqgExpert {
+    /// The gain K* (1 x 2).
+    pub gain: RowVector2<f64>,
+}
+
+impl LqgExpert {
+    /// The optimal controller of `config`.
+    pub fn new(config: &LqgConfig) -> Self {
+        LqgExpert {
+            gain: config.optimal_gain(),
+        }
+    }
+}
+
+impl Policy for LqgExpert {
+    fn obs_dim(&self) -> usize {
+        2
+    }
+    fn act_dim(&self) -> usize {
+        1
+    }
+    fn act_batch(&self, obs: &[f64], n: usize) -> Vec<f64> {
+        obs.chunks_exact(2)
+            .take(n)
+            .map(|x| self.gain[0] * x[0] + self.gain[1] * x[1])
             .collect()
     }
 }

@@ -64,12 +64,12 @@ use super::{
     fit, matrix, mse, seeded_init, FitConfig, FitContext, FitReport, Learner, Rows, Select,
     Validation,
 };
+use crate::env::noise::{NoiseConfig, NoiseDims, Tcn};
 use crate::env::Env;
 use crate::error::{Error, Result};
-use crate::net_policy::NetPolicy;
-use crate::nets::{Mlp, Normalizer};
-use crate::noise::{NoiseConfig, NoiseDims, Tcn};
-use crate::optim::Adam;
+use crate::nn::nets::{Mlp, Normalizer};
+use crate::nn::optim::Adam;
+use crate::policy::network::NetPolicy;
 use crate::policy::Policy;
 use crate::seeds;
 use crate::sim::SimState;

@@ -112,7 +112,7 @@ pub fn train(
     let mut window = StatsWindow::default();
     let mut last_eval = run.best_eval;
     let mut best_policy = if best_path.is_file() {
-        Some(crate::policy_file::load(&best_path)?.0)
+        Some(crate::policy::file::load(&best_path)?.0)
     } else {
         None
     };
@@ -178,7 +178,7 @@ pub fn train(
             if run.best_eval.is_none_or(|(best, _)| mean >= best) {
                 run.best_eval = Some((mean, step));
                 let policy = sac.policy()?;
-                crate::policy_file::save(&best_path, &policy, &sac.policy_meta()?)?;
+                crate::policy::file::save(&best_path, &policy, &sac.policy_meta()?)?;
                 best_policy = Some(policy);
             }
             if config.target_return.is_some_and(|target| mean >= target) {

@@ -26,9 +26,9 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::env::lqg::{Lqg, LqgConfig};
+use crate::env::noise::{NoiseConfig, NoiseDims, Tcn};
 use crate::env::Env;
 use crate::error::{Error, Result};
-use crate::noise::{NoiseConfig, NoiseDims, Tcn};
 use crate::seeds::derive;
 
 /// The Monte Carlo experiment behind [`kappa`].

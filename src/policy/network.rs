@@ -5,7 +5,7 @@
 use nalgebra::{DMatrix, DVector};
 
 use crate::error::{Error, Result};
-use crate::nets::{ActionScale, Layer, Mlp, NetConfig, Normalizer, Output};
+use crate::nn::nets::{ActionScale, Layer, Mlp, NetConfig, Normalizer, Output};
 use crate::policy::Policy;
 
 /// One affine layer, `y = W x + b`.
@@ -103,7 +103,7 @@ impl NetPolicy {
     /// An untrained policy of the given shape with seeded random weights (torch's default
     /// initialisation) and no normalisation: a stand-in expert for tests and benchmarks.
     pub fn random(obs_dim: usize, act_dim: usize, net: &NetConfig, seed: u64) -> Result<NetPolicy> {
-        let layers = crate::nets::random_layers(&net.widths(obs_dim, act_dim), seed);
+        let layers = crate::nn::nets::random_layers(&net.widths(obs_dim, act_dim), seed);
         NetPolicy::new(Normalizer::identity(obs_dim), &layers, net.output, None)
     }
 

@@ -22,7 +22,7 @@ use tch::{nn, Device, Tensor};
 use super::bc::Trained;
 use super::{mse, projected_error, FitConfig, FitReport, Rows, Stop, Validation};
 use crate::error::{Error, Result};
-use crate::nets::{Layer, Mlp, NetConfig};
+use crate::nn::nets::{Layer, Mlp, NetConfig};
 
 /// 2SLS's settings.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, clap::Args)]

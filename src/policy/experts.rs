@@ -1,12 +1,10 @@
 //! Experts: the shipped trained policies of the robots, the LQG system's optimal
 //! controller, and any policy file a user passes.
 
-pub mod profile;
-pub mod sac;
-
 use std::path::{Path, PathBuf};
 
-use crate::env::lqg::{LqgConfig, LqgExpert};
+use super::baselines::LqgExpert;
+use crate::env::lqg::LqgConfig;
 use crate::env::{short_hash, EnvName, EnvSpec};
 use crate::error::{Error, Result};
 use crate::policy::Policy;
@@ -25,7 +23,7 @@ pub struct Expert {
 
 /// How a policy file's policy was trained, in words: the algorithm, and for SAC the noise
 /// in the loop.
-fn training(meta: &crate::policy_file::PolicyMeta) -> String {
+fn training(meta: &crate::policy::file::PolicyMeta) -> String {
     if meta.algo != "sac" {
         return match &meta.data_hash {
             Some(hash) => format!("{} on recording {hash}", meta.algo),
@@ -33,7 +31,7 @@ fn training(meta: &crate::policy_file::PolicyMeta) -> String {
         };
     }
     let steps = meta.config["steps"].as_u64().unwrap_or_default();
-    match serde_json::from_value::<crate::noise::NoiseConfig>(meta.config["noise"].clone()) {
+    match serde_json::from_value::<crate::env::noise::NoiseConfig>(meta.config["noise"].clone()) {
         Ok(n) if n.sigma > 0.0 => format!(
             "sac under TCN sigma {}, H {}, {} noise (budget {steps} steps)",
             n.sigma, n.horizon, n.dims
@@ -81,7 +79,7 @@ pub fn load(spec: &EnvSpec, path: Option<&Path>) -> Result<Expert> {
     // it holds a path of this machine; its hash identifies it.
     let (path, bytes, description) = match path {
         Some(p) => {
-            crate::files::check_input(p, crate::policy_file::MAX_FILE_LEN, "a policy file")?;
+            crate::files::check_input(p, crate::policy::file::MAX_FILE_LEN, "a policy file")?;
             let bytes = std::fs::read(p).map_err(|e| Error::io(p, e))?;
             (p.to_path_buf(), bytes, p.display().to_string())
         }
@@ -92,8 +90,8 @@ pub fn load(spec: &EnvSpec, path: Option<&Path>) -> Result<Expert> {
             (PathBuf::from(name), bytes.to_vec(), name.to_string())
         }
     };
-    let (policy, meta) = crate::policy_file::from_bytes(&path, &bytes)?;
-    crate::policy_file::check_env(&meta, spec).map_err(|e| Error::file(&path, e.to_string()))?;
+    let (policy, meta) = crate::policy::file::from_bytes(&path, &bytes)?;
+    crate::policy::file::check_env(&meta, spec).map_err(|e| Error::file(&path, e.to_string()))?;
     Ok(Expert {
         policy: Box::new(policy),
         description,

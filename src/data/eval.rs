@@ -3,12 +3,12 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::data::rollout::{episode_seeds, run_episodes, EpisodeSummary, Lane};
 use crate::data::Recording;
+use crate::env::noise::{NoiseConfig, Tcn};
 use crate::env::{Env, EnvSpec};
 use crate::error::{Error, Result};
-use crate::noise::{NoiseConfig, Tcn};
 use crate::policy::Policy;
-use crate::rollout::{episode_seeds, run_episodes, EpisodeSummary, Lane};
 
 /// Episodes evaluated in lockstep at once (bounds the memory of the forked envs).
 const LANES: usize = 64;
@@ -86,7 +86,7 @@ pub fn action_error(
             ),
         ));
     }
-    let steps: Vec<&crate::rollout::StepRecord> =
+    let steps: Vec<&crate::data::rollout::StepRecord> =
         recording.episodes.iter().flat_map(|e| &e.steps).collect();
     if steps.is_empty() {
         return Err(Error::file(&recording.path, "the recording holds no steps"));
@@ -138,17 +138,17 @@ pub fn mean_se(values: &[f64]) -> (f64, f64) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::data::rollout::run_episode;
     use crate::env::EnvName;
-    use crate::rollout::run_episode;
 
     #[test]
     fn batched_evaluation_matches_one_episode_at_a_time() {
         let env = EnvName::Lqg.make(None).unwrap();
-        let expert = crate::env::lqg::LqgExpert::new(&Default::default());
+        let expert = crate::policy::baselines::LqgExpert::new(&Default::default());
         let noise = NoiseConfig {
             sigma: 0.5,
             horizon: 1,
-            dims: crate::noise::NoiseDims::Shared,
+            dims: crate::env::noise::NoiseDims::Shared,
         };
         let config = EvalConfig {
             episodes: 70,

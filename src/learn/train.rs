@@ -7,16 +7,16 @@ use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 
-use crate::algos::doubil::{self, Anchors, DoubilConfig, DoubilData};
-use crate::algos::residuil::{self, ResiduilConfig};
-use crate::algos::tsls::{self, TslsConfig};
-use crate::algos::{bc, Algo, FitConfig, FitContext, FitReport, Rows, Stop};
 use crate::data::{Dataset, Recording};
 use crate::env::Env;
 use crate::error::{Error, Result};
-use crate::net_policy::NetPolicy;
-use crate::nets::Normalizer;
-use crate::policy_file::PolicyMeta;
+use crate::learn::doubil::{self, Anchors, DoubilConfig, DoubilData};
+use crate::learn::residuil::{self, ResiduilConfig};
+use crate::learn::tsls::{self, TslsConfig};
+use crate::learn::{bc, Algo, FitConfig, FitContext, FitReport, Rows, Stop};
+use crate::nn::nets::Normalizer;
+use crate::policy::file::PolicyMeta;
+use crate::policy::network::NetPolicy;
 
 /// Everything a training run needs besides the data.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -6,12 +6,12 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use serde::{Deserialize, Serialize};
 
+use crate::data::rollout::{self, EpisodeSummary};
 use crate::data::{Episode, Recorder, Recording};
+use crate::env::noise::{NoiseConfig, Tcn};
 use crate::env::{Env, EnvName, Reward};
 use crate::error::{Error, Result};
-use crate::noise::{NoiseConfig, Tcn};
 use crate::policy::Policy;
-use crate::rollout::{self, EpisodeSummary};
 
 /// What to record.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

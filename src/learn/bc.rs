@@ -8,8 +8,8 @@ use super::{
     fit, mse, seeded_init, FitConfig, FitContext, FitReport, Learner, Rows, Select, Validation,
 };
 use crate::error::Result;
-use crate::nets::Mlp;
-use crate::optim::Adam;
+use crate::nn::nets::Mlp;
+use crate::nn::optim::Adam;
 
 /// A trained policy network with the store that owns its variables.
 pub struct Trained {

@@ -24,8 +24,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::env::{EnvName, EnvSpec};
 use crate::error::{Error, Result};
-use crate::net_policy::NetPolicy;
-use crate::nets::{ActionScale, Layer, NetConfig, Normalizer};
+use crate::nn::nets::{ActionScale, Layer, NetConfig, Normalizer};
+use crate::policy::network::NetPolicy;
 use crate::policy::Policy;
 
 /// The version of the policy file layout that this build writes and reads.
@@ -70,7 +70,7 @@ pub struct PolicyMeta {
     /// The noise of the data it was trained on (the recording's, or SAC's training noise);
     /// `eval --noise tcn` runs under it unless told otherwise. Absent in older files.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub noise: Option<crate::noise::NoiseConfig>,
+    pub noise: Option<crate::env::noise::NoiseConfig>,
     /// Set when the training was interrupted (Ctrl-C, SIGTERM): the stage and step it
     /// stopped at; the weights are that stage's best (or average) so far.
     #[serde(default, skip_serializing_if = "Option::is_none")]

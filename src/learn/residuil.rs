@@ -25,8 +25,8 @@ use tch::{nn, Device, Kind, Tensor};
 use super::bc::Trained;
 use super::{fit, seeded_init, FitConfig, FitContext, Learner, Rows, Select, Validation};
 use crate::error::{Error, Result};
-use crate::nets::{Mlp, NetConfig};
-use crate::optim::{OAdam, OAdamConfig};
+use crate::nn::nets::{Mlp, NetConfig};
+use crate::nn::optim::{OAdam, OAdamConfig};
 use crate::seeds;
 
 /// ResiduIL's own settings; from the shared [`FitConfig`] it takes the batch, policy

@@ -42,16 +42,16 @@ use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 use tch::{nn, Device, Kind, Tensor};
 
+use crate::data::eval::{evaluate, EvalConfig};
+use crate::data::rollout::{episode_seeds, EpisodeSummary};
+use crate::env::noise::{NoiseConfig, Tcn};
 use crate::env::{Env, EnvName, EnvSpec, Reward};
 use crate::error::{Error, Result};
-use crate::eval::{evaluate, EvalConfig};
-use crate::net_policy::NetPolicy;
-use crate::nets::{ActionScale, Layer, Mlp, NetConfig, Normalizer, Output};
-use crate::noise::{NoiseConfig, Tcn};
-use crate::optim::{Adam, OAdamConfig};
+use crate::nn::nets::{ActionScale, Layer, Mlp, NetConfig, Normalizer, Output};
+use crate::nn::optim::{Adam, OAdamConfig};
+use crate::policy::file::PolicyMeta;
+use crate::policy::network::NetPolicy;
 use crate::policy::Policy;
-use crate::policy_file::PolicyMeta;
-use crate::rollout::{episode_seeds, EpisodeSummary};
 use crate::seeds;
 use crate::sim::SimState;
 
@@ -340,9 +340,9 @@ impl Sac {
         config.validate()?;
         let seed = config.seed;
         let mut sac = Sac::build(env, config)?;
-        crate::algos::seeded_init(&mut sac.actor, seeds::derive(seed, "sac-actor", 0))?;
+        crate::learn::seeded_init(&mut sac.actor, seeds::derive(seed, "sac-actor", 0))?;
         for (k, q) in sac.critics.iter_mut().enumerate() {
-            crate::algos::seeded_init(q, seeds::derive(seed, "sac-critic", k as u64))?;
+            crate::learn::seeded_init(q, seeds::derive(seed, "sac-critic", k as u64))?;
         }
         sac.target_vs.copy(&sac.critic_vs)?;
         Ok(sac)

@@ -7,6 +7,8 @@
 pub mod bc;
 pub mod doubil;
 pub mod residuil;
+pub mod sac;
+pub mod train;
 pub mod tsls;
 
 use std::io::Write;
@@ -19,8 +21,8 @@ use serde::{Deserialize, Serialize};
 use tch::{nn, Kind, Tensor};
 
 use crate::error::{Error, Result};
-use crate::nets::{Mlp, NetConfig, Normalizer};
-use crate::optim::{Adam, OAdamConfig};
+use crate::nn::nets::{Mlp, NetConfig, Normalizer};
+use crate::nn::optim::{Adam, OAdamConfig};
 
 /// The learning algorithms.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
@@ -54,7 +56,7 @@ impl Algo {
     }
 }
 
-pub use crate::optim::DecayMode;
+pub use crate::nn::optim::DecayMode;
 
 /// Optimisation settings shared by the learners. The defaults are the paper's except for
 /// weight decay (0: the paper's 5e-3 keeps every learned policy from running on MuJoCo)
@@ -286,11 +288,11 @@ impl Minibatches {
     }
 }
 
-/// Initialises an MLP with [`crate::nets::random_layers`], so the same seed gives the same network
+/// Initialises an MLP with [`crate::nn::nets::random_layers`], so the same seed gives the same network
 /// whatever else uses torch's global generator.
 pub(crate) fn seeded_init(mlp: &mut Mlp, seed: u64) -> Result<()> {
     let config = mlp.config();
-    mlp.import(&crate::nets::random_layers(
+    mlp.import(&crate::nn::nets::random_layers(
         &config.widths(mlp.in_dim(), mlp.out_dim()),
         seed,
     ))
@@ -415,7 +417,7 @@ impl WeightAverage {
         }
     }
 
-    fn add(&mut self, layers: &[crate::nets::Layer]) {
+    fn add(&mut self, layers: &[crate::nn::nets::Layer]) {
         if self.sums.is_empty() {
             self.sums = layers
                 .iter()
@@ -434,12 +436,12 @@ impl WeightAverage {
     }
 
     /// The mean, shaped like `like`; `None` before the first snapshot.
-    fn mean(&self, like: &[crate::nets::Layer]) -> Option<Vec<crate::nets::Layer>> {
+    fn mean(&self, like: &[crate::nn::nets::Layer]) -> Option<Vec<crate::nn::nets::Layer>> {
         (self.count > 0).then(|| {
             let n = self.count as f64;
             like.iter()
                 .zip(&self.sums)
-                .map(|(l, (w, b))| crate::nets::Layer {
+                .map(|(l, (w, b))| crate::nn::nets::Layer {
                     weight: w.iter().map(|s| (s / n) as f32).collect(),
                     bias: b.iter().map(|s| (s / n) as f32).collect(),
                     ..l.clone()

@@ -18,12 +18,12 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::algos::{Algo, FitContext};
 use crate::data::Recording;
 use crate::error::{Error, Result};
+use crate::learn::train::{train, TrainConfig};
+use crate::learn::{Algo, FitContext};
 use crate::policy::Policy;
 use crate::seeds;
-use crate::train::{train, TrainConfig};
 
 /// What `detect` does.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

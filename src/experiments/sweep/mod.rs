@@ -9,7 +9,7 @@
 //! merge. Recordings are cached in a work directory and reused when they read back valid.
 //! [`plot`] draws the figures from a results file.
 //!
-//! The demo ([`crate::demo`]) is one cell of this pipeline and shares its pieces:
+//! The demo ([`crate::experiments::demo`]) is one cell of this pipeline and shares its pieces:
 //! [`record_expert`], [`Returns`], [`Scores`] and [`score`].
 //!
 //! One file per seam: `pieces` (shared with the demo), `grid` (what a sweep runs), `cells`
@@ -27,21 +27,21 @@ use std::time::Instant;
 use clap::ValueEnum;
 use serde::{Deserialize, Serialize};
 
-use crate::algos::doubil::DoubilConfig;
-use crate::algos::residuil::ResiduilConfig;
-use crate::algos::tsls::TslsConfig;
-use crate::algos::{Algo, FitConfig, FitContext, FitReport, Stop, Validation};
+use crate::analysis::plot::{LinePlot, Series};
+use crate::data::eval::{action_error, bias_removed, evaluate, mean_se, EvalConfig};
+use crate::data::record::{record, RecordConfig};
+use crate::data::rollout::EpisodeSummary;
 use crate::data::{Recorder, Recording, RecordingInfo};
+use crate::env::noise::{NoiseConfig, NoiseDims};
 use crate::env::{short_hash, Env, EnvName, Reward};
 use crate::error::{Error, Result};
-use crate::eval::{action_error, bias_removed, evaluate, mean_se, EvalConfig};
-use crate::expert::Expert;
-use crate::noise::{NoiseConfig, NoiseDims};
-use crate::plot::{LinePlot, Series};
+use crate::learn::doubil::DoubilConfig;
+use crate::learn::residuil::ResiduilConfig;
+use crate::learn::train::{train, TrainConfig};
+use crate::learn::tsls::TslsConfig;
+use crate::learn::{Algo, FitConfig, FitContext, FitReport, Stop, Validation};
+use crate::policy::experts::Expert;
 use crate::policy::Policy;
-use crate::record::{record, RecordConfig};
-use crate::rollout::EpisodeSummary;
-use crate::train::{train, TrainConfig};
 
 mod cells;
 mod figures;

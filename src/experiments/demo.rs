@@ -2,7 +2,7 @@
 //! expert, train BC, DoubIL, ResiduIL, 2SLS and the oracle (the same network fitted to the
 //! clean expert actions) on them, evaluate all against the expert, and print one
 //! comparison table with the share of BC's bias each removes. It is one cell of the
-//! sweep's pipeline and uses its pieces ([`crate::sweep::record_expert`], [`crate::sweep::score`]).
+//! sweep's pipeline and uses its pieces ([`crate::experiments::sweep::record_expert`], [`crate::experiments::sweep::score`]).
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -10,15 +10,15 @@ use std::time::Instant;
 use clap::ValueEnum;
 use serde::{Deserialize, Serialize};
 
-use crate::algos::{Algo, FitConfig, FitContext};
+use crate::data::eval::bias_removed;
+use crate::data::record::RecordConfig;
+use crate::env::noise::{NoiseConfig, NoiseDims};
 use crate::env::{short_hash, EnvName, Reward};
 use crate::error::Result;
-use crate::eval::bias_removed;
-use crate::noise::{NoiseConfig, NoiseDims};
+use crate::experiments::sweep::{record_expert, score, TestSets};
+use crate::learn::train::{train, TrainConfig};
+use crate::learn::{Algo, FitConfig, FitContext};
 use crate::policy::Policy;
-use crate::record::RecordConfig;
-use crate::sweep::{record_expert, score, TestSets};
-use crate::train::{train, TrainConfig};
 
 /// What the demo runs.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -127,7 +127,8 @@ pub fn run(
 ) -> Result<DemoReport> {
     let start = Instant::now();
     std::fs::create_dir_all(&config.out_dir).map_err(|e| crate::Error::io(&config.out_dir, e))?;
-    let expert = crate::expert::load(config.env.make(None)?.spec(), config.expert.as_deref())?;
+    let expert =
+        crate::policy::experts::load(config.env.make(None)?.spec(), config.expert.as_deref())?;
     status("recording demonstrations and test sets");
     let t = Instant::now();
     let dir = &config.out_dir;
@@ -178,7 +179,7 @@ pub fn run(
             model: None,
         };
         let outcome = train(&data, &data_hash, &train_config, ctx)?;
-        crate::policy_file::save(
+        crate::policy::file::save(
             &dir.join(format!("{}.policy", algo.as_str())),
             &outcome.policy,
             &outcome.meta,

@@ -136,17 +136,21 @@ pub struct RecordBench {
 /// Measures recording `episodes` episodes of `name` against the same number of bare steps.
 pub fn record(name: EnvName, episodes: usize) -> Result<RecordBench> {
     use crate::data::{Recorder, RecordingInfo};
-    use crate::noise::NoiseConfig;
+    use crate::env::noise::NoiseConfig;
     let dir = std::env::temp_dir().join(format!("causil-bench-{}", std::process::id()));
     std::fs::create_dir_all(&dir).map_err(|e| crate::Error::io(&dir, e))?;
     let mut env = name.make(None)?;
     let spec = env.spec().clone();
-    let policy =
-        crate::net_policy::NetPolicy::random(spec.obs_dim, spec.act_dim, &Default::default(), 7)?;
+    let policy = crate::policy::network::NetPolicy::random(
+        spec.obs_dim,
+        spec.act_dim,
+        &Default::default(),
+        7,
+    )?;
     let noise = NoiseConfig {
         sigma: name.default_sigma(),
         horizon: 1,
-        dims: crate::noise::NoiseDims::Shared,
+        dims: crate::env::noise::NoiseDims::Shared,
     };
     let path = dir.join("bench.mcap");
     let never = std::sync::atomic::AtomicBool::new(false);
@@ -156,13 +160,13 @@ pub fn record(name: EnvName, episodes: usize) -> Result<RecordBench> {
         let start = Instant::now();
         let info = RecordingInfo::new(&spec, noise, "random 2x256 MLP", "none", 0);
         let mut recorder = Recorder::create(&path, info, true)?;
-        let config = crate::record::RecordConfig {
+        let config = crate::data::record::RecordConfig {
             episodes,
             noise,
             seed: 0,
         };
         let steps = std::cell::Cell::new(0);
-        crate::record::record(
+        crate::data::record::record(
             env.as_mut(),
             &policy,
             &config,
@@ -311,8 +315,8 @@ fn run_peer(
     write("obs.f32", obs)?;
     write("act.f32", act)?;
     write("fresh.f32", fresh)?;
-    let fit = crate::algos::FitConfig::default();
-    let residuil = crate::algos::residuil::ResiduilConfig::default();
+    let fit = crate::learn::FitConfig::default();
+    let residuil = crate::learn::residuil::ResiduilConfig::default();
     let settings = serde_json::json!({
         "rows": n, "obs_dim": obs_dim, "act_dim": act_dim, "z_dim": obs_dim,
         "samples": samples, "batch": fit.batch, "hidden": [256, 256],
@@ -347,21 +351,21 @@ fn run_peer(
 /// `peer`, the paper's loops run on the same data in the same run and the speedups are
 /// against them, else against the constants.
 pub fn train(episodes: usize, steps: usize, peer: Option<&Peer>) -> Result<TrainBench> {
-    use crate::algos::doubil::{self, Anchors};
-    use crate::algos::{FitConfig, FitContext};
     use crate::data::{Recorder, Recording, RecordingInfo};
-    use crate::train::TrainConfig;
+    use crate::learn::doubil::{self, Anchors};
+    use crate::learn::train::TrainConfig;
+    use crate::learn::{FitConfig, FitContext};
     let name = EnvName::HalfCheetah;
-    crate::nets::init_torch(1)?;
+    crate::nn::nets::init_torch(1)?;
     let mut stage_s = Vec::new();
     let t = Instant::now();
     let mut env = name.make(None)?;
     let spec = env.spec().clone();
     let (policy, expert): (Box<dyn crate::policy::Policy>, String) =
-        match crate::expert::load(&spec, None) {
+        match crate::policy::experts::load(&spec, None) {
             Ok(e) => (e.policy, e.description),
             Err(_) => (
-                Box::new(crate::net_policy::NetPolicy::random(
+                Box::new(crate::policy::network::NetPolicy::random(
                     spec.obs_dim,
                     spec.act_dim,
                     &Default::default(),
@@ -370,10 +374,10 @@ pub fn train(episodes: usize, steps: usize, peer: Option<&Peer>) -> Result<Train
                 "random 2x256 MLP".into(),
             ),
         };
-    let noise = crate::noise::NoiseConfig {
+    let noise = crate::env::noise::NoiseConfig {
         sigma: name.default_sigma(),
         horizon: 1,
-        dims: crate::noise::NoiseDims::Shared,
+        dims: crate::env::noise::NoiseDims::Shared,
     };
     let dir = std::env::temp_dir().join(format!("causil-bench-train-{}", std::process::id()));
     std::fs::create_dir_all(&dir).map_err(|e| crate::Error::io(&dir, e))?;
@@ -384,12 +388,12 @@ pub fn train(episodes: usize, steps: usize, peer: Option<&Peer>) -> Result<Train
         true,
     )?;
     let never = std::sync::atomic::AtomicBool::new(false);
-    let config = crate::record::RecordConfig {
+    let config = crate::data::record::RecordConfig {
         episodes,
         noise,
         seed: 0,
     };
-    crate::record::record(
+    crate::data::record::record(
         env.as_mut(),
         policy.as_ref(),
         &config,
@@ -411,7 +415,7 @@ pub fn train(episodes: usize, steps: usize, peer: Option<&Peer>) -> Result<Train
     // The IV learners' budgets are passes over the training rows: as many as make `steps`.
     let rows = crate::data::Dataset::new(&recording, 1)?.len() as f64 * (1.0 - fit.val_fraction);
     let epochs = ((steps * fit.batch) as f64 / rows).ceil().max(1.0) as usize;
-    let run = |algo, doubil: DoubilConfig| -> Result<crate::train::Outcome> {
+    let run = |algo, doubil: DoubilConfig| -> Result<crate::learn::train::Outcome> {
         let config = TrainConfig {
             algo,
             horizon: None,
@@ -420,16 +424,16 @@ pub fn train(episodes: usize, steps: usize, peer: Option<&Peer>) -> Result<Train
                 stage2_epochs: epochs,
                 ..doubil
             },
-            residuil: crate::algos::residuil::ResiduilConfig {
+            residuil: crate::learn::residuil::ResiduilConfig {
                 game_epochs: epochs,
                 ..Default::default()
             },
             tsls: Default::default(),
             model: None,
         };
-        crate::train::train(&recording, "bench", &config, &mut FitContext::quiet())
+        crate::learn::train::train(&recording, "bench", &config, &mut FitContext::quiet())
     };
-    use crate::algos::{doubil::DoubilConfig, Algo};
+    use crate::learn::{doubil::DoubilConfig, Algo};
     let bc = run(Algo::Bc, DoubilConfig::default())?;
     stage_s.push(("bc".to_string(), bc.wall_s));
     let doubil = run(Algo::Doubil, DoubilConfig::default())?;
@@ -488,7 +492,7 @@ pub fn train(episodes: usize, steps: usize, peer: Option<&Peer>) -> Result<Train
     let peer_times = match peer {
         Some(peer) => {
             let normalizer =
-                crate::nets::Normalizer::fit(&dataset.obs, dataset.len(), spec.obs_dim)?;
+                crate::nn::nets::Normalizer::fit(&dataset.obs, dataset.len(), spec.obs_dim)?;
             let norm = |rows: &[f64]| {
                 let mut rows = rows.to_vec();
                 normalizer.apply(&mut rows);
@@ -523,7 +527,7 @@ pub fn train(episodes: usize, steps: usize, peer: Option<&Peer>) -> Result<Train
         None => None,
     };
     let base = peer_times.clone().unwrap_or(PAPER_MS);
-    let ms = |o: &crate::train::Outcome, i: usize| o.stages[i].ms_per_step;
+    let ms = |o: &crate::learn::train::Outcome, i: usize| o.stages[i].ms_per_step;
     Ok(TrainBench {
         baseline: if peer_times.is_some() {
             "peer measured in this run".into()

@@ -73,7 +73,7 @@ pub fn run(config: &SweepConfig, hooks: &Hooks<'_>) -> Result<SweepReport> {
     // Held to the end: a second sweep on this results file would run the same cells.
     let _lock = lock_results(&config.results)?;
     let env = config.env.make(None)?;
-    let expert = crate::expert::load(env.spec(), config.expert.as_deref())?;
+    let expert = crate::policy::experts::load(env.spec(), config.expert.as_deref())?;
     let setup = Setup {
         noise_horizon: config.noise_horizon,
         noise_dims: config.noise_dims,
@@ -355,7 +355,7 @@ impl Pipeline<'_> {
         size: usize,
         seed: u64,
         hooks: &Hooks<'_>,
-    ) -> Result<(FitSummary, crate::net_policy::NetPolicy, f64)> {
+    ) -> Result<(FitSummary, crate::policy::network::NetPolicy, f64)> {
         let (_, recording, file_hash) = self.train.as_ref().expect("loaded by the caller");
         let data = recording.subset(0..size.min(recording.episodes.len()));
         let data_hash = short_hash(format!("{file_hash} first {size}").as_bytes());
@@ -375,7 +375,7 @@ impl Pipeline<'_> {
         }
         let policy_name = format!("cells/{stem}.policy");
         let policy_path = self.config.work_dir.join(&policy_name);
-        crate::policy_file::save(&policy_path, &outcome.policy, &outcome.meta)?;
+        crate::policy::file::save(&policy_path, &outcome.policy, &outcome.meta)?;
         let bytes = fs::read(&policy_path).map_err(|e| Error::io(&policy_path, e))?;
         let summary = FitSummary {
             config,

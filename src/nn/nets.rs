@@ -1,6 +1,6 @@
 //! The training side of the networks (tch): multilayer perceptrons, observation
 //! normalisation, action scaling, and the export of trained weights to plain `f32` layers,
-//! which [`crate::net_policy::NetPolicy`] runs without torch and [`crate::policy_file`] saves.
+//! which [`crate::policy::network::NetPolicy`] runs without torch and [`crate::policy::file`] saves.
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -282,7 +282,7 @@ fn to_f32_vec(t: &Tensor) -> Vec<f32> {
 }
 
 /// Standardisation of observations, `(x - mean) / std` per dimension, applied before the
-/// network (in training and in [`crate::net_policy::NetPolicy`] alike).
+/// network (in training and in [`crate::policy::network::NetPolicy`] alike).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Normalizer {
     /// Per-dimension mean of the training observations.

@@ -7,9 +7,9 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::env::noise::Tcn;
 use crate::env::{Env, Reward, Step};
 use crate::error::{Error, Result};
-use crate::noise::Tcn;
 use crate::policy::Policy;
 use crate::seeds;
 use crate::sim::SimState;

@@ -1,0 +1,9 @@
+//! Measuring: confounding detection (`detect`), the LQG system's kappa study (`kappa`),
+//! figures (`plot`), experts under the noise (`profile`) and throughput benchmarks against
+//! a baseline measured in the same run (`bench`).
+
+pub mod bench;
+pub mod detect;
+pub mod kappa;
+pub mod plot;
+pub mod profile;

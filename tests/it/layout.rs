@@ -1,0 +1,95 @@
+//! The crate's layering (`src/lib.rs`): every module imports only from its own layer or
+//! the layers below it.
+
+use std::fs;
+use std::path::{Path, PathBuf};
+
+/// The layers from the bottom up; a top-level module's rank is its index here.
+const LAYERS: [&[&str]; 10] = [
+    &["sim"],
+    &["error", "files", "seeds"],
+    &["env"],
+    &["nn"],
+    &["policy"],
+    &["data"],
+    &["learn"],
+    &["analysis"],
+    &["experiments"],
+    &["cli", "main"],
+];
+
+fn rank(module: &str) -> Option<usize> {
+    LAYERS.iter().position(|layer| layer.contains(&module))
+}
+
+fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {
+    for entry in fs::read_dir(dir).unwrap() {
+        let path = entry.unwrap().path();
+        if path.is_dir() {
+            rust_files(&path, out);
+        } else if path.extension().is_some_and(|e| e == "rs") {
+            out.push(path);
+        }
+    }
+}
+
+/// The top-level modules a source names through `crate::`, outside comments.
+fn imported_modules(source: &str) -> Vec<String> {
+    let mut found = Vec::new();
+    for line in source.lines() {
+        let code = line.split("//").next().unwrap_or("");
+        let mut rest = code;
+        while let Some(at) = rest.find("crate::") {
+            rest = &rest[at + "crate::".len()..];
+            let name: String = rest
+                .chars()
+                .take_while(|c| c.is_ascii_lowercase() || *c == '_')
+                .collect();
+            if !name.is_empty() {
+                found.push(name);
+            }
+        }
+    }
+    found
+}
+
+#[test]
+fn no_module_imports_from_a_layer_above() {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
+    let mut files = Vec::new();
+    rust_files(&src, &mut files);
+    assert!(files.len() > 40, "found only {} source files", files.len());
+    let mut violations = Vec::new();
+    let mut checked = 0;
+    for file in &files {
+        let relative = file.strip_prefix(&src).unwrap();
+        let first = relative.components().next().unwrap().as_os_str();
+        let top = first.to_str().unwrap().trim_end_matches(".rs");
+        if top == "lib" {
+            continue;
+        }
+        let own = rank(top).unwrap_or_else(|| panic!("{} is in no layer", relative.display()));
+        for module in imported_modules(&fs::read_to_string(file).unwrap()) {
+            let theirs = rank(&module).unwrap_or_else(|| {
+                panic!("{} names an unknown crate::{module}", relative.display())
+            });
+            checked += 1;
+            if theirs > own {
+                violations.push(format!("{} imports crate::{module}", relative.display()));
+            }
+        }
+    }
+    assert!(checked > 200, "only {checked} imports checked");
+    assert!(
+        violations.is_empty(),
+        "imports from a layer above:\n{}",
+        violations.join("\n")
+    );
+}
+
+#[test]
+fn the_import_scan_sees_code_and_skips_comments() {
+    let source =
+        "use crate::env::Env;\n// see crate::cli\nlet x = crate::learn::fit(); // crate::sweep\n";
+    assert_eq!(imported_modules(source), ["env", "learn"]);
+}
