@@ -41,7 +41,9 @@ pub struct DemoArgs {
     /// Folder for the recordings and policies.
     #[arg(short, long = "output", alias = "out-dir", default_value = "runs/demo")]
     output: PathBuf,
-    /// The expert's policy file (default: the shipped expert of the env).
+    /// The expert: a shipped expert's name (a file of models/experts/ without `.policy`:
+    /// half-cheetah, ant, ant-tcn2, lander) or a policy file [default: the env's shipped
+    /// expert; the optimal controller for lqg]
     #[arg(long)]
     expert: Option<PathBuf>,
     /// Print JSON instead of the table.

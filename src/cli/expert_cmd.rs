@@ -34,7 +34,8 @@ pub struct ProfileArgs {
     /// The robot.
     #[arg(long, value_enum)]
     env: EnvName,
-    /// Expert policy files, each profiled in turn (default: the shipped expert).
+    /// Experts, each profiled in turn: shipped experts' names or policy files [default:
+    /// every shipped expert of the env].
     #[arg(long, num_args = 1..)]
     expert: Vec<PathBuf>,
     /// Noise scales to run at (0: noiseless).
@@ -278,7 +279,11 @@ fn profile(args: ProfileArgs) -> anyhow::Result<()> {
         dims: args.noise_dims,
     };
     let files: Vec<Option<PathBuf>> = if args.expert.is_empty() {
-        vec![None]
+        crate::policy::experts::SHIPPED
+            .iter()
+            .filter(|s| s.env == args.env)
+            .map(|s| Some(PathBuf::from(s.name)))
+            .collect()
     } else {
         args.expert.iter().cloned().map(Some).collect()
     };

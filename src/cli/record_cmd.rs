@@ -16,8 +16,9 @@ pub struct RecordArgs {
     /// Which environment.
     #[arg(long, value_enum)]
     env: EnvName,
-    /// The expert's policy file (default: the shipped expert of the env; the optimal
-    /// controller for lqg).
+    /// The expert: a shipped expert's name (a file of models/experts/ without `.policy`:
+    /// half-cheetah, ant, ant-tcn2, lander) or a policy file [default: the env's shipped
+    /// expert; the optimal controller for lqg]
     #[arg(long)]
     expert: Option<PathBuf>,
     /// A user MJCF file for the same robot instead of the shipped model.

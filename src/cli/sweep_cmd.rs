@@ -100,7 +100,9 @@ struct RunArgs {
     /// Run at most this many cells, then stop (e.g. to fit a job's time limit).
     #[arg(long)]
     max_cells: Option<usize>,
-    /// The expert's policy file (default: the shipped one).
+    /// The expert: a shipped expert's name (a file of models/experts/ without `.policy`:
+    /// half-cheetah, ant, ant-tcn2, lander) or a policy file [default: the env's shipped
+    /// expert; the optimal controller for lqg]
     #[arg(long)]
     expert: Option<PathBuf>,
     /// Threads for libtorch (1 is fastest for these network sizes; run shards in parallel

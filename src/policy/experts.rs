@@ -40,28 +40,62 @@ fn training(meta: &crate::policy::file::PolicyMeta) -> String {
     }
 }
 
-/// The shipped expert of `env` (`models/experts/<env>.policy`), compiled into the binary
-/// like the models, so that an installed or moved binary has it: its name and bytes.
-pub fn shipped(env: EnvName) -> Option<(&'static str, &'static [u8])> {
-    match env {
-        EnvName::HalfCheetah => Some((
-            "models/experts/half-cheetah.policy",
-            include_bytes!("../../models/experts/half-cheetah.policy"),
-        )),
-        EnvName::Ant => Some((
-            "models/experts/ant.policy",
-            include_bytes!("../../models/experts/ant.policy"),
-        )),
-        EnvName::Lander => Some((
-            "models/experts/lander.policy",
-            include_bytes!("../../models/experts/lander.policy"),
-        )),
-        EnvName::Lqg => None,
-    }
+/// A trained policy shipped in `models/experts/`, compiled into the binary like the
+/// models, so that an installed or moved binary has it.
+pub struct Shipped {
+    /// The robot it drives.
+    pub env: EnvName,
+    /// Its name for `--expert` (the file's stem).
+    pub name: &'static str,
+    /// Its file, relative to the project (what recordings and results name).
+    pub path: &'static str,
+    /// The policy file's bytes.
+    pub bytes: &'static [u8],
 }
 
-/// The expert for the environment of `spec`: the file `path` if given, else the shipped
-/// one (the optimal controller for the LQG system). The policy must fit the env (name,
+/// Every shipped expert; the first of each robot is its default.
+pub const SHIPPED: [Shipped; 4] = [
+    Shipped {
+        env: EnvName::HalfCheetah,
+        name: "half-cheetah",
+        path: "models/experts/half-cheetah.policy",
+        bytes: include_bytes!("../../models/experts/half-cheetah.policy"),
+    },
+    Shipped {
+        env: EnvName::Ant,
+        name: "ant",
+        path: "models/experts/ant.policy",
+        bytes: include_bytes!("../../models/experts/ant.policy"),
+    },
+    Shipped {
+        env: EnvName::Ant,
+        name: "ant-tcn2",
+        path: "models/experts/ant-tcn2.policy",
+        bytes: include_bytes!("../../models/experts/ant-tcn2.policy"),
+    },
+    Shipped {
+        env: EnvName::Lander,
+        name: "lander",
+        path: "models/experts/lander.policy",
+        bytes: include_bytes!("../../models/experts/lander.policy"),
+    },
+];
+
+/// The shipped expert that `choice` names for `env` (`ant-tcn2`); with no choice, the
+/// env's default. `None` when `choice` names no shipped expert (then it is a file).
+pub fn shipped(env: EnvName, choice: Option<&Path>) -> Option<&'static Shipped> {
+    SHIPPED.iter().find(|s| {
+        s.env == env
+            && match choice {
+                None => true,
+                Some(c) => c == Path::new(s.name),
+            }
+    })
+}
+
+/// The expert for the environment of `spec`: the shipped expert or policy file `path`
+/// names (see [`shipped`]), else the env's shipped default (the optimal controller for
+/// the LQG system). The policy must fit the env (name,
 /// dimensions, and the model it was trained on, when its file names one).
 pub fn load(spec: &EnvSpec, path: Option<&Path>) -> Result<Expert> {
     let env = spec.name;
@@ -75,19 +109,28 @@ pub fn load(spec: &EnvSpec, path: Option<&Path>) -> Result<Expert> {
             training: "the optimal controller of the LQG system (Riccati)".into(),
         });
     }
-    // The shipped expert is named relative to the project, so that no file written with
-    // it holds a path of this machine; its hash identifies it.
-    let (path, bytes, description) = match path {
-        Some(p) => {
+    // A shipped expert is named relative to the project, so that no file written with
+    // it holds a path of this machine; its hash identifies it. Its bytes are the ones
+    // compiled in, so that a moved binary and one in the project agree.
+    let (path, bytes, description) = match (shipped(env, path), path) {
+        (Some(s), _) => (PathBuf::from(s.path), s.bytes.to_vec(), s.path.to_string()),
+        (None, Some(p)) => {
+            if let Some(other) = SHIPPED.iter().find(|s| p == Path::new(s.name)) {
+                return Err(Error::Invalid(format!(
+                    "the shipped expert {} drives the {}, not the {env}",
+                    other.name, other.env
+                )));
+            }
             crate::files::check_input(p, crate::policy::file::MAX_FILE_LEN, "a policy file")?;
             let bytes = std::fs::read(p).map_err(|e| Error::io(p, e))?;
             (p.to_path_buf(), bytes, p.display().to_string())
         }
-        None => {
-            let (name, bytes) = shipped(env).ok_or_else(|| {
-                Error::Invalid(format!("no shipped expert for {env}: pass --expert FILE"))
-            })?;
-            (PathBuf::from(name), bytes.to_vec(), name.to_string())
+        (None, None) => {
+            let names: Vec<&str> = SHIPPED.iter().map(|s| s.name).collect();
+            return Err(Error::Invalid(format!(
+                "no shipped expert for {env} (shipped: {}): pass --expert FILE",
+                names.join(", ")
+            )));
         }
     };
     let (policy, meta) = crate::policy::file::from_bytes(&path, &bytes)?;

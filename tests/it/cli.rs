@@ -363,3 +363,49 @@ fn a_moved_binary_records_with_its_shipped_expert() {
     let training = recording.info.expert_training.unwrap();
     assert!(training.starts_with("sac without noise"), "{training}");
 }
+
+/// `--expert` takes a shipped expert's name, from any directory; a recording names its
+/// file relative to the project, its hash and how it was trained.
+#[test]
+fn record_takes_a_shipped_expert_by_name() {
+    let dir = tempfile::tempdir().unwrap();
+    let record = |expert: &str| {
+        Command::new(env!("CARGO_BIN_EXE_causil"))
+            .args([
+                "record",
+                "--env",
+                "ant",
+                "--episodes",
+                "1",
+                "--expert",
+                expert,
+            ])
+            .args(["--sigma", "2", "-o", "x.mcap", "--force"])
+            .current_dir(dir.path())
+            .output()
+            .unwrap()
+    };
+    let out = record("ant-tcn2");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let recording = causil::data::Recording::open(dir.path().join("x.mcap")).unwrap();
+    assert_eq!(recording.info.expert, "models/experts/ant-tcn2.policy");
+    let shipped = causil::policy::experts::SHIPPED
+        .iter()
+        .find(|s| s.name == "ant-tcn2");
+    let hash = causil::env::short_hash(shipped.unwrap().bytes);
+    assert_eq!(recording.info.expert_hash, hash);
+    let training = recording.info.expert_training.unwrap();
+    assert!(training.starts_with("sac under TCN sigma 2"), "{training}");
+    // A name that is no shipped expert is a file, which must exist; a robot's expert
+    // does not drive another robot.
+    for (name, says) in [("ant-tcn3", "ant-tcn3"), ("half-cheetah", "half-cheetah")] {
+        let out = record(name);
+        assert!(!out.status.success());
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(stderr.contains(says), "{stderr}");
+    }
+}

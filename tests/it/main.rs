@@ -7,6 +7,7 @@ mod data;
 mod detect;
 mod doubil_stability;
 mod env;
+mod golden;
 mod hostile;
 mod interop;
 mod iv_half_cheetah;
