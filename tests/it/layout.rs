@@ -93,3 +93,56 @@ fn the_import_scan_sees_code_and_skips_comments() {
         "use crate::env::Env;\n// see crate::cli\nlet x = crate::learn::fit(); // crate::sweep\n";
     assert_eq!(imported_modules(source), ["env", "learn"]);
 }
+
+/// Every committed text file under `results/` and `models/` (results, profiles, figures as
+/// SVG, models) names files relative to the project: no absolute path of a machine.
+#[test]
+fn no_committed_result_or_model_holds_an_absolute_path() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let listed = std::process::Command::new("git")
+        .args(["ls-files", "results", "models"])
+        .current_dir(root)
+        .output()
+        .unwrap();
+    assert!(listed.status.success(), "git ls-files failed");
+    let files: Vec<PathBuf> = String::from_utf8(listed.stdout)
+        .unwrap()
+        .lines()
+        .map(|line| root.join(line))
+        .collect();
+    assert!(
+        files.len() > 20,
+        "only {} committed files found",
+        files.len()
+    );
+    let mut texts = 0;
+    for file in files {
+        // JSON lines name files in strings: none may start at the root.
+        let json = file.extension().is_some_and(|e| e == "jsonl");
+        let Ok(text) = fs::read_to_string(&file) else {
+            continue; // PNGs and policy files: binary
+        };
+        texts += 1;
+        let here = root.display().to_string();
+        for absolute in [
+            here.as_str(),
+            "/home/",
+            "/root/",
+            "/tmp/",
+            "/work/",
+            "/Users/",
+        ] {
+            assert!(
+                !text.contains(absolute),
+                "{} holds {absolute:?}",
+                file.display()
+            );
+        }
+        assert!(
+            !(json && text.contains("\"/")),
+            "{} holds a path from the root",
+            file.display()
+        );
+    }
+    assert!(texts > 10, "only {texts} text files checked");
+}
