@@ -1,11 +1,17 @@
 //! Reading recordings back, validating everything on the way.
 //!
 //! The MCAP records are walked by a small bounds-checked parser rather than the `mcap`
-//! crate's reader: that one sizes buffers from lengths found in the file
-//! (`Vec::with_capacity(len)` in its chunk reader, string lengths up to 4 GiB reserved by
-//! binrw), and an allocation failure aborts the process instead of returning an error. Here
-//! no length from the file allocates more than the bytes it describes, chunks decompress
-//! into at most [`MAX_CHUNK_BYTES`] and must match their stated size and CRC.
+//! crate's readers. mcap 0.26's `sans_io::LinearReader` bounds record and chunk lengths and
+//! checks the chunk, data and summary CRCs, and a reader built on it passed the tests of
+//! tests/it/data.rs and tests/it/hostile.rs, but the crate decodes records
+//! (`mcap::parse_record`) with binrw 0.15, which reserves a string's stated length (up to
+//! 4 GiB) before reading it: one damaged length in a metadata, schema or channel record then
+//! aborts the process under a memory limit instead of returning an error (hostile.rs now has
+//! that case). That reader also reads the records inside chunks as if they stood outside, so
+//! it cannot refuse a record that a chunk may not hold (metadata, another chunk), and it
+//! ignores an uncompressed chunk's stated size. Here no length from the file allocates more
+//! than the bytes it describes, and chunks decompress into at most [`MAX_CHUNK_BYTES`] and
+//! must match their stated size and CRC.
 
 use std::collections::{BTreeMap, HashMap};
 use std::io::Read;

@@ -1,12 +1,10 @@
 //! Writing recordings: complete episodes only, into `<path>.partial`, renamed into place
 //! when finished.
 
-use std::borrow::Cow;
 use std::collections::BTreeMap;
 use std::fs::{self, File};
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 
 use mcap::records::{MessageHeader, Metadata};
 use serde::Serialize;
@@ -31,7 +29,7 @@ impl Topic {
     /// Writes one message on this topic.
     fn write(
         &mut self,
-        mcap: &mut mcap::Writer<'static, BufWriter<File>>,
+        mcap: &mut mcap::Writer<BufWriter<File>>,
         partial: &Path,
         log_time: u64,
         message: &impl Serialize,
@@ -60,7 +58,7 @@ pub struct Recorder {
     path: PathBuf,
     partial: PathBuf,
     info: RecordingInfo,
-    mcap: mcap::Writer<'static, BufWriter<File>>,
+    mcap: mcap::Writer<BufWriter<File>>,
     step: Topic,
     state: Topic,
     episode: Topic,
@@ -148,40 +146,25 @@ impl Recorder {
             .map_err(|e| mcap_error(&self.partial, e))?;
         let mut ids = [0; 3];
         for (id, (topic, name, schema)) in ids.iter_mut().zip(schemas(&self.info)) {
-            let channel = mcap::Channel {
-                topic: topic.into(),
-                schema: Some(Arc::new(mcap::Schema {
-                    name: name.into(),
-                    encoding: "jsonschema".into(),
-                    data: Cow::Owned(schema.to_string().into_bytes()),
-                })),
-                message_encoding: "json".into(),
-                metadata: BTreeMap::new(),
-            };
-            *id = self
-                .mcap
-                .add_channel(&channel)
-                .map_err(|e| mcap_error(&self.partial, e))?;
+            *id = self.add_topic(topic, name, &schema)?;
         }
         [self.step.id, self.state.id, self.episode.id] = ids;
         if self.info.scene {
-            let channel = mcap::Channel {
-                topic: SCENE_TOPIC.into(),
-                schema: Some(Arc::new(mcap::Schema {
-                    name: SCENE_SCHEMA.into(),
-                    encoding: "jsonschema".into(),
-                    data: Cow::Owned(scene_schema().to_string().into_bytes()),
-                })),
-                message_encoding: "json".into(),
-                metadata: BTreeMap::new(),
-            };
-            let id = self
-                .mcap
-                .add_channel(&channel)
-                .map_err(|e| mcap_error(&self.partial, e))?;
+            let id = self.add_topic(SCENE_TOPIC, SCENE_SCHEMA, &scene_schema())?;
             self.scene = Some(Topic { id, sequence: 0 });
         }
         Ok(())
+    }
+
+    /// Declares a topic of JSON messages with its JSON Schema; returns its channel id.
+    fn add_topic(&mut self, topic: &str, schema_name: &str, schema: &Value) -> Result<u16> {
+        let schema_id = self
+            .mcap
+            .add_schema(schema_name, "jsonschema", schema.to_string().as_bytes())
+            .map_err(|e| mcap_error(&self.partial, e))?;
+        self.mcap
+            .add_channel(schema_id, topic, "json", &BTreeMap::new())
+            .map_err(|e| mcap_error(&self.partial, e))
     }
 
     /// The configuration being recorded.
@@ -287,7 +270,8 @@ impl Recorder {
 
     fn close(&mut self) -> Result<PathBuf> {
         self.closed = true;
-        // The mcap writer's `finish` flushes and closes the file, even when it fails.
+        // The mcap writer's `finish` writes the summary and footer and flushes the file (which
+        // closes when the recorder drops).
         let finished = self.mcap.finish().map_err(|e| mcap_error(&self.partial, e));
         let problem = if self.mid_episode {
             Some("a write failed in the middle of an episode, so nothing was kept")

@@ -359,6 +359,34 @@ fn sizes_that_cannot_fit_are_refused_before_allocating() {
     assert!(!rec.exists() && !dir.path().join("h.mcap.partial").exists());
 }
 
+#[test]
+fn a_damaged_length_in_a_recording_is_refused_without_allocating_it() {
+    // The metadata record's name claims ~4 GiB. Reserving that under a 4 GB address-space
+    // limit would abort the process (as a reader on the mcap crate's record decoding does).
+    let dir = tempfile::tempdir().unwrap();
+    let data = lqg_recording(dir.path(), 1);
+    let mut bytes = fs::read(&data).unwrap();
+    // Top-level records follow the 8 magic bytes: opcode, u64 length, body.
+    let mut pos = 8;
+    while bytes[pos] != 0x0C {
+        let len = u64::from_le_bytes(bytes[pos + 1..pos + 9].try_into().unwrap());
+        pos += 9 + len as usize;
+    }
+    bytes[pos + 9..pos + 13].copy_from_slice(&0xFFFF_FFF0u32.to_le_bytes());
+    let damaged = dir.path().join("damaged.mcap");
+    fs::write(&damaged, &bytes).unwrap();
+    let out = Command::new("sh")
+        .arg("-c")
+        .arg(format!(
+            "ulimit -v 4000000; exec '{}' inspect '{}'",
+            env!("CARGO_BIN_EXE_causil"),
+            damaged.display()
+        ))
+        .output()
+        .unwrap();
+    assert_fails(&out, 1, &["damaged.mcap", "a metadata record is cut short"]);
+}
+
 /// A DoubIL training on an LQG recording, sent `signals` SIGINTs one second into it (in its
 /// first stage, BC, whose budget is huge); its output and where its policy would go.
 fn interrupted_doubil(dir: &Path, signals: usize) -> (Output, PathBuf) {
