@@ -18,6 +18,7 @@ mod learners;
 mod nets;
 mod optim;
 mod policy_file;
+mod recordings_refused;
 mod sac;
 mod sweep;
 mod train_inputs;
