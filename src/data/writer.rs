@@ -1,9 +1,9 @@
-//! Writing recordings: complete episodes only, into `<path>.partial`, renamed into place
-//! when finished.
+//! Writing recordings: complete episodes only, into a temporary file next to the target
+//! ([`crate::files::Pending`]), renamed into place when finished.
 
 use std::borrow::Cow;
 use std::collections::BTreeMap;
-use std::fs::{self, File};
+use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -18,6 +18,7 @@ use super::messages::{
 use super::scene::{scene_schema, SCENE_SCHEMA, SCENE_TOPIC};
 use super::{Episode, RecordingInfo, StateSizes};
 use crate::error::{Error, Result};
+use crate::files::Pending;
 
 /// A channel of the file being written.
 #[derive(Default)]
@@ -52,13 +53,14 @@ impl Topic {
 
 /// Writes a recording, one complete episode at a time.
 ///
-/// The file is written as `<path>.partial` and renamed to `path` by [`Recorder::finish`]. A
-/// recorder dropped without `finish` (an error, a panic) finishes the file itself if it holds
-/// at least one complete episode, so no completed episode is lost; otherwise it removes the
-/// partial file.
+/// The file is written under a temporary name next to `path` and renamed to `path` by
+/// [`Recorder::finish`]. A recorder dropped without `finish` (an error, a panic) finishes the
+/// file itself if it holds at least one complete episode, so no completed episode is lost;
+/// otherwise it removes the partial file.
 pub struct Recorder {
     path: PathBuf,
-    partial: PathBuf,
+    /// The file being written, under its temporary name.
+    file: Pending,
     info: RecordingInfo,
     mcap: mcap::Writer<'static, BufWriter<File>>,
     step: Topic,
@@ -87,27 +89,20 @@ impl Recorder {
         info.check()
             .map_err(|problem| Error::file(&path, format!("cannot record: {problem}")))?;
         crate::files::check_output(&path, force)?;
-        let mut partial = path.clone().into_os_string();
-        partial.push(".partial");
-        let partial = PathBuf::from(partial);
-        let file = File::create(&partial).map_err(|e| Error::io(&partial, e))?;
+        let pending = Pending::new(&path)?;
+        let partial = pending.path();
+        let file = File::create(partial).map_err(|e| Error::io(partial, e))?;
+        // Dropped on an error, `pending` removes the file.
         let mcap = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
-            .create(BufWriter::new(file));
-        let mcap = match mcap {
-            Ok(mcap) => mcap,
-            Err(e) => {
-                // Best effort: the error that matters is the one returned.
-                let _ = fs::remove_file(&partial);
-                return Err(mcap_error(&partial, e));
-            }
-        };
+            .create(BufWriter::new(file))
+            .map_err(|e| mcap_error(partial, e))?;
         // At least 1 ns, so that log times increase even with sub-nanosecond steps.
         let dt_ns = ((info.dt * 1e9).round() as u64).max(1);
         // From here on, an error drops the recorder, which removes the partial file.
         let mut recorder = Recorder {
             path,
-            partial,
+            file: pending,
             info,
             mcap,
             step: Topic::default(),
@@ -145,7 +140,7 @@ impl Recorder {
                 name: METADATA_NAME.into(),
                 metadata,
             })
-            .map_err(|e| mcap_error(&self.partial, e))?;
+            .map_err(|e| mcap_error(self.file.path(), e))?;
         let mut ids = [0; 3];
         for (id, (topic, name, schema)) in ids.iter_mut().zip(schemas(&self.info)) {
             let channel = mcap::Channel {
@@ -161,7 +156,7 @@ impl Recorder {
             *id = self
                 .mcap
                 .add_channel(&channel)
-                .map_err(|e| mcap_error(&self.partial, e))?;
+                .map_err(|e| mcap_error(self.file.path(), e))?;
         }
         [self.step.id, self.state.id, self.episode.id] = ids;
         if self.info.scene {
@@ -178,7 +173,7 @@ impl Recorder {
             let id = self
                 .mcap
                 .add_channel(&channel)
-                .map_err(|e| mcap_error(&self.partial, e))?;
+                .map_err(|e| mcap_error(self.file.path(), e))?;
             self.scene = Some(Topic { id, sequence: 0 });
         }
         Ok(())
@@ -250,7 +245,7 @@ impl Recorder {
         // Log times only order the messages: saturating is fine.
         let (start, dt) = (self.start_ns, self.dt_ns);
         let log_time = |t: usize| start.saturating_add((t as u64).saturating_mul(dt));
-        let (mcap, partial) = (&mut self.mcap, &self.partial);
+        let (mcap, partial) = (&mut self.mcap, self.file.path());
         for step in &episode.steps {
             let time = log_time(step.t);
             // `check` made sure every step has its state.
@@ -271,7 +266,7 @@ impl Recorder {
         self.episode.write(mcap, partial, last, &message)?;
         self.mcap
             .flush()
-            .map_err(|e| mcap_error(&self.partial, e))?;
+            .map_err(|e| mcap_error(self.file.path(), e))?;
         self.mid_episode = false;
         self.episodes += 1;
         self.start_ns = log_time(episode.steps.len());
@@ -288,7 +283,10 @@ impl Recorder {
     fn close(&mut self) -> Result<PathBuf> {
         self.closed = true;
         // The mcap writer's `finish` flushes and closes the file, even when it fails.
-        let finished = self.mcap.finish().map_err(|e| mcap_error(&self.partial, e));
+        let finished = self
+            .mcap
+            .finish()
+            .map_err(|e| mcap_error(self.file.path(), e));
         let problem = if self.mid_episode {
             Some("a write failed in the middle of an episode, so nothing was kept")
         } else if self.episodes == 0 {
@@ -296,15 +294,12 @@ impl Recorder {
         } else {
             None
         };
-        if problem.is_some() || finished.is_err() {
-            // Best effort: the partial file holds nothing usable.
-            let _ = fs::remove_file(&self.partial);
-        }
+        // Otherwise the partial file, holding nothing usable, is removed with `self.file`.
         finished?;
         if let Some(problem) = problem {
             return Err(Error::file(&self.path, problem));
         }
-        fs::rename(&self.partial, &self.path).map_err(|e| Error::io(&self.path, e))?;
+        self.file.commit()?;
         Ok(self.path.clone())
     }
 }

@@ -1,7 +1,7 @@
 //! Adam and optimistic Adam (OAdam; Daskalakis, Ilyas, Syrgkanis and Zeng, "Training GANs
 //! with Optimism", ICLR 2018), over one moment-tracking core whose state can be saved and
-//! restored (tch's `nn::Optimizer` cannot save its state, so a resumed run would restart
-//! its moments). Every learner and SAC use it.
+//! restored, as tensors of a safetensors file (tch's `nn::Optimizer` cannot save its
+//! state, so a resumed run would restart its moments). Every learner and SAC use it.
 //!
 //! With the gradient `g_t` (clipped to a global norm if asked, plus `weight_decay * theta`
 //! in L2 mode):
@@ -19,12 +19,11 @@
 //! step, which in a min-max game damps the rotation that makes simultaneous gradient
 //! descent-ascent spiral away from the equilibrium.
 
-use std::path::Path;
-
 use serde::{Deserialize, Serialize};
 use tch::{nn, Tensor};
 
 use crate::error::{Error, Result};
+use crate::files::{TensorFile, TensorsOut};
 
 /// How weight decay enters the update.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
@@ -248,84 +247,52 @@ impl Moments {
         });
     }
 
-    /// The moments of parameter `i` as tensors of its shape.
-    fn moments_of(&self, i: usize) -> (Tensor, Tensor, Option<Tensor>) {
-        let range = self.offsets[i]..self.offsets[i + 1];
-        let size = self.params[i].size();
-        let tensor = |buf: &[f32]| Tensor::of_slice(&buf[range.clone()]).view(size.as_slice());
-        (
-            tensor(&self.m),
-            tensor(&self.v),
-            self.prev.as_deref().map(tensor),
-        )
-    }
-
-    /// Writes `t` and every moment to `path` (torch's multi-tensor format: `t`, and `m.i`,
-    /// `v.i` and, for OAdam, `prev.i` for parameter `i`).
-    fn save(&self, path: &Path) -> Result<()> {
-        let mut named: Vec<(String, Tensor)> = vec![("t".into(), Tensor::of_slice(&[self.t]))];
-        for i in 0..self.params.len() {
-            let (m, v, prev) = self.moments_of(i);
-            named.push((format!("m.{i}"), m));
-            named.push((format!("v.{i}"), v));
-            if let Some(prev) = prev {
-                named.push((format!("prev.{i}"), prev));
-            }
-        }
-        Tensor::save_multi(&named, path).map_err(|e| Error::file(path, e.to_string()))
-    }
-
-    /// Reads what [`Moments::save`] wrote, for the same parameters (count and shapes).
-    fn load(&mut self, path: &Path) -> Result<()> {
-        let bad = |problem: String| Error::file(path, problem);
-        let named: std::collections::HashMap<String, Tensor> = Tensor::load_multi(path)
-            .map_err(|e| bad(e.to_string()))?
-            .into_iter()
-            .collect();
-        let expected = self.params.len() * if self.prev.is_some() { 3 } else { 2 } + 1;
-        if named.len() != expected {
-            return Err(bad(format!(
-                "{} tensors, but this optimiser's state has {expected}",
-                named.len()
-            )));
-        }
-        let t = named
-            .get("t")
-            .filter(|t| t.numel() == 1)
-            .ok_or_else(|| bad("no step count t".into()))?
-            .int64_value(&[0]);
-        let t = i32::try_from(t).map_err(|_| bad(format!("step count {t} out of range")))?;
-        // Check everything before changing anything.
-        let mut loaded = Vec::with_capacity(expected - 1);
+    /// Adds `t` and every moment to `out`, named `<prefix>.t` (I64 `[1]`), and
+    /// `<prefix>.m.<i>`, `<prefix>.v.<i>` and, for OAdam, `<prefix>.prev.<i>` (F32, the
+    /// shape of parameter `i`).
+    fn save<'a>(&'a self, out: &mut TensorsOut<'a>, prefix: &str) {
+        out.add(format!("{prefix}.t"), &[1], vec![i64::from(self.t)]);
         for (i, p) in self.params.iter().enumerate() {
-            let names = [Some("m"), Some("v"), self.prev.is_some().then_some("prev")];
-            for (which, name) in names.into_iter().enumerate() {
-                let Some(name) = name else { continue };
-                let name = format!("{name}.{i}");
-                let tensor = named
-                    .get(&name)
-                    .ok_or_else(|| bad(format!("no tensor {name}: not this optimiser's state")))?;
-                if tensor.size() != p.size() || tensor.kind() != tch::Kind::Float {
-                    return Err(bad(format!(
-                        "{name} is {:?} {:?}, but the parameter is f32 {:?}",
-                        tensor.kind(),
-                        tensor.size(),
-                        p.size()
-                    )));
-                }
-                loaded.push((which, i, tensor));
+            let range = self.offsets[i]..self.offsets[i + 1];
+            let shape: Vec<usize> = p.size().iter().map(|&d| d as usize).collect();
+            let prev = self.prev.as_ref().map(|p| ("prev", p));
+            for (name, buf) in [("m", &self.m), ("v", &self.v)].into_iter().chain(prev) {
+                out.add(format!("{prefix}.{name}.{i}"), &shape, &buf[range.clone()]);
             }
         }
-        for (which, i, tensor) in loaded {
-            let range = self.offsets[i]..self.offsets[i + 1];
-            let buf = match which {
-                0 => &mut self.m,
-                1 => &mut self.v,
-                _ => self.prev.as_mut().expect("checked above"),
-            };
-            tensor.copy_data(&mut buf[range.clone()], range.len());
+    }
+
+    /// Reads what [`Moments::save`] wrote under `prefix`, for the same parameters (count
+    /// and shapes); changes nothing on an error.
+    fn load(&mut self, file: &TensorFile, prefix: &str) -> std::result::Result<(), String> {
+        let t = file.values::<i64>(&format!("{prefix}.t"), &[1])?[0];
+        let t = i32::try_from(t).map_err(|_| format!("{prefix}: step count {t} out of range"))?;
+        let expected = self.params.len() * if self.prev.is_some() { 3 } else { 2 } + 1;
+        let dotted = format!("{prefix}.");
+        let held = file
+            .names()
+            .iter()
+            .filter(|n| n.starts_with(&dotted))
+            .count();
+        if held != expected {
+            return Err(format!(
+                "{held} tensors {dotted}*, but this optimiser's state has {expected}"
+            ));
         }
-        self.t = t;
+        let (mut m, mut v, mut prev) = (Vec::new(), Vec::new(), Vec::new());
+        for (i, p) in self.params.iter().enumerate() {
+            let shape: Vec<usize> = p.size().iter().map(|&d| d as usize).collect();
+            let read = |name: &str| file.values::<f32>(&format!("{prefix}.{name}.{i}"), &shape);
+            m.extend(read("m")?);
+            v.extend(read("v")?);
+            if self.prev.is_some() {
+                prev.extend(read("prev")?);
+            }
+        }
+        (self.m, self.v, self.t) = (m, v, t);
+        if let Some(p) = self.prev.as_mut() {
+            *p = prev;
+        }
         Ok(())
     }
 }
@@ -422,14 +389,16 @@ impl Adam {
         self.0.t as usize
     }
 
-    /// Writes the step count and the moments to `path` (torch's multi-tensor format).
-    pub fn save(&self, path: &Path) -> Result<()> {
-        self.0.save(path)
+    /// Adds the step count and the moments to `out` as tensors named `<prefix>.t`,
+    /// `<prefix>.m.<i>` and `<prefix>.v.<i>` (parameter `i`'s moments, of its shape).
+    pub fn save<'a>(&'a self, out: &mut TensorsOut<'a>, prefix: &str) {
+        self.0.save(out, prefix)
     }
 
-    /// Restores a state written by [`Adam::save`] for the same variables.
-    pub fn load(&mut self, path: &Path) -> Result<()> {
-        self.0.load(path)
+    /// Restores a state saved by [`Adam::save`] under `prefix` for the same variables;
+    /// changes nothing on an error, which is a problem in words.
+    pub fn load(&mut self, file: &TensorFile, prefix: &str) -> std::result::Result<(), String> {
+        self.0.load(file, prefix)
     }
 }
 
@@ -520,29 +489,36 @@ mod tests {
 
     #[test]
     fn adam_state_round_trips_through_a_file() {
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("adam.ot");
         let (vs, x) = quadratic();
         let mut opt = Adam::new(&vs, OAdamConfig::adam(0.05)).unwrap();
         for _ in 0..5 {
             grad_step(&mut opt, &x);
         }
-        opt.save(&path).unwrap();
+        let mut out = TensorsOut::default();
+        opt.save(&mut out, "adam");
+        let bytes = out.to_bytes().unwrap();
+        let file = TensorFile::parse(&bytes).unwrap();
         // A second optimiser restored from the file continues exactly like the first.
         let (vs2, x2) = quadratic();
         tch::no_grad(|| x2.shallow_clone().copy_(&x));
         let mut opt2 = Adam::new(&vs2, OAdamConfig::adam(0.05)).unwrap();
-        opt2.load(&path).unwrap();
+        opt2.load(&file, "adam").unwrap();
         assert_eq!(opt2.steps(), 5);
         for _ in 0..5 {
             grad_step(&mut opt, &x);
             grad_step(&mut opt2, &x2);
         }
         assert_eq!(Vec::<f32>::from(&x), Vec::<f32>::from(&x2));
-        // A state for other parameters is refused.
+        // A state for other parameters is refused, and so is another prefix.
         let vs3 = nn::VarStore::new(Device::Cpu);
         let _ = vs3.root().var("y", &[4], nn::Init::Const(0.0));
         let mut opt3 = Adam::new(&vs3, OAdamConfig::adam(0.05)).unwrap();
-        assert!(opt3.load(&path).is_err());
+        let err = opt3.load(&file, "adam").unwrap_err();
+        assert!(
+            err.contains("tensor adam.m.0 has shape [3], expected [4]"),
+            "{err}"
+        );
+        assert!(opt2.load(&file, "other").is_err());
+        assert_eq!(opt3.steps(), 0, "a refused state changes nothing");
     }
 }

@@ -2,11 +2,9 @@
 //! Python's `safetensors` package (and anything else that reads the format) opens it
 //! without this tool.
 //!
-//! Layout: an 8-byte little-endian header length `N`, `N` bytes of JSON (padded with spaces
-//! to a multiple of 8), then the tensors' raw little-endian bytes, contiguous, in the order
-//! below. The header maps each tensor name to `{"dtype": "F32", "shape": [..],
-//! "data_offsets": [begin, end]}` (byte offsets into the data that follows the header), and
-//! `"__metadata__"` to `{"causil": "<PolicyMeta as JSON>"}`. Tensors, all `F32`:
+//! Written and read through the `safetensors` crate ([`crate::files::TensorsOut`],
+//! [`crate::files::TensorFile`]); the header's `"__metadata__"` maps `"causil"` to the
+//! [`PolicyMeta`] as JSON. Tensors, all `F32`:
 //!
 //! | name | shape | |
 //! |---|---|---|
@@ -15,24 +13,19 @@
 //! | `obs_mean`, `obs_std` | `[obs_dim]` | the observation normaliser |
 //! | `act_offset`, `act_scale` | `[act_dim]` | the action scale, both or neither |
 
-use std::collections::BTreeMap;
-use std::fs;
-use std::io::Read;
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
 use crate::env::{EnvName, EnvSpec};
 use crate::error::{Error, Result};
+use crate::files::{TensorFile, TensorsOut};
 use crate::nn::nets::{ActionScale, Layer, NetConfig, Normalizer};
 use crate::policy::network::NetPolicy;
 use crate::policy::Policy;
 
 /// The version of the policy file layout that this build writes and reads.
 pub const FORMAT_VERSION: u32 = 1;
-
-/// The largest header accepted, in bytes (the limit of the reference safetensors reader).
-const MAX_HEADER_LEN: u64 = 100_000_000;
 
 /// The largest file accepted, in bytes (a 2 x 256 policy takes about 300 kB; this is
 /// room for networks a thousand times larger, and keeps a wrong file from filling memory).
@@ -142,32 +135,13 @@ pub fn check_env(meta: &PolicyMeta, spec: &EnvSpec) -> Result<()> {
     Ok(())
 }
 
-/// One tensor to write: name, shape and numbers.
-struct Named {
-    name: String,
-    shape: Vec<usize>,
-    values: Vec<f32>,
-}
-
-/// A tensor's entry in the header.
-#[derive(Debug, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct TensorInfo {
-    /// Element type; causil writes and reads only "F32".
-    dtype: String,
-    /// Dimensions.
-    shape: Vec<usize>,
-    /// `[begin, end)` byte range in the data section.
-    data_offsets: [usize; 2],
-}
-
 /// Writes a policy and its metadata to `path`, atomically: into a temporary file next to
 /// it, flushed to disk, then renamed over `path`, so `path` is never half written.
 /// Checks first that the metadata describes the policy.
 pub fn save(path: &Path, policy: &NetPolicy, meta: &PolicyMeta) -> Result<()> {
     check_meta_fits(meta, policy).map_err(|p| Error::file(path, p))?;
-    let bytes = encode(policy, meta).map_err(|p| Error::file(path, p))?;
-    crate::files::write_atomic(path, &bytes)
+    let layers = policy.layers();
+    tensors(policy, &layers, meta).write(path)
 }
 
 /// Checks that the metadata describes the policy (sizes, shape, version).
@@ -203,78 +177,28 @@ fn check_meta_fits(meta: &PolicyMeta, policy: &NetPolicy) -> std::result::Result
     Ok(())
 }
 
-/// The tensors of a policy, in file order.
-fn tensors(policy: &NetPolicy) -> Vec<Named> {
+/// The tensors of a policy (its `layers`) and the metadata, to write.
+fn tensors<'a>(policy: &NetPolicy, layers: &'a [Layer], meta: &PolicyMeta) -> TensorsOut<'a> {
     let f32s = |v: &[f64]| v.iter().map(|&x| x as f32).collect::<Vec<f32>>();
-    let mut out = Vec::new();
-    for (i, layer) in policy.layers().into_iter().enumerate() {
-        out.push(Named {
-            name: format!("layers.{i}.weight"),
-            shape: vec![layer.out_dim, layer.in_dim],
-            values: layer.weight,
-        });
-        out.push(Named {
-            name: format!("layers.{i}.bias"),
-            shape: vec![layer.out_dim],
-            values: layer.bias,
-        });
+    let mut out = TensorsOut::default();
+    for (i, layer) in layers.iter().enumerate() {
+        let shape = [layer.out_dim, layer.in_dim];
+        out.add(format!("layers.{i}.weight"), &shape, &layer.weight);
+        out.add(format!("layers.{i}.bias"), &shape[..1], &layer.bias);
     }
     let norm = policy.normalizer();
-    for (name, values) in [("obs_mean", &norm.mean), ("obs_std", &norm.std)] {
-        out.push(Named {
-            name: name.into(),
-            shape: vec![values.len()],
-            values: f32s(values),
-        });
+    let scale = policy.action_scale();
+    let vectors = [("obs_mean", &norm.mean), ("obs_std", &norm.std)].into_iter();
+    let scale = scale
+        .iter()
+        .flat_map(|s| [("act_offset", &s.offset), ("act_scale", &s.scale)]);
+    for (name, values) in vectors.chain(scale) {
+        out.add(name.into(), &[values.len()], f32s(values));
     }
-    if let Some(scale) = policy.action_scale() {
-        for (name, values) in [("act_offset", &scale.offset), ("act_scale", &scale.scale)] {
-            out.push(Named {
-                name: name.into(),
-                shape: vec![values.len()],
-                values: f32s(values),
-            });
-        }
-    }
+    // PolicyMeta holds nothing that fails to serialise.
+    let json = serde_json::to_string(meta).expect("metadata serialises");
+    out.meta(META_KEY, json);
     out
-}
-
-/// The whole file as bytes.
-fn encode(policy: &NetPolicy, meta: &PolicyMeta) -> std::result::Result<Vec<u8>, String> {
-    let tensors = tensors(policy);
-    let mut header = serde_json::Map::new();
-    let mut offset = 0;
-    for t in &tensors {
-        let len = 4 * t.values.len();
-        let info = TensorInfo {
-            dtype: "F32".into(),
-            shape: t.shape.clone(),
-            data_offsets: [offset, offset + len],
-        };
-        header.insert(
-            t.name.clone(),
-            serde_json::to_value(info).map_err(|e| e.to_string())?,
-        );
-        offset += len;
-    }
-    let meta_json = serde_json::to_string(meta).map_err(|e| format!("metadata: {e}"))?;
-    let mut meta_map = serde_json::Map::new();
-    meta_map.insert(META_KEY.into(), meta_json.into());
-    header.insert("__metadata__".into(), meta_map.into());
-    let mut header = serde_json::to_vec(&header).map_err(|e| e.to_string())?;
-    // Pad with spaces so the data starts 8-byte aligned, as the reference writer does.
-    while header.len() % 8 != 0 {
-        header.push(b' ');
-    }
-    let mut bytes = Vec::with_capacity(8 + header.len() + offset);
-    bytes.extend_from_slice(&(header.len() as u64).to_le_bytes());
-    bytes.extend_from_slice(&header);
-    for t in &tensors {
-        for v in &t.values {
-            bytes.extend_from_slice(&v.to_le_bytes());
-        }
-    }
-    Ok(bytes)
 }
 
 /// Reads a policy file and checks everything in it: the header length and JSON, the
@@ -283,12 +207,10 @@ fn encode(policy: &NetPolicy, meta: &PolicyMeta) -> std::result::Result<Vec<u8>,
 /// contiguous and do not overlap, and that every number is finite. Every problem is an
 /// [`Error::File`] naming the file.
 pub fn load(path: &Path) -> Result<(NetPolicy, PolicyMeta)> {
-    let len = crate::files::check_input(path, MAX_FILE_LEN, "a policy file")?;
-    let mut file = fs::File::open(path).map_err(|e| Error::io(path, e))?;
-    let mut bytes = Vec::with_capacity(len as usize);
-    file.read_to_end(&mut bytes)
-        .map_err(|e| Error::io(path, e))?;
-    from_bytes(path, &bytes)
+    from_bytes(
+        path,
+        &crate::files::read_input(path, MAX_FILE_LEN, "a policy file")?,
+    )
 }
 
 /// Parses a policy file's bytes, checked as [`load`] checks them; errors name `path`.
@@ -298,51 +220,47 @@ pub fn from_bytes(path: &Path, bytes: &[u8]) -> Result<(NetPolicy, PolicyMeta)> 
 
 /// Parses a whole file; errors are the problem, without the path.
 fn decode(bytes: &[u8]) -> std::result::Result<(NetPolicy, PolicyMeta), String> {
-    let (header, data) = split(bytes)?;
-    let mut entries: serde_json::Map<String, serde_json::Value> = serde_json::from_slice(header)
-        .map_err(|e| format!("the header is not a JSON object: {e} (corrupt file?)"))?;
-    let meta = parse_meta(entries.remove("__metadata__"))?;
-    let mut infos = BTreeMap::new();
-    for (name, value) in entries {
-        let info: TensorInfo = serde_json::from_value(value)
-            .map_err(|e| format!("tensor {name}: malformed header entry: {e}"))?;
-        infos.insert(name, info);
-    }
-    check_offsets(&infos, data.len())?;
-
-    let widths = layer_widths(&infos, &meta)?;
+    let file = TensorFile::parse(bytes)?;
+    let meta = parse_meta(file.meta(META_KEY))?;
+    let widths = layer_widths(&file, &meta)?;
+    let mut expected = Vec::new();
+    let mut take = |name: String, shape: &[usize]| {
+        let values = file.values::<f32>(&name, shape)?;
+        if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+            return Err(format!(
+                "tensor {name} holds a non-finite number ({}) at index {i}",
+                values[i]
+            ));
+        }
+        expected.push(name);
+        Ok(values)
+    };
     let mut layers = Vec::new();
     for (i, w) in widths.windows(2).enumerate() {
         let (in_dim, out_dim) = (w[0], w[1]);
         layers.push(Layer {
             in_dim,
             out_dim,
-            weight: take(
-                &mut infos,
-                data,
-                &format!("layers.{i}.weight"),
-                &[out_dim, in_dim],
-            )?,
-            bias: take(&mut infos, data, &format!("layers.{i}.bias"), &[out_dim])?,
+            weight: take(format!("layers.{i}.weight"), &[out_dim, in_dim])?,
+            bias: take(format!("layers.{i}.bias"), &[out_dim])?,
         });
     }
-    let f64s = |v: Vec<f32>| v.into_iter().map(f64::from).collect::<Vec<f64>>();
-    let normalizer = Normalizer {
-        mean: f64s(take(&mut infos, data, "obs_mean", &[meta.obs_dim])?),
-        std: f64s(take(&mut infos, data, "obs_std", &[meta.obs_dim])?),
+    let mut f64s = |name: &str, len: usize| {
+        take(name.into(), &[len]).map(|v| v.into_iter().map(f64::from).collect::<Vec<f64>>())
     };
-    let action_scale = match (
-        infos.contains_key("act_offset"),
-        infos.contains_key("act_scale"),
-    ) {
-        (false, false) => None,
-        (true, true) => Some(ActionScale {
-            offset: f64s(take(&mut infos, data, "act_offset", &[meta.act_dim])?),
-            scale: f64s(take(&mut infos, data, "act_scale", &[meta.act_dim])?),
+    let normalizer = Normalizer {
+        mean: f64s("obs_mean", meta.obs_dim)?,
+        std: f64s("obs_std", meta.obs_dim)?,
+    };
+    let action_scale = match (file.shape("act_offset"), file.shape("act_scale")) {
+        (None, None) => None,
+        (Some(_), Some(_)) => Some(ActionScale {
+            offset: f64s("act_offset", meta.act_dim)?,
+            scale: f64s("act_scale", meta.act_dim)?,
         }),
         _ => return Err("act_offset and act_scale come together; the file has one".into()),
     };
-    if let Some(name) = infos.keys().next() {
+    if let Some(name) = file.names().into_iter().find(|n| !expected.contains(n)) {
         return Err(format!("unexpected tensor {name}"));
     }
     let policy = NetPolicy::new(normalizer, &layers, meta.net.output, action_scale).map_err(
@@ -354,79 +272,11 @@ fn decode(bytes: &[u8]) -> std::result::Result<(NetPolicy, PolicyMeta), String> 
     Ok((policy, meta))
 }
 
-/// Removes tensor `name` from `infos` and decodes it, checking dtype, shape and that every
-/// number is finite.
-fn take(
-    infos: &mut BTreeMap<String, TensorInfo>,
-    data: &[u8],
-    name: &str,
-    shape: &[usize],
-) -> std::result::Result<Vec<f32>, String> {
-    let info = infos
-        .remove(name)
-        .ok_or_else(|| format!("tensor {name} is missing"))?;
-    if info.dtype != "F32" {
-        return Err(format!(
-            "tensor {name} has dtype {}; policy tensors are F32",
-            info.dtype
-        ));
-    }
-    if info.shape != shape {
-        return Err(format!(
-            "tensor {name} has shape {:?}, expected {shape:?}",
-            info.shape
-        ));
-    }
-    // check_offsets made sure the range lies in the data and fits the shape.
-    let raw = &data[info.data_offsets[0]..info.data_offsets[1]];
-    let values: Vec<f32> = raw
-        .chunks_exact(4)
-        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-        .collect();
-    if let Some(i) = values.iter().position(|v| !v.is_finite()) {
-        return Err(format!(
-            "tensor {name} holds a non-finite number ({}) at index {i}",
-            values[i]
-        ));
-    }
-    Ok(values)
-}
-
-/// Splits the file into header and data, checking the header length.
-fn split(bytes: &[u8]) -> std::result::Result<(&[u8], &[u8]), String> {
-    let Some((len, rest)) = bytes.split_first_chunk::<8>() else {
-        return Err(format!(
-            "truncated: {} bytes, too short for the 8-byte header length (not a policy file?)",
-            bytes.len()
-        ));
-    };
-    let len = u64::from_le_bytes(*len);
-    if len > MAX_HEADER_LEN {
-        return Err(format!(
-            "header length {len} exceeds the limit of {MAX_HEADER_LEN} bytes \
-             (not a safetensors policy file?)"
-        ));
-    }
-    if len > rest.len() as u64 {
-        return Err(format!(
-            "truncated: the header length says {len} bytes, but only {} follow",
-            rest.len()
-        ));
-    }
-    let (header, data) = rest.split_at(len as usize);
-    if header.first() != Some(&b'{') {
-        return Err("the header does not start with '{' (not a safetensors file?)".into());
-    }
-    Ok((header, data))
-}
-
 /// The causil metadata from the header's `__metadata__` entry.
-fn parse_meta(entry: Option<serde_json::Value>) -> std::result::Result<PolicyMeta, String> {
-    let missing = || format!("no {META_KEY} metadata: a safetensors file, but not a causil policy");
-    let entry = entry.ok_or_else(missing)?;
-    let map: BTreeMap<String, String> = serde_json::from_value(entry)
-        .map_err(|e| format!("__metadata__ is not a map of strings: {e}"))?;
-    let text = map.get(META_KEY).ok_or_else(missing)?;
+fn parse_meta(text: Option<&str>) -> std::result::Result<PolicyMeta, String> {
+    let text = text.ok_or_else(|| {
+        format!("no {META_KEY} metadata: a safetensors file, but not a causil policy")
+    })?;
     let value: serde_json::Value = serde_json::from_str(text)
         .map_err(|e| format!("the {META_KEY} metadata is not valid JSON: {e}"))?;
     match value.get("format_version").and_then(|v| v.as_u64()) {
@@ -450,85 +300,18 @@ fn parse_meta(entry: Option<serde_json::Value>) -> std::result::Result<PolicyMet
     Ok(meta)
 }
 
-/// Checks the data offsets: each range within the data, of the size its shape needs, and
-/// together contiguous from 0 to the end of the data (no overlap, no gap, nothing after).
-fn check_offsets(
-    infos: &BTreeMap<String, TensorInfo>,
-    data_len: usize,
-) -> std::result::Result<(), String> {
-    let mut ranges = Vec::new();
-    for (name, info) in infos {
-        let [begin, end] = info.data_offsets;
-        if begin > end {
-            return Err(format!(
-                "tensor {name} has data_offsets [{begin}, {end}]: begin after end"
-            ));
-        }
-        if end > data_len {
-            return Err(format!(
-                "tensor {name}'s data [{begin}, {end}) lies beyond the {data_len} data bytes \
-                 (truncated file?)"
-            ));
-        }
-        let size = info
-            .shape
-            .iter()
-            .try_fold(4usize, |acc, &d| acc.checked_mul(d))
-            .ok_or_else(|| format!("tensor {name} has shape {:?}: too large", info.shape))?;
-        if info.dtype == "F32" && end - begin != size {
-            return Err(format!(
-                "tensor {name} has shape {:?} ({size} bytes of F32), but its data_offsets \
-                 span {} bytes",
-                info.shape,
-                end - begin
-            ));
-        }
-        ranges.push((begin, end, name));
-    }
-    ranges.sort();
-    let mut at = 0;
-    let mut previous: Option<&str> = None;
-    for (begin, end, name) in ranges {
-        if begin < at {
-            return Err(format!(
-                "tensors {} and {name} overlap in the data",
-                previous.unwrap_or("?")
-            ));
-        }
-        if begin > at {
-            return Err(format!(
-                "a gap of {} bytes before tensor {name}: tensor data must be contiguous",
-                begin - at
-            ));
-        }
-        at = end;
-        previous = Some(name);
-    }
-    if at != data_len {
-        return Err(format!(
-            "{} bytes after the last tensor's data (corrupt file?)",
-            data_len - at
-        ));
-    }
-    Ok(())
-}
-
 /// The layer widths `[obs_dim, hidden.., act_dim]`, from the weight shapes in the file,
 /// checked to chain and to agree with the metadata.
-fn layer_widths(
-    infos: &BTreeMap<String, TensorInfo>,
-    meta: &PolicyMeta,
-) -> std::result::Result<Vec<usize>, String> {
+fn layer_widths(file: &TensorFile, meta: &PolicyMeta) -> std::result::Result<Vec<usize>, String> {
     let mut shapes = Vec::new();
-    while let Some(info) = infos.get(&format!("layers.{}.weight", shapes.len())) {
-        if info.shape.len() != 2 {
+    while let Some(shape) = file.shape(&format!("layers.{}.weight", shapes.len())) {
+        let &[out, inp] = shape else {
             return Err(format!(
-                "tensor layers.{}.weight has shape {:?}; a weight is [out, in]",
+                "tensor layers.{}.weight has shape {shape:?}; a weight is [out, in]",
                 shapes.len(),
-                info.shape
             ));
-        }
-        shapes.push((info.shape[0], info.shape[1]));
+        };
+        shapes.push((out, inp));
     }
     if shapes.is_empty() {
         return Err("tensor layers.0.weight is missing".into());

@@ -77,9 +77,9 @@ fn ctrl_c_during_record_keeps_the_complete_episodes() {
         .spawn()
         .unwrap();
     // Wait until the recording is under way, then interrupt it.
-    let partial = dir.path().join("demos.mcap.partial");
+    let partial = || !crate::common::temp_files(&out).is_empty();
     let start = Instant::now();
-    while !partial.exists() && start.elapsed() < Duration::from_secs(30) {
+    while !partial() && start.elapsed() < Duration::from_secs(30) {
         std::thread::sleep(Duration::from_millis(20));
     }
     std::thread::sleep(Duration::from_millis(1500));
@@ -94,7 +94,7 @@ fn ctrl_c_during_record_keeps_the_complete_episodes() {
     let n = recording.episodes.len();
     assert!((1..500).contains(&n), "{n} episodes kept");
     assert!(recording.episodes.iter().all(|e| e.steps.len() == 1000));
-    assert!(!partial.exists());
+    assert!(!partial());
 }
 
 #[test]

@@ -1,5 +1,6 @@
 //! Helpers shared by the integration tests.
 
+use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
 
 use causil::data::record::{record, RecordConfig};
@@ -9,12 +10,7 @@ use causil::env::EnvName;
 
 /// Records `episodes` LQG episodes (200 steps each) of the optimal controller under
 /// `noise` into `dir/lqg.mcap` and reads them back.
-pub fn lqg_recording(
-    dir: &std::path::Path,
-    episodes: usize,
-    noise: NoiseConfig,
-    seed: u64,
-) -> Recording {
+pub fn lqg_recording(dir: &Path, episodes: usize, noise: NoiseConfig, seed: u64) -> Recording {
     let mut env = EnvName::Lqg.make(None).unwrap();
     let expert = causil::policy::experts::load(env.spec(), None).unwrap();
     let path = dir.join("lqg.mcap");
@@ -37,4 +33,20 @@ pub fn lqg_recording(
     .unwrap();
     recorder.finish().unwrap();
     Recording::open(&path).unwrap()
+}
+
+/// The temporary files of outputs being written to `target` (`.tmp-<pid>-<n>-<name>` next
+/// to it).
+pub fn temp_files(target: &Path) -> Vec<PathBuf> {
+    let suffix = format!("-{}", target.file_name().unwrap().to_string_lossy());
+    let Ok(entries) = std::fs::read_dir(target.parent().unwrap()) else {
+        return Vec::new();
+    };
+    entries
+        .map(|e| e.unwrap().path())
+        .filter(|p| {
+            let name = p.file_name().unwrap().to_string_lossy();
+            name.starts_with(".tmp-") && name.ends_with(&suffix)
+        })
+        .collect()
 }

@@ -149,8 +149,9 @@ fn assert_same_bits(a: &Episode, b: &Episode) {
     );
 }
 
-fn partial(path: &Path) -> PathBuf {
-    PathBuf::from(format!("{}.partial", path.display()))
+/// Whether a recording to `path` is being written (its temporary file exists).
+fn partial_exists(path: &Path) -> bool {
+    !crate::common::temp_files(path).is_empty()
 }
 
 fn open_err(path: &Path) -> String {
@@ -193,7 +194,7 @@ fn recordings_read_back_bit_for_bit() {
             recorder.write_episode(episode).unwrap();
         }
         assert_eq!(recorder.finish().unwrap(), path);
-        assert!(!partial(&path).exists());
+        assert!(!partial_exists(&path));
         let read = Recording::open(&path).unwrap();
         assert_eq!(read.info, info(env, 11));
         assert_eq!(read.episodes.len(), episodes);
@@ -362,7 +363,7 @@ fn an_existing_output_needs_force() {
     };
     assert_mentions(&message, &path, &["exists", "--force"]);
     assert_eq!(fs::read_to_string(&path).unwrap(), "precious");
-    assert!(!partial(&path).exists());
+    assert!(!partial_exists(&path));
     drop(Recorder::create(&path, info(&*env, 0), true).unwrap());
     // Nothing was recorded, so the old file stays.
     assert_eq!(fs::read_to_string(&path).unwrap(), "precious");
@@ -770,9 +771,9 @@ fn a_recorder_dropped_without_finish_keeps_its_complete_episodes() {
     for episode in &episodes {
         recorder.write_episode(episode).unwrap();
     }
-    assert!(partial(&dropped).exists() && !dropped.exists());
+    assert!(partial_exists(&dropped) && !dropped.exists());
     drop(recorder);
-    assert!(!partial(&dropped).exists());
+    assert!(!partial_exists(&dropped));
     assert_eq!(Recording::open(&dropped).unwrap().episodes, episodes);
 
     // A panic while recording.
@@ -790,14 +791,14 @@ fn a_recorder_dropped_without_finish_keeps_its_complete_episodes() {
     // Without a complete episode nothing is left behind, dropped or finished.
     let nothing = dir.path().join("nothing.mcap");
     drop(Recorder::create(&nothing, info.clone(), false).unwrap());
-    assert!(!nothing.exists() && !partial(&nothing).exists());
+    assert!(!nothing.exists() && !partial_exists(&nothing));
     let message = Recorder::create(&nothing, info, false)
         .unwrap()
         .finish()
         .unwrap_err()
         .to_string();
     assert_mentions(&message, &nothing, &["no episode was completed"]);
-    assert!(!nothing.exists() && !partial(&nothing).exists());
+    assert!(!nothing.exists() && !partial_exists(&nothing));
 }
 
 #[test]

@@ -154,7 +154,7 @@ fn force_replaces_only_regular_files() {
         &["existing_dir", "a directory", "refusing to replace it"],
     );
     assert!(folder.is_dir());
-    assert!(!dir.path().join("existing_dir.partial").exists());
+    assert!(crate::common::temp_files(&folder).is_empty());
     let fifo = dir.path().join("fifo");
     assert!(Command::new("mkfifo")
         .arg(&fifo)
@@ -208,14 +208,21 @@ fn sigterm_during_record_keeps_the_complete_episodes() {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    wait_for(&dir.path().join("a.mcap.partial"));
+    let start = Instant::now();
+    while crate::common::temp_files(&out).is_empty() {
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "no recording began"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
     std::thread::sleep(Duration::from_millis(1500));
     kill(&child, "-TERM");
     let output = child.wait_with_output().unwrap();
     assert_fails(&output, 130, &["interrupted"]);
     let recording = causil::data::Recording::open(&out).unwrap();
     assert!((1..200).contains(&recording.episodes.len()));
-    assert!(!dir.path().join("a.mcap.partial").exists());
+    assert!(crate::common::temp_files(&out).is_empty());
 }
 
 #[test]
@@ -276,7 +283,7 @@ fn an_expert_run_killed_soon_after_start_can_be_resumed() {
         c
     };
     let mut child = args("1000000").spawn().unwrap();
-    wait_for(&run_dir.join("latest.json"));
+    wait_for(&run_dir.join("checkpoint.safetensors"));
     // SIGKILL: no handler runs, so only the checkpoint written at the start can help.
     child.kill().unwrap();
     child.wait().unwrap();
@@ -356,7 +363,7 @@ fn sizes_that_cannot_fit_are_refused_before_allocating() {
         path_str(&rec),
     ]);
     assert_fails(&out, 1, &["noise horizon must be at most"]);
-    assert!(!rec.exists() && !dir.path().join("h.mcap.partial").exists());
+    assert!(!rec.exists() && crate::common::temp_files(&rec).is_empty());
 }
 
 /// A DoubIL training on an LQG recording, sent `signals` SIGINTs one second into it (in its
@@ -669,10 +676,14 @@ fn a_damaged_expert_run_is_refused_in_one_line() {
         path_str(&policy),
     ]);
     assert!(out.status.success(), "{}", stderr(&out));
-    let latest: serde_json::Value =
-        serde_json::from_str(&fs::read_to_string(run_dir.join("latest.json")).unwrap()).unwrap();
-    let ckpt = run_dir.join(latest["checkpoint"].as_str().unwrap());
-    fs::remove_file(ckpt.join("actor.ot")).unwrap();
+    let checkpoint = run_dir.join("checkpoint.safetensors");
+    let len = fs::metadata(&checkpoint).unwrap().len();
+    fs::File::options()
+        .write(true)
+        .open(&checkpoint)
+        .unwrap()
+        .set_len(len - 100)
+        .unwrap();
     let out = run(&[
         "expert",
         "train",
@@ -686,6 +697,6 @@ fn a_damaged_expert_run_is_refused_in_one_line() {
         path_str(&policy),
         "--resume",
     ]);
-    assert_fails(&out, 1, &["lacks actor.ot"]);
+    assert_fails(&out, 1, &["checkpoint.safetensors", "truncated"]);
     assert!(!stderr(&out).contains("frame #"), "{}", stderr(&out));
 }

@@ -1,5 +1,6 @@
 //! Optimistic Adam: the update rule, the bilinear game, and the bookkeeping.
 
+use causil::files::{TensorFile, TensorsOut};
 use causil::nn::nets::{Mlp, NetConfig};
 use causil::nn::optim::{Adam, DecayMode, OAdam, OAdamConfig};
 use tch::{nn, Device, Kind, Tensor};
@@ -191,7 +192,6 @@ fn adam_matches_torchs_adam_and_adamw_with_and_without_clipping() {
 fn clipping_bounds_the_first_step() {
     // Adam's first step is lr * sign(g) whatever the gradient's scale, so the clipping
     // shows in the moments: read them from a saved state.
-    let dir = tempfile::tempdir().expect("tempdir");
     let vs = nn::VarStore::new(Device::Cpu);
     let p = vs.root().var("p", &[2], nn::Init::Const(0.0));
     let config = OAdamConfig {
@@ -202,13 +202,12 @@ fn clipping_bounds_the_first_step() {
     // g = p - c = (-3, -4): norm 5, clipped to 0.5.
     let c = Tensor::of_slice(&[3.0f32, 4.0]);
     opt.backward_step(&((&p - &c).square() * 0.5).sum(Kind::Float));
-    let path = dir.path().join("adam.ot");
-    opt.save(&path).expect("save");
-    let state: std::collections::HashMap<String, Tensor> = Tensor::load_multi(&path)
-        .expect("load")
-        .into_iter()
-        .collect();
-    let m = Vec::<f32>::from(&state["m.0"]);
+    let mut out = TensorsOut::default();
+    opt.save(&mut out, "adam");
+    let bytes = out.to_bytes().expect("save");
+    let m = TensorFile::parse(&bytes)
+        .and_then(|file| file.values::<f32>("adam.m.0", &[2]))
+        .expect("m.0");
     // m = (1 - 0.9) * g_clipped = 0.1 * (-0.3, -0.4).
     assert!(
         (m[0] + 0.03).abs() < 1e-6 && (m[1] + 0.04).abs() < 1e-6,

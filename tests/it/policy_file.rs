@@ -351,12 +351,20 @@ fn inconsistent_tensors_are_refused() {
         "std[0] must be finite and positive",
     );
 
-    // Another dtype.
+    // Another dtype, of the same size and of another.
+    let e = load_error(
+        dir.path(),
+        &patch_header(&bytes, |h| h["obs_std"]["dtype"] = json!("I32")),
+    );
+    assert_mentions(&e, "tensor obs_std has dtype I32; expected F32");
     let e = load_error(
         dir.path(),
         &patch_header(&bytes, |h| h["obs_std"]["dtype"] = json!("F64")),
     );
-    assert_mentions(&e, "tensor obs_std has dtype F64; policy tensors are F32");
+    assert_mentions(
+        &e,
+        "tensor obs_std has shape [17] (136 bytes of F64), but its data_offsets span 68",
+    );
 
     // Overlapping and out-of-file offsets.
     let mean_offsets = h["obs_mean"]["data_offsets"].clone();
@@ -405,13 +413,27 @@ fn inconsistent_tensors_are_refused() {
         &e,
         "hidden widths [256, 256] differ from the metadata's net.hidden [256, 128]",
     );
+    // A tensor left out of the header: a gap in the data, or, the last one, bytes left
+    // unclaimed.
     let e = load_error(
         dir.path(),
         &patch_header(&bytes, |h| {
-            h.remove("act_scale");
+            h.remove("act_offset");
         }),
     );
-    // act_scale was the last tensor: its bytes are left unclaimed.
+    assert_mentions(&e, "leaves a gap");
+    let last = h
+        .iter()
+        .filter(|(name, _)| *name != "__metadata__")
+        .max_by_key(|(_, t)| t["data_offsets"][1].as_u64())
+        .map(|(name, _)| name.clone())
+        .expect("tensors");
+    let e = load_error(
+        dir.path(),
+        &patch_header(&bytes, |h| {
+            h.remove(&last);
+        }),
+    );
     assert_mentions(&e, "bytes after the last tensor's data");
 }
 

@@ -216,17 +216,17 @@ impl Pipeline<'_> {
         } else {
             (hooks.event)(Event::Note(&format!("{problem}: {note}")));
         }
-        let tmp = crate::files::tmp_path(path)?;
-        let recorded = record_expert(self.config.env, &self.expert, record, &tmp, hooks.abort)
-            .and_then(|mut r| {
-                fs::rename(&tmp, path).map_err(|e| Error::io(path, e))?;
-                r.path = path.to_path_buf();
-                Ok(r)
-            });
-        if recorded.is_err() {
-            let _ = fs::remove_file(&tmp);
-        }
-        recorded
+        let mut file = crate::files::Pending::new(path)?;
+        let mut recorded = record_expert(
+            self.config.env,
+            &self.expert,
+            record,
+            file.path(),
+            hooks.abort,
+        )?;
+        file.commit()?;
+        recorded.path = path.to_path_buf();
+        Ok(recorded)
     }
 
     /// Where the recording of `kind` under `noise` seeded `seed` is cached: named by

@@ -1,4 +1,4 @@
-//! Checkpoints of a SAC run: networks, optimiser moments, replay buffer, RNG position and the episode in progress, written atomically into a run directory and restored exactly.
+//! Checkpoints of a SAC run: networks, optimiser moments, replay buffer, RNG position and the episode in progress, written atomically as one safetensors file in the run directory and restored exactly.
 
 use super::*;
 
@@ -32,7 +32,7 @@ impl RngState {
     }
 }
 
-/// What a checkpoint's `state.json` holds besides the tensor files.
+/// What a checkpoint's `__metadata__.causil` holds (as JSON) besides the tensors.
 #[derive(Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct CheckpointState {
@@ -62,80 +62,36 @@ pub struct RunRecord {
 }
 
 /// The `format` field of a checkpoint's state.
-const CHECKPOINT_FORMAT: &str = "causil-sac-checkpoint-v1";
-/// The files of a checkpoint directory besides `state.json`.
-const CHECKPOINT_FILES: [&str; 8] = [
-    "actor.ot",
-    "critic.ot",
-    "target.ot",
-    "alpha.ot",
-    "actor.adam",
-    "critic.adam",
-    "alpha.adam",
-    "replay.bin",
-];
-
-/// libtorch's message without the C++ backtrace it appends.
-fn torch_message(e: &tch::TchError) -> String {
-    let text = e.to_string();
-    let first = text.lines().next().unwrap_or_default();
-    first
-        .split(" (Exception raised from")
-        .next()
-        .unwrap_or(first)
-        .to_string()
-}
-
-/// The file in a run directory that names its latest checkpoint.
-const LATEST: &str = "latest.json";
-
-/// Writes a value as JSON to `path`, flushed to disk.
-fn write_json_synced(path: &Path, value: &impl Serialize) -> Result<()> {
-    let bytes = serde_json::to_vec_pretty(value).map_err(|e| Error::file(path, e.to_string()))?;
-    let write = || -> std::io::Result<()> {
-        let mut file = fs::File::create(path)?;
-        file.write_all(&bytes)?;
-        file.sync_all()
-    };
-    write().map_err(|e| Error::io(path, e))
-}
-
-/// Reads a JSON file.
-fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
-    let bytes = fs::read(path).map_err(|e| Error::io(path, e))?;
-    serde_json::from_slice(&bytes).map_err(|e| Error::file(path, e.to_string()))
-}
+const CHECKPOINT_FORMAT: &str = "causil-sac-checkpoint-v2";
+/// The checkpoint file of a run directory.
+const CHECKPOINT: &str = "checkpoint.safetensors";
+/// The file with which a run directory of an older causil named its checkpoint (a
+/// `ckpt-*` directory of torch and raw files).
+const OLD_LATEST: &str = "latest.json";
+/// The key of the state in the checkpoint's `__metadata__`.
+const META_KEY: &str = "causil";
 
 impl Sac {
-    /// Writes a checkpoint into `run_dir`, atomically: everything goes into a fresh
-    /// directory `ckpt-<step>`, flushed, then `latest.json` is replaced (temp + rename)
-    /// to name it, and older checkpoints are removed. `run` is stored with it.
+    /// Writes the checkpoint of `run_dir`, `checkpoint.safetensors`, atomically (replacing
+    /// the previous one). Its tensors: every variable as `<network>.<name>` (actor, critic,
+    /// target, alpha), the optimisers' moments under `actor_adam`, `critic_adam` and
+    /// `alpha_adam` ([`Adam::save`]), the replay buffer under `replay` ([`Replay::save`]);
+    /// `__metadata__.causil` holds the rest of the state (step, episode, simulator, RNG),
+    /// with `run`.
     pub fn save_checkpoint(&self, run_dir: &Path, run: &RunRecord) -> Result<()> {
         fs::create_dir_all(run_dir).map_err(|e| Error::io(run_dir, e))?;
-        let name = format!("ckpt-{:010}", self.step);
-        let tmp = run_dir.join(format!(".{name}.tmp-{}", std::process::id()));
-        if tmp.exists() {
-            fs::remove_dir_all(&tmp).map_err(|e| Error::io(&tmp, e))?;
+        let mut out = TensorsOut::default();
+        for (prefix, vs) in self.stores() {
+            for (name, t) in vs.variables() {
+                let shape: Vec<usize> = t.size().iter().map(|&d| d as usize).collect();
+                let values = Vec::<f32>::from(&t.detach().contiguous());
+                out.add(format!("{prefix}.{name}"), &shape, values);
+            }
         }
-        fs::create_dir(&tmp).map_err(|e| Error::io(&tmp, e))?;
-        let torch_err = |path: &Path, e: tch::TchError| Error::file(path, e.to_string());
-        for (file, vs) in [
-            ("actor.ot", &self.actor_vs),
-            ("critic.ot", &self.critic_vs),
-            ("target.ot", &self.target_vs),
-            ("alpha.ot", &self.alpha_vs),
-        ] {
-            let path = tmp.join(file);
-            vs.save(&path).map_err(|e| torch_err(&path, e))?;
-        }
-        for (file, opt) in [
-            ("actor.adam", &self.actor_opt),
-            ("critic.adam", &self.critic_opt),
-            ("alpha.adam", &self.alpha_opt),
-        ] {
-            opt.save(&tmp.join(file))?;
-        }
-        self.replay.save(&tmp.join("replay.bin"))?;
+        self.actor_opt.save(&mut out, "actor_adam");
+        self.critic_opt.save(&mut out, "critic_adam");
+        self.alpha_opt.save(&mut out, "alpha_adam");
+        self.replay.save(&mut out);
         let state = CheckpointState {
             format: CHECKPOINT_FORMAT.into(),
             env: self.spec.name,
@@ -148,51 +104,45 @@ impl Sac {
             rng: RngState::of(&self.rng),
             run: run.clone(),
         };
-        write_json_synced(&tmp.join("state.json"), &state)?;
-        let dir = run_dir.join(&name);
-        if dir.exists() {
-            fs::remove_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
-        }
-        fs::rename(&tmp, &dir).map_err(|e| Error::io(&dir, e))?;
-        let latest = run_dir.join(LATEST);
-        let pointer = serde_json::json!({ "checkpoint": name, "step": self.step });
-        crate::files::write_atomic(&latest, pointer.to_string().as_bytes())?;
-        // Older checkpoints are no longer named by latest.json.
-        for entry in fs::read_dir(run_dir).map_err(|e| Error::io(run_dir, e))? {
-            let entry = entry.map_err(|e| Error::io(run_dir, e))?;
-            let file = entry.file_name();
-            let file = file.to_string_lossy();
-            if file.starts_with("ckpt-") && file != name {
-                fs::remove_dir_all(entry.path()).map_err(|e| Error::io(entry.path(), e))?;
-            }
-        }
-        Ok(())
+        let path = run_dir.join(CHECKPOINT);
+        let json = serde_json::to_string(&state).map_err(|e| Error::file(&path, e.to_string()))?;
+        out.meta(META_KEY, json);
+        out.write(&path)
     }
 
-    /// Whether `run_dir` holds a checkpoint.
+    /// Whether `run_dir` holds a checkpoint (of this build or an older one).
     pub fn has_checkpoint(run_dir: &Path) -> bool {
-        run_dir.join(LATEST).is_file()
+        run_dir.join(CHECKPOINT).is_file() || run_dir.join(OLD_LATEST).is_file()
     }
 
-    /// Restores the learner of `run_dir`'s latest checkpoint on `env` (the same env and
-    /// model), to continue at the same step. Returns it with the run's record.
+    /// Restores the learner of `run_dir`'s checkpoint on `env` (the same env and model), to
+    /// continue at the same step. Returns it with the run's record.
     pub fn load(env: Box<dyn Env>, run_dir: &Path) -> Result<(Sac, RunRecord)> {
-        let latest_path = run_dir.join(LATEST);
-        let latest: serde_json::Value = read_json(&latest_path)?;
-        let name = latest["checkpoint"]
-            .as_str()
-            .filter(|n| n.starts_with("ckpt-") && !n.contains('/'))
-            .ok_or_else(|| Error::file(&latest_path, "names no checkpoint"))?;
-        let dir = run_dir.join(name);
-        let state_path = dir.join("state.json");
-        let state: CheckpointState = read_json(&state_path)?;
-        let bad = |p: String| Error::file(&state_path, p);
-        if state.format != CHECKPOINT_FORMAT {
+        let path = run_dir.join(CHECKPOINT);
+        let old = run_dir.join(OLD_LATEST);
+        if !path.exists() && old.is_file() {
+            return Err(Error::file(
+                old,
+                "names a checkpoint written by an older causil (torch files in a ckpt-* \
+                 directory), which this build cannot read: start the run again in a new run \
+                 directory",
+            ));
+        }
+        let bytes = crate::files::read_input(&path, u64::MAX, "a checkpoint")?;
+        let bad = |p: String| Error::file(&path, p);
+        let file = TensorFile::parse(&bytes).map_err(bad)?;
+        let text =
+            (file.meta(META_KEY)).ok_or_else(|| bad("no causil state: not a checkpoint".into()))?;
+        let state: serde_json::Value = serde_json::from_str(text)
+            .map_err(|e| bad(format!("the causil state is not valid JSON: {e}")))?;
+        if state["format"] != CHECKPOINT_FORMAT {
             return Err(bad(format!(
-                "format {:?}, expected {CHECKPOINT_FORMAT:?}",
-                state.format
+                "format {}, expected {CHECKPOINT_FORMAT:?}",
+                state["format"]
             )));
         }
+        let state: CheckpointState = serde_json::from_value(state)
+            .map_err(|e| bad(format!("the causil state is malformed: {e}")))?;
         let spec = env.spec();
         if state.env != spec.name || state.model_hash != spec.model_hash {
             return Err(bad(format!(
@@ -201,34 +151,21 @@ impl Sac {
             )));
         }
         state.config.validate()?;
-        for file in CHECKPOINT_FILES {
-            if !dir.join(file).is_file() {
-                return Err(Error::file(
-                    &dir,
-                    format!("the checkpoint lacks {file} (an incomplete or damaged run directory)"),
-                ));
+        let mut sac = Sac::build(env, state.config)?;
+        for (prefix, vs) in sac.stores() {
+            for (name, mut var) in vs.variables() {
+                let size = var.size();
+                let shape: Vec<usize> = size.iter().map(|&d| d as usize).collect();
+                let values = file.values::<f32>(&format!("{prefix}.{name}"), &shape);
+                let values = Tensor::of_slice(&values.map_err(bad)?);
+                tch::no_grad(|| var.copy_(&values.view(size.as_slice())));
             }
         }
-        let mut sac = Sac::build(env, state.config)?;
-        let torch_err = |path: &Path, e: tch::TchError| Error::file(path, torch_message(&e));
-        for (file, vs) in [
-            ("actor.ot", &mut sac.actor_vs),
-            ("critic.ot", &mut sac.critic_vs),
-            ("target.ot", &mut sac.target_vs),
-            ("alpha.ot", &mut sac.alpha_vs),
-        ] {
-            let path = dir.join(file);
-            vs.load(&path).map_err(|e| torch_err(&path, e))?;
-        }
-        for (file, opt) in [
-            ("actor.adam", &mut sac.actor_opt),
-            ("critic.adam", &mut sac.critic_opt),
-            ("alpha.adam", &mut sac.alpha_opt),
-        ] {
-            opt.load(&dir.join(file))?;
-        }
+        sac.actor_opt.load(&file, "actor_adam").map_err(bad)?;
+        sac.critic_opt.load(&file, "critic_adam").map_err(bad)?;
+        sac.alpha_opt.load(&file, "alpha_adam").map_err(bad)?;
         let (o, a) = (sac.spec.obs_dim, sac.spec.act_dim);
-        sac.replay = Replay::load(&dir.join("replay.bin"), o, a, sac.config.buffer)?;
+        sac.replay = Replay::load(&file, o, a, sac.config.buffer).map_err(bad)?;
         sac.rng = state.rng.restore().map_err(bad)?;
         if state.episode.obs.len() != o {
             return Err(bad(format!(

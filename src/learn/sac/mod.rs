@@ -31,7 +31,7 @@
 
 use std::collections::BTreeMap;
 use std::fs;
-use std::io::{BufWriter, Read, Write};
+use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
@@ -47,6 +47,7 @@ use crate::data::rollout::{episode_seeds, EpisodeSummary};
 use crate::env::noise::{NoiseConfig, Tcn};
 use crate::env::{Env, EnvName, EnvSpec, Reward};
 use crate::error::{Error, Result};
+use crate::files::{TensorFile, TensorsOut};
 use crate::nn::nets::{ActionScale, Layer, Mlp, NetConfig, Normalizer, Output};
 use crate::nn::optim::{Adam, OAdamConfig};
 use crate::policy::file::PolicyMeta;
@@ -452,16 +453,20 @@ impl Sac {
         self.rng.get_word_pos()
     }
 
-    /// Every variable (actor, critics, target critics, temperature) by a qualified name,
-    /// as f32 numbers in row-major order.
-    pub fn parameters(&self) -> BTreeMap<String, Vec<f32>> {
-        let stores = [
+    /// The networks' variable stores, by the prefix of their tensors in a checkpoint.
+    fn stores(&self) -> [(&'static str, &nn::VarStore); 4] {
+        [
             ("actor", &self.actor_vs),
             ("critic", &self.critic_vs),
             ("target", &self.target_vs),
             ("alpha", &self.alpha_vs),
-        ];
-        stores
+        ]
+    }
+
+    /// Every variable (actor, critics, target critics, temperature) by a qualified name,
+    /// as f32 numbers in row-major order.
+    pub fn parameters(&self) -> BTreeMap<String, Vec<f32>> {
+        self.stores()
             .iter()
             .flat_map(|(prefix, vs)| {
                 vs.variables().into_iter().map(move |(name, t)| {

@@ -1,4 +1,4 @@
-//! SAC's replay buffer (a ring of f32 transitions, saved with a JSON header) and the host-side minibatch.
+//! SAC's replay buffer (a ring of f32 transitions, saved as tensors of the checkpoint) and the host-side minibatch.
 
 use super::*;
 
@@ -23,22 +23,6 @@ pub struct Replay {
     /// 1 where `s'` is terminal (not merely truncated), else 0 (capacity).
     done: Vec<f32>,
 }
-
-/// The JSON header of a saved replay buffer.
-#[derive(Debug, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct ReplayHeader {
-    format: String,
-    version: u32,
-    obs_dim: usize,
-    act_dim: usize,
-    capacity: usize,
-    len: usize,
-    pos: usize,
-}
-
-/// The `format` field of a saved replay buffer.
-const REPLAY_FORMAT: &str = "causil-sac-replay";
 
 impl Replay {
     /// An empty buffer for `capacity` transitions (memory grows as it fills).
@@ -116,113 +100,68 @@ impl Replay {
         }
     }
 
-    /// Writes the buffer: an 8-byte little-endian header length, the JSON header, then the
-    /// filled rows of obs, act, reward, next_obs and done as little-endian `f32`.
-    pub fn save(&self, path: &Path) -> Result<()> {
-        let header = serde_json::to_vec(&ReplayHeader {
-            format: REPLAY_FORMAT.into(),
-            version: 1,
-            obs_dim: self.obs_dim,
-            act_dim: self.act_dim,
-            capacity: self.capacity,
-            len: self.len,
-            pos: self.pos,
-        })
-        .map_err(|e| Error::file(path, e.to_string()))?;
-        let write = || -> std::io::Result<()> {
-            let mut w = BufWriter::new(fs::File::create(path)?);
-            w.write_all(&(header.len() as u64).to_le_bytes())?;
-            w.write_all(&header)?;
-            for part in [
-                &self.obs,
-                &self.act,
-                &self.reward,
-                &self.next_obs,
-                &self.done,
-            ] {
-                for v in part.iter() {
-                    w.write_all(&v.to_le_bytes())?;
-                }
-            }
-            w.into_inner()?.sync_all()
-        };
-        write().map_err(|e| Error::io(path, e))
+    /// Adds the filled rows to `out` as F32 tensors `replay.obs` and `replay.next_obs`
+    /// (`[len, obs_dim]`), `replay.act` (`[len, act_dim]`), `replay.reward` and
+    /// `replay.done` (`[len]`), and the next row to write as `replay.pos` (I64 `[1]`).
+    pub fn save<'a>(&'a self, out: &mut TensorsOut<'a>) {
+        for (name, shape, values) in self.parts() {
+            out.add(format!("replay.{name}"), &shape, values);
+        }
+        out.add("replay.pos".into(), &[1], vec![self.pos as i64]);
     }
 
-    /// Reads a buffer written by [`Replay::save`], checking its header against the sizes
-    /// expected.
-    pub fn load(path: &Path, obs_dim: usize, act_dim: usize, capacity: usize) -> Result<Replay> {
-        let bytes = fs::read(path).map_err(|e| Error::io(path, e))?;
-        let bad = |p: String| Error::file(path, p);
-        let head_len = bytes
-            .get(..8)
-            .map(|b| u64::from_le_bytes(b.try_into().expect("8 bytes")) as usize)
-            .ok_or_else(|| bad("truncated header".into()))?;
-        let header: ReplayHeader = bytes
-            .get(8..8 + head_len)
-            .ok_or_else(|| bad("truncated header".into()))
-            .and_then(|h| serde_json::from_slice(h).map_err(|e| bad(e.to_string())))?;
-        if header.format != REPLAY_FORMAT || header.version != 1 {
-            return Err(bad(format!(
-                "not a replay buffer of this build ({} v{})",
-                header.format, header.version
-            )));
+    /// The buffers by name, with their shapes.
+    fn parts(&self) -> [(&'static str, Vec<usize>, &Vec<f32>); 5] {
+        let (n, o, a) = (self.len, self.obs_dim, self.act_dim);
+        [
+            ("obs", vec![n, o], &self.obs),
+            ("act", vec![n, a], &self.act),
+            ("reward", vec![n], &self.reward),
+            ("next_obs", vec![n, o], &self.next_obs),
+            ("done", vec![n], &self.done),
+        ]
+    }
+
+    /// Reads a buffer saved by [`Replay::save`], checking its sizes against those expected
+    /// and that every number is finite; a problem comes in words.
+    pub fn load(
+        file: &TensorFile,
+        obs_dim: usize,
+        act_dim: usize,
+        capacity: usize,
+    ) -> std::result::Result<Replay, String> {
+        let len = match file.shape("replay.reward") {
+            Some(&[len]) => len,
+            _ => return Err("tensor replay.reward is missing or not a vector".into()),
+        };
+        let pos = file.values::<i64>("replay.pos", &[1])?[0];
+        let pos = usize::try_from(pos).map_err(|_| format!("replay position {pos}"))?;
+        if len > capacity || pos >= capacity.max(1) || (len < capacity && pos != len) {
+            return Err(format!(
+                "inconsistent replay buffer fill: len {len} pos {pos} capacity {capacity}"
+            ));
         }
-        if (header.obs_dim, header.act_dim, header.capacity) != (obs_dim, act_dim, capacity) {
-            return Err(bad(format!(
-                "holds {} -> {} transitions in a buffer of {}, expected {obs_dim} -> {act_dim} in {capacity}",
-                header.obs_dim, header.act_dim, header.capacity
-            )));
-        }
-        if header.len > capacity
-            || header.pos >= capacity.max(1)
-            || (header.len < capacity && header.pos != header.len)
-        {
-            return Err(bad(format!(
-                "inconsistent fill: len {} pos {} capacity {capacity}",
-                header.len, header.pos
-            )));
-        }
-        let n = header.len;
-        let sizes = [n * obs_dim, n * act_dim, n, n * obs_dim, n];
-        let body = &bytes[8 + head_len..];
-        if body.len() != 4 * sizes.iter().sum::<usize>() {
-            return Err(bad(format!(
-                "{} data bytes, but {n} transitions take {}",
-                body.len(),
-                4 * sizes.iter().sum::<usize>()
-            )));
-        }
-        let mut parts = Vec::with_capacity(5);
-        let mut reader = body;
-        for size in sizes {
-            let mut buf = vec![0u8; 4 * size];
-            reader
-                .read_exact(&mut buf)
-                .map_err(|e| Error::io(path, e))?;
-            let values: Vec<f32> = buf
-                .chunks_exact(4)
-                .map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes")))
-                .collect();
+        let mut replay = Replay {
+            len,
+            pos,
+            ..Replay::new(obs_dim, act_dim, capacity)
+        };
+        let mut parts = Vec::new();
+        for (name, shape, _) in replay.parts() {
+            let values = file.values::<f32>(&format!("replay.{name}"), &shape)?;
             if values.iter().any(|v| !v.is_finite()) {
-                return Err(bad("a stored number is not finite".into()));
+                return Err(format!("tensor replay.{name} holds a non-finite number"));
             }
             parts.push(values);
         }
-        let mut parts = parts.into_iter();
-        let mut next = || parts.next().expect("five parts");
-        Ok(Replay {
-            obs_dim,
-            act_dim,
-            capacity,
-            len: n,
-            pos: header.pos,
-            obs: next(),
-            act: next(),
-            reward: next(),
-            next_obs: next(),
-            done: next(),
-        })
+        [
+            replay.obs,
+            replay.act,
+            replay.reward,
+            replay.next_obs,
+            replay.done,
+        ] = parts.try_into().expect("five parts");
+        Ok(replay)
     }
 }
 
