@@ -16,7 +16,9 @@ use causil::env::{Env, EnvName};
 use causil::policy::baselines::LqgExpert;
 use proptest::prelude::*;
 
-use super::data::{assert_mentions, info, open_err, partial, record_lqg, record_with, rollouts};
+use super::data::{
+    assert_mentions, info, open_err, partial_exists, record_lqg, record_with, rollouts,
+};
 
 /// The top-level MCAP records of a file: (opcode, byte range of the whole record).
 fn records(file: &[u8]) -> Vec<(u8, std::ops::Range<usize>)> {
@@ -113,7 +115,7 @@ fn an_existing_output_needs_force() {
     };
     assert_mentions(&message, &path, &["exists", "--force"]);
     assert_eq!(fs::read_to_string(&path).unwrap(), "precious");
-    assert!(!partial(&path).exists());
+    assert!(!partial_exists(&path));
     drop(Recorder::create(&path, info(&*env, 0), true).unwrap());
     // Nothing was recorded, so the old file stays.
     assert_eq!(fs::read_to_string(&path).unwrap(), "precious");
