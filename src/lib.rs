@@ -19,11 +19,13 @@
 //! 8. [`experiments`]: the sweep over the paper's grid and the demo.
 //! 9. [`cli`]: the command line.
 //!
-//! [`error`], [`files`] (atomic writes) and [`seeds`] serve every layer.
+//! [`error`], [`files`] (atomic writes, bounded inputs), [`tensors`] (safetensors files)
+//! and [`seeds`] serve every layer.
 
 pub mod error;
 pub mod files;
 pub mod seeds;
+pub mod tensors;
 
 pub mod sim;
 

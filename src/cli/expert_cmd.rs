@@ -176,7 +176,7 @@ struct BenchReport {
     cpu_ratio_vs_sb3: f64,
     sb3_steps_per_s: f64,
     split_ms: SplitMs,
-    acting_us: sac::ActingTimes,
+    acting_us: crate::analysis::bench::ActingTimes,
 }
 
 /// Runs an `expert` subcommand.
@@ -374,7 +374,7 @@ fn bench(args: BenchArgs) -> anyhow::Result<()> {
     let env_steps_per_cpu_s = args.steps as f64 / (cpu_seconds()? - cpu_before);
     bar.finish_and_clear();
     let after = learner.timings();
-    let acting = learner.bench_acting(args.act_calls)?;
+    let acting = crate::analysis::bench::sac_acting(&mut learner, args.act_calls)?;
     let per = |a: f64, b: f64| 1e3 * (a - b) / args.steps as f64;
     let split = SplitMs {
         env: per(after.env_s, before.env_s),

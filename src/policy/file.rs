@@ -2,8 +2,8 @@
 //! Python's `safetensors` package (and anything else that reads the format) opens it
 //! without this tool.
 //!
-//! Written and read through the `safetensors` crate ([`crate::files::TensorsOut`],
-//! [`crate::files::TensorFile`]); the header's `"__metadata__"` maps `"causil"` to the
+//! Written and read through the `safetensors` crate ([`crate::tensors::TensorsOut`],
+//! [`crate::tensors::TensorFile`]); the header's `"__metadata__"` maps `"causil"` to the
 //! [`PolicyMeta`] as JSON. Tensors, all `F32`:
 //!
 //! | name | shape | |
@@ -19,10 +19,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::env::{EnvName, EnvSpec};
 use crate::error::{Error, Result};
-use crate::files::{TensorFile, TensorsOut};
 use crate::nn::nets::{ActionScale, Layer, NetConfig, Normalizer};
 use crate::policy::network::NetPolicy;
 use crate::policy::Policy;
+use crate::tensors::{TensorFile, TensorsOut};
 
 /// The version of the policy file layout that this build writes and reads.
 pub const FORMAT_VERSION: u32 = 1;

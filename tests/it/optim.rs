@@ -1,8 +1,8 @@
 //! Optimistic Adam: the update rule, the bilinear game, and the bookkeeping.
 
-use causil::files::{TensorFile, TensorsOut};
 use causil::nn::nets::{Mlp, NetConfig};
 use causil::nn::optim::{Adam, DecayMode, OAdam, OAdamConfig};
+use causil::tensors::{TensorFile, TensorsOut};
 use tch::{nn, Device, Kind, Tensor};
 
 /// How both players of the bilinear game update.

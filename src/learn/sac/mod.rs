@@ -27,7 +27,8 @@
 //!
 //! This file is the algorithm (settings, networks, acting, the update); around it
 //! `replay` (the buffer), `checkpoint` (saving and restoring a run exactly), `run` (the
-//! training loop: logs, evaluations, the best policy) and `bench` (acting costs).
+//! training loop: logs, evaluations, the best policy); its acting costs are
+//! measured in [`crate::analysis::bench::sac_acting`].
 
 use std::collections::BTreeMap;
 use std::fs;
@@ -47,16 +48,14 @@ use crate::data::rollout::{episode_seeds, EpisodeSummary};
 use crate::env::noise::{NoiseConfig, Tcn};
 use crate::env::{Env, EnvName, EnvSpec, Reward};
 use crate::error::{Error, Result};
-use crate::files::{TensorFile, TensorsOut};
 use crate::nn::nets::{ActionScale, Layer, Mlp, NetConfig, Normalizer, Output};
 use crate::nn::optim::{Adam, OAdamConfig};
 use crate::policy::file::PolicyMeta;
 use crate::policy::network::NetPolicy;
-use crate::policy::Policy;
 use crate::seeds;
 use crate::sim::SimState;
+use crate::tensors::{TensorFile, TensorsOut};
 
-mod bench;
 mod checkpoint;
 mod replay;
 mod run;
@@ -260,17 +259,6 @@ impl Timings {
     }
 }
 
-/// Microseconds per call of the ways to sample the actor for one observation.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct ActingTimes {
-    /// A no-grad torch forward (what training uses).
-    pub torch_no_grad: f64,
-    /// A [`NetPolicy`] forward with weights exported beforehand.
-    pub net_policy: f64,
-    /// Exporting the weights to a fresh [`NetPolicy`], then its forward.
-    pub net_policy_with_export: f64,
-}
-
 /// The statistics of one gradient step.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct UpdateStats {
@@ -443,6 +431,16 @@ impl Sac {
         &self.replay
     }
 
+    /// The observation the next step acts on (obs_dim).
+    pub(crate) fn obs(&self) -> &[f64] {
+        &self.episode.obs
+    }
+
+    /// The actor network.
+    pub(crate) fn actor(&self) -> &Mlp {
+        &self.actor
+    }
+
     /// Where the time went so far.
     pub fn timings(&self) -> Timings {
         self.timings
@@ -539,8 +537,8 @@ impl Sac {
 
     /// The actor's output `(mu, log_std)` (2A) for one observation, by a no-grad torch
     /// forward (faster than exporting the weights to a [`NetPolicy`] after every update:
-    /// see [`Sac::bench_acting`]).
-    fn actor_out(&self, obs: &[f64]) -> Vec<f32> {
+    /// see [`crate::analysis::bench::sac_acting`]).
+    pub(crate) fn actor_out(&self, obs: &[f64]) -> Vec<f32> {
         let obs: Vec<f32> = obs.iter().map(|&x| x as f32).collect();
         let out = tch::no_grad(|| {
             self.actor
@@ -551,7 +549,7 @@ impl Sac {
 
     /// `tanh(mu + exp(log_std) eps)` (A) from the actor's output `out` (2A), `eps` from the
     /// learner's RNG.
-    fn squash_sample(&mut self, out: &[f32]) -> Vec<f32> {
+    pub(crate) fn squash_sample(&mut self, out: &[f32]) -> Vec<f32> {
         let a = self.spec.act_dim;
         (0..a)
             .map(|j| {
