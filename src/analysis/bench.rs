@@ -145,12 +145,7 @@ pub fn record(name: EnvName, episodes: usize) -> Result<RecordBench> {
     std::fs::create_dir_all(&dir).map_err(|e| crate::Error::io(&dir, e))?;
     let mut env = name.make(None)?;
     let spec = env.spec().clone();
-    let policy = crate::policy::network::NetPolicy::random(
-        spec.obs_dim,
-        spec.act_dim,
-        &Default::default(),
-        7,
-    )?;
+    let policy = NetPolicy::random(spec.obs_dim, spec.act_dim, &Default::default(), 7)?;
     let noise = NoiseConfig {
         sigma: name.default_sigma(),
         horizon: 1,
@@ -365,11 +360,11 @@ pub fn train(episodes: usize, steps: usize, peer: Option<&Peer>) -> Result<Train
     let t = Instant::now();
     let mut env = name.make(None)?;
     let spec = env.spec().clone();
-    let (policy, expert): (Box<dyn crate::policy::Policy>, String) =
+    let (policy, expert): (Box<dyn Policy>, String) =
         match crate::policy::experts::load(&spec, None) {
             Ok(e) => (e.policy, e.description),
             Err(_) => (
-                Box::new(crate::policy::network::NetPolicy::random(
+                Box::new(NetPolicy::random(
                     spec.obs_dim,
                     spec.act_dim,
                     &Default::default(),
@@ -585,7 +580,7 @@ pub fn sac_acting(learner: &mut Sac, calls: usize) -> Result<ActingTimes> {
         learner.squash_sample(&out);
     }
     let torch_no_grad = per_call(start);
-    let identity = Normalizer::identity(learner.obs().len());
+    let identity = Normalizer::identity(obs.len());
     let net = NetPolicy::from_mlp(learner.actor(), identity.clone(), None)?;
     let start = Instant::now();
     for _ in 0..calls {

@@ -1,6 +1,7 @@
 //! Experts: the shipped trained policies of the robots, the LQG system's optimal
 //! controller, and any policy file a user passes.
 
+use std::borrow::Cow;
 use std::path::{Path, PathBuf};
 
 use super::baselines::LqgExpert;
@@ -53,32 +54,24 @@ pub struct Shipped {
     pub bytes: &'static [u8],
 }
 
+/// The shipped expert `models/experts/<name>.policy` of `env`.
+macro_rules! shipped {
+    ($env:expr, $name:literal) => {
+        Shipped {
+            env: $env,
+            name: $name,
+            path: concat!("models/experts/", $name, ".policy"),
+            bytes: include_bytes!(concat!("../../models/experts/", $name, ".policy")),
+        }
+    };
+}
+
 /// Every shipped expert; the first of each robot is its default.
 pub const SHIPPED: [Shipped; 4] = [
-    Shipped {
-        env: EnvName::HalfCheetah,
-        name: "half-cheetah",
-        path: "models/experts/half-cheetah.policy",
-        bytes: include_bytes!("../../models/experts/half-cheetah.policy"),
-    },
-    Shipped {
-        env: EnvName::Ant,
-        name: "ant",
-        path: "models/experts/ant.policy",
-        bytes: include_bytes!("../../models/experts/ant.policy"),
-    },
-    Shipped {
-        env: EnvName::Ant,
-        name: "ant-tcn2",
-        path: "models/experts/ant-tcn2.policy",
-        bytes: include_bytes!("../../models/experts/ant-tcn2.policy"),
-    },
-    Shipped {
-        env: EnvName::Lander,
-        name: "lander",
-        path: "models/experts/lander.policy",
-        bytes: include_bytes!("../../models/experts/lander.policy"),
-    },
+    shipped!(EnvName::HalfCheetah, "half-cheetah"),
+    shipped!(EnvName::Ant, "ant"),
+    shipped!(EnvName::Ant, "ant-tcn2"),
+    shipped!(EnvName::Lander, "lander"),
 ];
 
 /// The shipped expert that `choice` names for `env` (`ant-tcn2`); with no choice, the
@@ -112,8 +105,8 @@ pub fn load(spec: &EnvSpec, path: Option<&Path>) -> Result<Expert> {
     // A shipped expert is named relative to the project, so that no file written with
     // it holds a path of this machine; its hash identifies it. Its bytes are the ones
     // compiled in, so that a moved binary and one in the project agree.
-    let (path, bytes, description) = match (shipped(env, path), path) {
-        (Some(s), _) => (PathBuf::from(s.path), s.bytes.to_vec(), s.path.to_string()),
+    let (path, bytes): (PathBuf, Cow<[u8]>) = match (shipped(env, path), path) {
+        (Some(s), _) => (PathBuf::from(s.path), Cow::Borrowed(s.bytes)),
         (None, Some(p)) => {
             if let Some(other) = SHIPPED.iter().find(|s| p == Path::new(s.name)) {
                 return Err(Error::Invalid(format!(
@@ -121,9 +114,9 @@ pub fn load(spec: &EnvSpec, path: Option<&Path>) -> Result<Expert> {
                     other.name, other.env
                 )));
             }
-            crate::files::check_input(p, crate::policy::file::MAX_FILE_LEN, "a policy file")?;
-            let bytes = std::fs::read(p).map_err(|e| Error::io(p, e))?;
-            (p.to_path_buf(), bytes, p.display().to_string())
+            let bytes =
+                crate::files::read_input(p, crate::policy::file::MAX_FILE_LEN, "a policy file")?;
+            (p.to_path_buf(), Cow::Owned(bytes))
         }
         (None, None) => {
             let names: Vec<&str> = SHIPPED.iter().map(|s| s.name).collect();
@@ -137,7 +130,7 @@ pub fn load(spec: &EnvSpec, path: Option<&Path>) -> Result<Expert> {
     crate::policy::file::check_env(&meta, spec).map_err(|e| Error::file(&path, e.to_string()))?;
     Ok(Expert {
         policy: Box::new(policy),
-        description,
+        description: path.display().to_string(),
         hash: short_hash(&bytes),
         training: training(&meta),
     })

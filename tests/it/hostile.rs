@@ -50,16 +50,20 @@ fn lqg_recording(dir: &Path, episodes: usize) -> PathBuf {
 }
 
 /// Waits for `path` to exist, at most 60 s.
-fn wait_for(path: &Path) {
+/// Waits (at most 60 s) until `ready`; `what` names what is awaited.
+fn wait_until(what: &str, ready: impl Fn() -> bool) {
     let start = Instant::now();
-    while !path.exists() {
+    while !ready() {
         assert!(
             start.elapsed() < Duration::from_secs(60),
-            "{} never appeared",
-            path.display()
+            "{what} never happened"
         );
         std::thread::sleep(Duration::from_millis(20));
     }
+}
+
+fn wait_for(path: &Path) {
+    wait_until(&format!("{} appearing", path.display()), || path.exists());
 }
 
 fn kill(child: &std::process::Child, signal: &str) {
@@ -208,14 +212,9 @@ fn sigterm_during_record_keeps_the_complete_episodes() {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    let start = Instant::now();
-    while crate::common::temp_files(&out).is_empty() {
-        assert!(
-            start.elapsed() < Duration::from_secs(60),
-            "no recording began"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    wait_until("the recording beginning", || {
+        !crate::common::temp_files(&out).is_empty()
+    });
     std::thread::sleep(Duration::from_millis(1500));
     kill(&child, "-TERM");
     let output = child.wait_with_output().unwrap();
@@ -373,12 +372,12 @@ fn a_damaged_length_in_a_recording_is_refused_without_allocating_it() {
     let dir = tempfile::tempdir().unwrap();
     let data = lqg_recording(dir.path(), 1);
     let mut bytes = fs::read(&data).unwrap();
-    // Top-level records follow the 8 magic bytes: opcode, u64 length, body.
-    let mut pos = 8;
-    while bytes[pos] != 0x0C {
-        let len = u64::from_le_bytes(bytes[pos + 1..pos + 9].try_into().unwrap());
-        pos += 9 + len as usize;
-    }
+    let (_, metadata) = crate::recordings_refused::records(&bytes)
+        .into_iter()
+        .find(|(opcode, _)| *opcode == 0x0C)
+        .expect("a metadata record");
+    // The record: opcode, u64 length, then the name's u32 length.
+    let pos = metadata.start;
     bytes[pos + 9..pos + 13].copy_from_slice(&0xFFFF_FFF0u32.to_le_bytes());
     let damaged = dir.path().join("damaged.mcap");
     fs::write(&damaged, &bytes).unwrap();

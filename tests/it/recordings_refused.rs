@@ -21,7 +21,7 @@ use super::data::{
 };
 
 /// The top-level MCAP records of a file: (opcode, byte range of the whole record).
-fn records(file: &[u8]) -> Vec<(u8, std::ops::Range<usize>)> {
+pub(super) fn records(file: &[u8]) -> Vec<(u8, std::ops::Range<usize>)> {
     let mut out = Vec::new();
     let mut pos = 8;
     while pos + 9 <= file.len() - 8 {

@@ -1,4 +1,6 @@
-//! Checkpoints of a SAC run: networks, optimiser moments, replay buffer, RNG position and the episode in progress, written atomically as one safetensors file in the run directory and restored exactly.
+//! Checkpoints of a SAC run: networks, optimiser moments, replay buffer, RNG position and
+//! the episode in progress, written atomically as one safetensors file in the run
+//! directory and restored exactly.
 
 use super::*;
 

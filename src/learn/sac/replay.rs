@@ -1,4 +1,5 @@
-//! SAC's replay buffer (a ring of f32 transitions, saved as tensors of the checkpoint) and the host-side minibatch.
+//! SAC's replay buffer (a ring of f32 transitions, saved as tensors of the checkpoint) and
+//! the host-side minibatch.
 
 use super::*;
 
