@@ -146,11 +146,11 @@ pub fn record(name: EnvName, episodes: usize) -> Result<RecordBench> {
     let mut env = name.make(None)?;
     let spec = env.spec().clone();
     let policy = NetPolicy::random(spec.obs_dim, spec.act_dim, &Default::default(), 7)?;
-    let noise = NoiseConfig {
-        sigma: name.default_sigma(),
-        horizon: 1,
-        dims: crate::env::noise::NoiseDims::Shared,
-    };
+    let noise = NoiseConfig::new(
+        name.default_sigma(),
+        1,
+        crate::env::noise::NoiseDims::Shared,
+    );
     let path = dir.join("bench.mcap");
     let never = std::sync::atomic::AtomicBool::new(false);
     let mut bytes = 0u64;
@@ -373,11 +373,11 @@ pub fn train(episodes: usize, steps: usize, peer: Option<&Peer>) -> Result<Train
                 "random 2x256 MLP".into(),
             ),
         };
-    let noise = crate::env::noise::NoiseConfig {
-        sigma: name.default_sigma(),
-        horizon: 1,
-        dims: crate::env::noise::NoiseDims::Shared,
-    };
+    let noise = crate::env::noise::NoiseConfig::new(
+        name.default_sigma(),
+        1,
+        crate::env::noise::NoiseDims::Shared,
+    );
     let dir = std::env::temp_dir().join(format!("causil-bench-train-{}", std::process::id()));
     std::fs::create_dir_all(&dir).map_err(|e| crate::Error::io(&dir, e))?;
     let path = dir.join("demos.mcap");

@@ -195,11 +195,7 @@ fn rollout(
 ) -> Result<Moments> {
     let mut env = Lqg::new(config.lqg.clone());
     let mut tcn = Tcn::new(
-        NoiseConfig {
-            sigma: config.sigma,
-            horizon,
-            dims: NoiseDims::Shared,
-        },
+        NoiseConfig::new(config.sigma, horizon, NoiseDims::Shared),
         1,
     );
     tcn.reset(derive(config.seed, "kappa-noise", index));

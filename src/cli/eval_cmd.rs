@@ -162,13 +162,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         r.print_summary()?;
     }
     if let Some(t) = &report.tcn {
-        outln!(
-            "  under tcn: sigma {}, horizon {}, {} draws (from the {})",
-            t.noise.sigma,
-            t.noise.horizon,
-            t.noise.dims,
-            t.noise_from
-        );
+        outln!("  under tcn: {} (from the {})", t.noise, t.noise_from);
         t.results.print_summary()?;
     }
     for e in &report.action_error {

@@ -273,11 +273,7 @@ fn train(args: TrainArgs) -> anyhow::Result<()> {
 fn profile(args: ProfileArgs) -> anyhow::Result<()> {
     check_robot(args.env)?;
     let env = args.env.make(None)?;
-    let noise = crate::env::noise::NoiseConfig {
-        sigma: 0.0,
-        horizon: args.noise_horizon,
-        dims: args.noise_dims,
-    };
+    let noise = crate::env::noise::NoiseConfig::new(0.0, args.noise_horizon, args.noise_dims);
     let files: Vec<Option<PathBuf>> = if args.expert.is_empty() {
         crate::policy::experts::SHIPPED
             .iter()

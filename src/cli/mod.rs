@@ -117,15 +117,40 @@ pub struct NoiseArgs {
     /// One draw per step shared by every action dimension, or one per dimension.
     #[arg(long, value_enum, default_value = "shared")]
     noise_dims: NoiseDims,
+    /// Weights W0,W1 of the newest draw and of each older one: a_t = pi(s_t) + W0 u_t +
+    /// W1 (u_{t-1} + ... + u_{t-H}) (the paper's reference code, lander: 0.1,8).
+    #[arg(long, value_parser = parse_weights, default_value = "1,1", allow_hyphen_values = true)]
+    noise_weights: Weights,
+}
+
+/// Two noise weights as `W0,W1`.
+#[derive(Debug, Clone, Copy)]
+pub struct Weights(pub [f64; 2]);
+
+/// Parses `W0,W1` (finite, >= 0).
+pub fn parse_weights(text: &str) -> std::result::Result<Weights, String> {
+    let numbers = text
+        .split(',')
+        .map(|w| w.trim().parse::<f64>().map_err(|e| format!("{w:?}: {e}")))
+        .collect::<std::result::Result<Vec<_>, _>>()?;
+    match numbers[..] {
+        [w0, w1] if numbers.iter().all(|w| w.is_finite() && *w >= 0.0) => Ok(Weights([w0, w1])),
+        _ => Err(format!(
+            "want two finite weights >= 0 as W0,W1 (newest draw, older draws), got {text:?}"
+        )),
+    }
 }
 
 impl NoiseArgs {
     /// The noise for `env`, with its default sigma unless given.
     pub fn config(&self, env: EnvName) -> crate::Result<NoiseConfig> {
         let config = NoiseConfig {
-            sigma: self.sigma.unwrap_or(env.default_sigma()),
-            horizon: self.horizon,
-            dims: self.noise_dims,
+            weights: self.noise_weights.0,
+            ..NoiseConfig::new(
+                self.sigma.unwrap_or(env.default_sigma()),
+                self.horizon,
+                self.noise_dims,
+            )
         };
         config.validate()?;
         Ok(config)

@@ -78,6 +78,10 @@ struct RunArgs {
     /// One draw per step shared by every action dimension, or one per dimension.
     #[arg(long, value_enum, default_value = "shared")]
     noise_dims: NoiseDims,
+    /// Weights W0,W1 of the newest draw and of each older one: a_t = pi(s_t) + W0 u_t +
+    /// W1 (u_{t-1} + ... + u_{t-H}) (the paper's reference code, lander: 0.1,8).
+    #[arg(long, value_parser = super::parse_weights, default_value = "1,1", allow_hyphen_values = true)]
+    noise_weights: super::Weights,
     /// Instrument lag H of the learners (default: the noise horizon).
     #[arg(long = "lag", alias = "horizon")]
     lag: Option<usize>,
@@ -185,6 +189,7 @@ fn run_cells(args: RunArgs) -> anyhow::Result<()> {
         },
         noise_horizon: args.noise_horizon,
         noise_dims: args.noise_dims,
+        noise_weights: args.noise_weights.0,
         learners: LearnerSettings {
             horizon: args.lag,
             fit: args.learner.fit,

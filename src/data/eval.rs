@@ -145,11 +145,7 @@ mod tests {
     fn batched_evaluation_matches_one_episode_at_a_time() {
         let env = EnvName::Lqg.make(None).unwrap();
         let expert = crate::policy::baselines::LqgExpert::new(&Default::default());
-        let noise = NoiseConfig {
-            sigma: 0.5,
-            horizon: 1,
-            dims: crate::env::noise::NoiseDims::Shared,
-        };
+        let noise = NoiseConfig::new(0.5, 1, crate::env::noise::NoiseDims::Shared);
         let config = EvalConfig {
             episodes: 70,
             noise,

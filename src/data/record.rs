@@ -243,11 +243,7 @@ impl fmt::Display for Summary {
             writeln!(f, "          trained: {training}")?;
         }
         writeln!(f, "seed      {}", self.seed)?;
-        writeln!(
-            f,
-            "noise     sigma {}, horizon {}, {} draws",
-            self.noise.sigma, self.noise.horizon, self.noise.dims
-        )?;
+        writeln!(f, "noise     {}", self.noise)?;
         writeln!(
             f,
             "episodes  {} ({} terminated), {} steps",

@@ -1,6 +1,7 @@
-//! Temporally correlated noise (TCN): `n_t = u_t + u_{t-1} + ... + u_{t-H}`,
-//! `u ~ N(0, sigma^2)`, added to the expert's action. Consecutive steps share H draws, so
-//! the noise that pushed the state `s_t` (through `a_{t-1}`) also sits in `a_t`.
+//! Temporally correlated noise (TCN): `n_t = w_0 u_t + w_1 (u_{t-1} + ... + u_{t-H})`,
+//! `u ~ N(0, sigma^2)`, added to the expert's action; the weights are 1 unless set (the
+//! paper's reference code weighs its lander's noise 0.1 and 8). Consecutive steps share H
+//! draws, so the noise that pushed the state `s_t` (through `a_{t-1}`) also sits in `a_t`.
 
 use std::collections::VecDeque;
 
@@ -42,16 +43,37 @@ pub struct NoiseConfig {
     pub horizon: usize,
     /// Shared or independent draws across action dimensions.
     pub dims: NoiseDims,
+    /// Weights `[w_0, w_1]` of the newest draw `u_t` and of each older one `u_{t-1}` ..
+    /// `u_{t-H}` (`[1, 1]`, the plain sum, is left out of files).
+    #[serde(default = "unit_weights", skip_serializing_if = "is_unit")]
+    pub weights: [f64; 2],
+}
+
+/// The plain sum's weights.
+pub const UNIT_WEIGHTS: [f64; 2] = [1.0, 1.0];
+
+pub(crate) fn unit_weights() -> [f64; 2] {
+    UNIT_WEIGHTS
+}
+
+pub(crate) fn is_unit(weights: &[f64; 2]) -> bool {
+    *weights == UNIT_WEIGHTS
 }
 
 impl NoiseConfig {
+    /// Noise of scale `sigma` over `horizon` past draws, plain sum.
+    pub const fn new(sigma: f64, horizon: usize, dims: NoiseDims) -> Self {
+        NoiseConfig {
+            sigma,
+            horizon,
+            dims,
+            weights: UNIT_WEIGHTS,
+        }
+    }
+
     /// No noise at all.
     pub fn none() -> Self {
-        NoiseConfig {
-            sigma: 0.0,
-            horizon: 0,
-            dims: NoiseDims::Shared,
-        }
+        NoiseConfig::new(0.0, 0, NoiseDims::Shared)
     }
 
     /// Checks the parameters.
@@ -69,12 +91,51 @@ impl NoiseConfig {
                 self.horizon
             )));
         }
+        if !self.weights.iter().all(|w| w.is_finite() && *w >= 0.0) {
+            return Err(Error::Invalid(format!(
+                "noise weights must be finite and >= 0, got {:?}",
+                self.weights
+            )));
+        }
         Ok(())
     }
 
-    /// Variance of the summed noise per dimension: (H + 1) sigma^2.
+    /// Variance of the summed noise per dimension: `(w_0^2 + H w_1^2) sigma^2`.
     pub fn variance(&self) -> f64 {
-        (self.horizon as f64 + 1.0) * self.sigma * self.sigma
+        let [w0, w1] = self.weights;
+        (w0 * w0 + self.horizon as f64 * w1 * w1) * self.sigma * self.sigma
+    }
+
+    /// Covariance per dimension of `n_t` and `n_{t-k}`, k >= 1: they share
+    /// `u_{t-k}` (weights `w_1` and `w_0`) and the H - k draws before it (`w_1` both).
+    pub fn lag_covariance(&self, k: usize) -> f64 {
+        if k == 0 {
+            return self.variance();
+        }
+        if k > self.horizon {
+            return 0.0;
+        }
+        let [w0, w1] = self.weights;
+        (w0 * w1 + (self.horizon - k) as f64 * w1 * w1) * self.sigma * self.sigma
+    }
+}
+
+impl std::fmt::Display for NoiseConfig {
+    /// `sigma 0.5, horizon 1, shared draws`, and the weights when they are not 1, 1.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "sigma {}, horizon {}, {} draws",
+            self.sigma, self.horizon, self.dims
+        )?;
+        if !is_unit(&self.weights) {
+            write!(
+                f,
+                ", weights {} (newest) and {} (older)",
+                self.weights[0], self.weights[1]
+            )?;
+        }
+        Ok(())
     }
 }
 
@@ -126,15 +187,16 @@ impl Tcn {
         }
     }
 
-    /// Advances one step and returns the summed noise `n_t` (act_dim).
+    /// Advances one step and returns the weighted sum `n_t` (act_dim).
     pub fn sample(&mut self) -> Vec<f64> {
         let u = self.draw();
         self.window.push_front(u);
         self.window.truncate(self.config.horizon + 1);
         let mut total = vec![0.0; self.act_dim];
-        for u in &self.window {
+        for (age, u) in self.window.iter().enumerate() {
+            let w = self.config.weights[age.min(1)];
             for (i, n) in total.iter_mut().enumerate() {
-                *n += if u.len() == 1 { u[0] } else { u[i] };
+                *n += w * if u.len() == 1 { u[0] } else { u[i] };
             }
         }
         total
@@ -182,12 +244,21 @@ mod tests {
 
     #[test]
     fn mean_variance_and_autocorrelation_match_the_process() {
-        for horizon in [0, 1, 3] {
+        // The plain sum at three horizons, and the reference lander's weights (0.1 on the
+        // newest draw, 8 on the older ones), where the correlation at lag 1 is near 1 - 1/H
+        // of the older draws' share rather than H / (H + 1).
+        let weighted = [0.1, 8.0];
+        for (horizon, weights) in [
+            (0, UNIT_WEIGHTS),
+            (1, UNIT_WEIGHTS),
+            (3, UNIT_WEIGHTS),
+            (1, weighted),
+            (3, weighted),
+        ] {
             let sigma = 1.5;
             let config = NoiseConfig {
-                sigma,
-                horizon,
-                dims: NoiseDims::Independent,
+                weights,
+                ..NoiseConfig::new(sigma, horizon, NoiseDims::Independent)
             };
             let runs = samples(config, EPISODES, LEN);
             let all: Vec<f64> = runs.iter().flatten().map(|n| n[0]).collect();
@@ -197,34 +268,56 @@ mod tests {
             let expected = config.variance();
             assert!(
                 mean.abs() < 4.0 * (expected / count).sqrt(),
-                "H={horizon} mean {mean}"
+                "H={horizon} {weights:?} mean {mean}"
             );
             assert!(
                 (var / expected - 1.0).abs() < 0.06,
-                "H={horizon} var {var} vs {expected}"
+                "H={horizon} {weights:?} var {var} vs {expected}"
             );
             for k in 1..=horizon + 2 {
                 let rho = lag_correlation(&runs, 0, k);
-                let truth = if k <= horizon {
-                    (horizon + 1 - k) as f64 / (horizon + 1) as f64
-                } else {
-                    0.0
-                };
+                let truth = config.lag_covariance(k) / expected;
+                if weights == UNIT_WEIGHTS && k <= horizon {
+                    // The plain sum's closed form, (H + 1 - k) / (H + 1).
+                    let plain = (horizon + 1 - k) as f64 / (horizon + 1) as f64;
+                    assert!(
+                        (truth - plain).abs() < 1e-12,
+                        "H={horizon} lag {k}: {truth}"
+                    );
+                }
                 assert!(
                     (rho - truth).abs() < 0.03,
-                    "H={horizon} lag {k}: {rho} vs {truth}"
+                    "H={horizon} {weights:?} lag {k}: {rho} vs {truth}"
                 );
             }
         }
     }
 
     #[test]
-    fn shared_noise_is_one_draw_for_every_dimension_and_independent_is_not() {
-        let config = |dims| NoiseConfig {
-            sigma: 2.0,
-            horizon: 1,
-            dims,
+    fn unit_weights_are_left_out_of_files_and_read_back_when_absent() {
+        let plain = NoiseConfig::new(0.5, 1, NoiseDims::Shared);
+        let text = serde_json::to_string(&plain).unwrap();
+        assert!(!text.contains("weights"), "{text}");
+        assert_eq!(serde_json::from_str::<NoiseConfig>(&text).unwrap(), plain);
+        let weighted = NoiseConfig {
+            weights: [0.1, 8.0],
+            ..plain
         };
+        let text = serde_json::to_string(&weighted).unwrap();
+        assert_eq!(
+            serde_json::from_str::<NoiseConfig>(&text).unwrap(),
+            weighted
+        );
+        let negative = NoiseConfig {
+            weights: [-1.0, 1.0],
+            ..plain
+        };
+        assert!(negative.validate().is_err());
+    }
+
+    #[test]
+    fn shared_noise_is_one_draw_for_every_dimension_and_independent_is_not() {
+        let config = |dims| NoiseConfig::new(2.0, 1, dims);
         let shared = samples(config(NoiseDims::Shared), 50, LEN);
         assert!(shared.iter().flatten().all(|n| n[0] == n[1]));
         let independent = samples(config(NoiseDims::Independent), EPISODES, LEN);
@@ -240,11 +333,7 @@ mod tests {
 
     #[test]
     fn reset_with_a_seed_replays_the_same_noise() {
-        let config = NoiseConfig {
-            sigma: 1.0,
-            horizon: 2,
-            dims: NoiseDims::Shared,
-        };
+        let config = NoiseConfig::new(1.0, 2, NoiseDims::Shared);
         let a = samples(config, 3, 50);
         let b = samples(config, 3, 50);
         assert_eq!(a, b);

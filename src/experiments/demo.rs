@@ -53,11 +53,7 @@ impl DemoConfig {
             env: EnvName::HalfCheetah,
             episodes: 20,
             test_episodes: 5,
-            noise: NoiseConfig {
-                sigma: 3.0,
-                horizon: 1,
-                dims: NoiseDims::Shared,
-            },
+            noise: NoiseConfig::new(3.0, 1, NoiseDims::Shared),
             steps: 20_000,
             eval_episodes: 20,
             seed: 0,

@@ -210,11 +210,7 @@ pub fn resimulate(
     }
     // Unit-variance draws, independent across steps, shared or not across dimensions as
     // in the recording; scaled per dimension below.
-    let unit = NoiseConfig {
-        sigma: 1.0,
-        horizon: 0,
-        dims: noise.dims,
-    };
+    let unit = NoiseConfig::new(1.0, 0, noise.dims);
     let workers = rayon::current_num_threads().max(1);
     let chunk = n.div_ceil(workers).max(1);
     let mut envs = (0..n.div_ceil(chunk))

@@ -409,3 +409,64 @@ fn record_takes_a_shipped_expert_by_name() {
         assert!(stderr.contains(says), "{stderr}");
     }
 }
+
+/// `--noise-weights` reaches the recorded noise: the reference lander's weights (0.1 on
+/// the newest draw, 8 on the older) give variance (0.01 + 64) sigma^2 and a lag-1
+/// correlation of 0.8 / 64.01 = 0.0125 where the plain sum's is 0.5. 20 LQG episodes x
+/// 200 steps: the variance's relative s.e. is about sqrt(2 / 4000) = 0.022 (band 0.1) and
+/// the correlation's about 0.016 (band 0.08, still far from 0.5). The recording and `eval`
+/// name the weights; malformed weights are refused.
+#[test]
+fn noise_weights_shape_the_recorded_noise() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("w.mcap");
+    let record = |weights: &str| {
+        causil()
+            .args([
+                "record",
+                "--env",
+                "lqg",
+                "--episodes",
+                "20",
+                "--sigma",
+                "0.3",
+            ])
+            .args(["--noise-weights", weights, "-o"])
+            .arg(&data)
+            .output()
+            .unwrap()
+    };
+    for bad in ["1", "0.1,8,1", "-1,2", "x,1"] {
+        let out = record(bad);
+        assert_eq!(out.status.code(), Some(2), "{bad}");
+        assert!(String::from_utf8_lossy(&out.stderr).contains("--noise-weights"));
+    }
+    let out = record("0.1,8");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let recording = causil::data::Recording::open(&data).unwrap();
+    assert_eq!(recording.info.noise.weights, [0.1, 8.0]);
+    let (mut xx, mut xy, mut n) = (0.0, 0.0, 0.0);
+    for episode in &recording.episodes {
+        let noise: Vec<f64> = episode.steps.iter().map(|s| s.noise[0]).collect();
+        xx += noise.iter().map(|x| x * x).sum::<f64>();
+        xy += noise.windows(2).map(|w| w[0] * w[1]).sum::<f64>();
+        n += noise.len() as f64;
+    }
+    let expected = (0.01 + 64.0) * 0.09;
+    assert!((xx / n / expected - 1.0).abs() < 0.1, "variance {}", xx / n);
+    assert!(
+        (xy / xx - 0.0125).abs() < 0.08,
+        "lag-1 correlation {}",
+        xy / xx
+    );
+    let out = causil().arg("inspect").arg(&data).output().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        text.contains("weights 0.1 (newest) and 8 (older)"),
+        "{text}"
+    );
+}

@@ -18,11 +18,7 @@ use causil::policy::baselines::{LqgExpert, RandomPolicy};
 use causil::policy::Policy;
 
 pub(super) fn noise() -> NoiseConfig {
-    NoiseConfig {
-        sigma: 0.5,
-        horizon: 2,
-        dims: NoiseDims::Shared,
-    }
+    NoiseConfig::new(0.5, 2, NoiseDims::Shared)
 }
 
 pub(super) fn info(env: &dyn Env, seed: u64) -> RecordingInfo {

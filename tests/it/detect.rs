@@ -47,11 +47,7 @@ fn run(noise: NoiseConfig, seed: u64) -> DetectReport {
 }
 
 fn noise(sigma: f64, horizon: usize) -> NoiseConfig {
-    NoiseConfig {
-        sigma,
-        horizon,
-        dims: NoiseDims::Shared,
-    }
+    NoiseConfig::new(sigma, horizon, NoiseDims::Shared)
 }
 
 // Measured by `measure_false_alarms` (seeds 10..20, these settings): no false alarm in

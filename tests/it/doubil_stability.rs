@@ -24,11 +24,7 @@ fn noisy_cheetah(dir: &std::path::Path) -> Recording {
     let spec = env.spec().clone();
     let net = NetConfig::default();
     let expert = NetPolicy::random(spec.obs_dim, spec.act_dim, &net, 11).unwrap();
-    let noise = NoiseConfig {
-        sigma: 3.0,
-        horizon: 1,
-        dims: NoiseDims::Shared,
-    };
+    let noise = NoiseConfig::new(3.0, 1, NoiseDims::Shared);
     let path = dir.join("cheetah.mcap");
     let mut recorder = Recorder::create(
         &path,

@@ -16,11 +16,7 @@ fn python_mcap_reads_a_recording() {
     );
 
     let dir = tempfile::tempdir().unwrap();
-    let noise = NoiseConfig {
-        sigma: 0.3,
-        horizon: 1,
-        dims: NoiseDims::Shared,
-    };
+    let noise = NoiseConfig::new(0.3, 1, NoiseDims::Shared);
     let recording = common::lqg_recording(dir.path(), 3, noise, 4);
     let path = recording.path.clone();
 

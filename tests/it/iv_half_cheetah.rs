@@ -21,11 +21,7 @@ use causil::experiments::sweep::record_expert;
 use causil::learn::train::{train, TrainConfig};
 use causil::learn::{Algo, FitConfig, FitContext};
 
-const NOISE: NoiseConfig = NoiseConfig {
-    sigma: 3.0,
-    horizon: 1,
-    dims: NoiseDims::Shared,
-};
+const NOISE: NoiseConfig = NoiseConfig::new(3.0, 1, NoiseDims::Shared);
 
 fn recording(dir: &std::path::Path, name: &str, episodes: usize, seed: u64) -> Recording {
     let expert =

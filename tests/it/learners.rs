@@ -126,11 +126,7 @@ fn gain_errors(noise: NoiseConfig, seed: u64) -> [f64; 5] {
 }
 
 fn shared(sigma: f64, horizon: usize) -> NoiseConfig {
-    NoiseConfig {
-        sigma,
-        horizon,
-        dims: NoiseDims::Shared,
-    }
+    NoiseConfig::new(sigma, horizon, NoiseDims::Shared)
 }
 
 // Tolerances come from 4 seeds (0..4) of each setting, measured with the settings above

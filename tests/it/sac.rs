@@ -250,11 +250,7 @@ fn resumed_run_continues_like_a_straight_one() {
 fn resumed_noisy_run_continues_like_a_straight_one() {
     let config = SacConfig {
         warmup: 400,
-        noise: NoiseConfig {
-            sigma: 0.5,
-            horizon: 1,
-            dims: NoiseDims::Shared,
-        },
+        noise: NoiseConfig::new(0.5, 1, NoiseDims::Shared),
         noise_ramp: 700,
         ..small_config(1200, 5)
     };
@@ -266,11 +262,7 @@ fn resumed_noisy_run_continues_like_a_straight_one() {
 /// and its reward charges the control cost of the commanded `y` only.
 #[test]
 fn noise_is_part_of_the_environment() {
-    let noise = NoiseConfig {
-        sigma: 0.7,
-        horizon: 1,
-        dims: NoiseDims::Shared,
-    };
+    let noise = NoiseConfig::new(0.7, 1, NoiseDims::Shared);
     let seed = 9;
     let w = 0.1;
     let config = SacConfig {
@@ -449,11 +441,7 @@ fn the_shipped_lander_expert_runs() {
 #[test]
 fn the_noise_ramp_grows_linearly_to_the_full_sigma() {
     let config = SacConfig {
-        noise: NoiseConfig {
-            sigma: 2.0,
-            horizon: 1,
-            dims: NoiseDims::Shared,
-        },
+        noise: NoiseConfig::new(2.0, 1, NoiseDims::Shared),
         noise_ramp: 1000,
         ..SacConfig::default()
     };
@@ -481,11 +469,7 @@ fn a_noisy_run_selects_on_its_return_without_the_noises_control_cost() {
     let config = SacConfig {
         eval_every: 300,
         warmup: 200,
-        noise: NoiseConfig {
-            sigma: 1.0,
-            horizon: 1,
-            dims: NoiseDims::Shared,
-        },
+        noise: NoiseConfig::new(1.0, 1, NoiseDims::Shared),
         ..small_config(900, 4)
     };
     let out = sac::train(

@@ -9,11 +9,7 @@ use causil::learn::train::{train, TrainConfig};
 use causil::learn::{Algo, FitConfig, FitContext};
 
 fn lqg_recording(dir: &std::path::Path, episodes: usize) -> Recording {
-    let noise = NoiseConfig {
-        sigma: 1.0,
-        horizon: 1,
-        dims: NoiseDims::Shared,
-    };
+    let noise = NoiseConfig::new(1.0, 1, NoiseDims::Shared);
     common::lqg_recording(dir, episodes, noise, 0)
 }
 

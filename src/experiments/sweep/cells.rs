@@ -95,16 +95,19 @@ impl CellKey {
         self.to_string()
     }
 
-    /// A file name stem for the cell's policy and training log.
-    pub(super) fn file_stem(&self) -> String {
+    /// A file name stem for the cell's policy and training log, trained on data of hash
+    /// `data_hash`: grids of another expert or noise in one work directory (results files
+    /// side by side share it) have other data, so they do not overwrite each other's files.
+    pub(super) fn file_stem(&self, data_hash: &str) -> String {
         format!(
-            "{}-sigma{}-n{}-seed{}-{}-{}",
+            "{}-sigma{}-n{}-seed{}-{}-{}-{}",
             self.env,
             sigma_text(self.sigma),
             self.size.unwrap_or(0),
             self.seed.unwrap_or(0),
             self.learner.name(),
-            self.train_hash.as_deref().unwrap_or("expert")
+            self.train_hash.as_deref().unwrap_or("expert"),
+            &data_hash[..data_hash.len().min(8)]
         )
     }
 }
@@ -117,6 +120,12 @@ pub struct Setup {
     pub noise_horizon: usize,
     /// Shared or independent noise draws.
     pub noise_dims: NoiseDims,
+    /// Weights of the newest noise draw and of each older one (left out when 1, 1).
+    #[serde(
+        default = "crate::env::noise::unit_weights",
+        skip_serializing_if = "crate::env::noise::is_unit"
+    )]
+    pub noise_weights: [f64; 2],
     /// Evaluation episodes per noise setting.
     pub eval_episodes: usize,
     /// Episodes per test set.
@@ -197,9 +206,12 @@ impl Row {
     /// The noise of the cell's demonstrations and TCN evaluation.
     pub fn noise(&self) -> NoiseConfig {
         NoiseConfig {
-            sigma: self.key.sigma,
-            horizon: self.setup.noise_horizon,
-            dims: self.setup.noise_dims,
+            weights: self.setup.noise_weights,
+            ..NoiseConfig::new(
+                self.key.sigma,
+                self.setup.noise_horizon,
+                self.setup.noise_dims,
+            )
         }
     }
 

@@ -110,6 +110,8 @@ pub struct SweepConfig {
     pub noise_horizon: usize,
     /// Shared or independent noise draws across action dimensions.
     pub noise_dims: NoiseDims,
+    /// Weights of the newest noise draw and of each older one.
+    pub noise_weights: [f64; 2],
     /// The learners' settings.
     pub learners: LearnerSettings,
     /// Evaluation episodes per cell and noise setting.
@@ -141,6 +143,7 @@ impl SweepConfig {
             algos: Algo::value_variants().to_vec(),
             noise_horizon: 1,
             noise_dims: NoiseDims::Shared,
+            noise_weights: UNIT_WEIGHTS,
             learners: LearnerSettings {
                 horizon: None,
                 fit: FitConfig::default(),
@@ -208,9 +211,8 @@ impl SweepConfig {
     /// The confounding noise at scale `sigma`.
     pub fn noise(&self, sigma: f64) -> NoiseConfig {
         NoiseConfig {
-            sigma,
-            horizon: self.noise_horizon,
-            dims: self.noise_dims,
+            weights: self.noise_weights,
+            ..NoiseConfig::new(sigma, self.noise_horizon, self.noise_dims)
         }
     }
 

@@ -32,7 +32,7 @@ use crate::data::eval::{action_error, bias_removed, evaluate, mean_se, EvalConfi
 use crate::data::record::{record, RecordConfig};
 use crate::data::rollout::EpisodeSummary;
 use crate::data::{Recorder, Recording, RecordingInfo};
-use crate::env::noise::{NoiseConfig, NoiseDims};
+use crate::env::noise::{NoiseConfig, NoiseDims, UNIT_WEIGHTS};
 use crate::env::{short_hash, Env, EnvName, Reward};
 use crate::error::{Error, Result};
 use crate::learn::doubil::DoubilConfig;

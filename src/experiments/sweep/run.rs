@@ -77,6 +77,7 @@ pub fn run(config: &SweepConfig, hooks: &Hooks<'_>) -> Result<SweepReport> {
     let setup = Setup {
         noise_horizon: config.noise_horizon,
         noise_dims: config.noise_dims,
+        noise_weights: config.noise_weights,
         eval_episodes: config.eval_episodes,
         test_episodes: config.test_episodes,
         expert_hash: expert.hash.clone(),
@@ -360,7 +361,7 @@ impl Pipeline<'_> {
         let data = recording.subset(0..size.min(recording.episodes.len()));
         let data_hash = short_hash(format!("{file_hash} first {size}").as_bytes());
         let config = self.config.learners.train_config(algo, seed);
-        let stem = key.file_stem();
+        let stem = key.file_stem(&data_hash);
         let log_path = self.config.work_dir.join(format!("cells/{stem}.log.jsonl"));
         let mut log = BufWriter::new(File::create(&log_path).map_err(|e| Error::io(&log_path, e))?);
         let mut ctx = FitContext {
