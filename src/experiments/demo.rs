@@ -7,7 +7,6 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use clap::ValueEnum;
 use serde::{Deserialize, Serialize};
 
 use crate::data::eval::bias_removed;
@@ -158,7 +157,7 @@ pub fn run(
         short_hash(&std::fs::read(&train_path).map_err(|e| crate::Error::io(&train_path, e))?);
 
     let mut learned: Vec<(String, Box<dyn Policy>, f64)> = Vec::new();
-    for &algo in Algo::value_variants() {
+    for algo in Algo::STANDARD {
         status(&format!("training {}", algo.as_str()));
         let train_config = TrainConfig {
             algo,

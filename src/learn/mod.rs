@@ -41,6 +41,11 @@ pub enum Algo {
     /// A reference, not a learner: the policy network fitted to the recorded clean expert
     /// actions (what this policy class reaches on these states without confounding).
     Oracle,
+    /// A reference, not a learner: BC on the clean expert actions plus the recording's own
+    /// noise moved to other rows (a seeded permutation): the same label noise, none of its
+    /// dependence on the state. BC's error above it is the confounding's bias, its own
+    /// above the oracle's the label noise's variance.
+    Unconfounded,
 }
 
 impl Algo {
@@ -52,8 +57,19 @@ impl Algo {
             Algo::Residuil => "residuil",
             Algo::Tsls => "2sls",
             Algo::Oracle => "oracle",
+            Algo::Unconfounded => "unconfounded",
         }
     }
+
+    /// What a sweep and the demo train unless told: every algorithm but the unconfounded
+    /// reference (opt-in: one more BC fit per cell, and no grid before it had one).
+    pub const STANDARD: [Algo; 5] = [
+        Algo::Bc,
+        Algo::Doubil,
+        Algo::Residuil,
+        Algo::Tsls,
+        Algo::Oracle,
+    ];
 }
 
 pub use crate::nn::optim::DecayMode;

@@ -5,6 +5,9 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
+use rand::seq::SliceRandom;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::data::{Dataset, Recording};
@@ -17,6 +20,7 @@ use crate::learn::{bc, Algo, FitConfig, FitContext, FitReport, Rows, Stop};
 use crate::nn::nets::Normalizer;
 use crate::policy::file::PolicyMeta;
 use crate::policy::network::NetPolicy;
+use crate::seeds;
 
 /// Everything a training run needs besides the data.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -62,6 +66,21 @@ fn path_rows(d: &Dataset, normalizer: &Normalizer) -> Rows {
         obs: tch::Tensor::cat(&[&rows.obs, &rows.z], 1),
         ..rows
     }
+}
+
+/// The unconfounded reference's targets (rows x act_dim): each row's clean expert action
+/// plus the noise `a - a*` of another row, by a permutation seeded `seed`.
+fn unconfounded_actions(d: &Dataset, seed: u64) -> Vec<f64> {
+    let mut order: Vec<usize> = (0..d.len()).collect();
+    order.shuffle(&mut ChaCha8Rng::seed_from_u64(seed));
+    let k = d.act_dim;
+    let mut act = d.expert_act.clone();
+    for (i, &j) in order.iter().enumerate() {
+        for c in 0..k {
+            act[i * k + c] += d.act[j * k + c] - d.expert_act[j * k + c];
+        }
+    }
+    act
 }
 
 /// The instrument lag for a recording: `requested`, or its noise horizon, at least 1.
@@ -150,6 +169,21 @@ pub fn train(
             // The clean expert actions as targets, for training and validation alike.
             let clean = |d: &Dataset| Rows::new(&d.z, &d.obs, &d.expert_act, d.len(), &normalizer);
             let t = bc::train(&clean(&train), &clean(&val), &config.fit, "oracle", ctx)?;
+            (t.pi, vec![t.report], 0.0, 0)
+        }
+        Algo::Unconfounded => {
+            let rows = |d: &Dataset, stream: u64| {
+                let act =
+                    unconfounded_actions(d, seeds::derive(config.fit.seed, "unconfounded", stream));
+                Rows::new(&d.z, &d.obs, &act, d.len(), &normalizer)
+            };
+            let t = bc::train(
+                &rows(&train, 0),
+                &rows(&val, 1),
+                &config.fit,
+                "unconfounded",
+                ctx,
+            )?;
             (t.pi, vec![t.report], 0.0, 0)
         }
         Algo::Doubil => {

@@ -72,10 +72,11 @@ fn gain(policy: &NetPolicy) -> [f64; 2] {
     [at([1.0, 0.0]) - zero, at([0.0, 1.0]) - zero]
 }
 
-/// Gain errors `|K - K*|` of BC, DoubIL, ResiduIL, 2SLS and the oracle (BC on the clean
-/// expert actions) with linear policies, trained through the tool's pipeline on 120 LQG
+/// Gain errors `|K - K*|` of BC, DoubIL, ResiduIL, 2SLS, the oracle (BC on the clean
+/// expert actions) and the unconfounded reference (BC on clean actions plus the recorded
+/// noise of other rows) with linear policies, trained through the tool's pipeline on 120 LQG
 /// episodes (a sixth held out for validation) recorded under `noise`.
-fn gain_errors(noise: NoiseConfig, seed: u64) -> [f64; 5] {
+fn gain_errors(noise: NoiseConfig, seed: u64) -> [f64; 6] {
     let dir = tempfile::tempdir().unwrap();
     let data = common::lqg_recording(dir.path(), 120, noise, 10 * seed + 1);
     let k_star = LqgExpert::new(&LqgConfig::default()).gain;
@@ -85,6 +86,7 @@ fn gain_errors(noise: NoiseConfig, seed: u64) -> [f64; 5] {
         Algo::Residuil,
         Algo::Tsls,
         Algo::Oracle,
+        Algo::Unconfounded,
     ]
     .map(|algo| {
         let config = TrainConfig {
@@ -132,11 +134,13 @@ fn shared(sigma: f64, horizon: usize) -> NoiseConfig {
 // Tolerances come from 4 seeds (0..4) of each setting, measured with the settings above
 // by `measure_tolerances` below:
 //   H = 1, sigma 1: BC 1.54..1.66, DoubIL 0.056..0.138, ResiduIL 0.055..0.089,
-//                   2SLS 0.049..0.085, oracle 0.000
+//                   2SLS 0.049..0.085, oracle 0.000, unconfounded 0.037..0.106
 //   H = 2, sigma 1: BC 2.16..2.24, DoubIL 0.043..0.156, ResiduIL 0.075..0.121,
-//                   2SLS 0.069..0.126, oracle 0.000
-//   sigma 0:        BC, DoubIL and the oracle 0.000, ResiduIL at most 0.068, 2SLS at
-//                   most 0.047 (its ridge)
+//                   2SLS 0.069..0.126, oracle 0.000, unconfounded 0.036..0.121
+//   sigma 0:        BC, DoubIL, the oracle and unconfounded 0.000, ResiduIL at most
+//                   0.068, 2SLS at most 0.047 (its ridge)
+// The unconfounded reference has BC's label noise without its bias: near the IV
+// learners, never at the oracle's 0.
 // The tests run other seeds (100..103), so they check the claim out of sample. |K*| = 4.3.
 // (Before DoubIL's stage 1 modelled the path at H >= 2, rolling every step with BC as the
 // paper does, its H = 2 errors were 0.42..0.78.)
@@ -144,7 +148,7 @@ fn shared(sigma: f64, horizon: usize) -> NoiseConfig {
 #[test]
 fn h1_bc_is_biased_while_doubil_and_residuil_recover_the_expert() {
     for seed in 100..103 {
-        let [bc, doubil, residuil, tsls, oracle] = gain_errors(shared(1.0, 1), seed);
+        let [bc, doubil, residuil, tsls, oracle, unconfounded] = gain_errors(shared(1.0, 1), seed);
         assert!(bc > 1.2, "seed {seed}: BC gain error {bc} is not biased");
         assert!(doubil < 0.4, "seed {seed}: DoubIL gain error {doubil}");
         assert!(
@@ -153,6 +157,10 @@ fn h1_bc_is_biased_while_doubil_and_residuil_recover_the_expert() {
         );
         assert!(tsls < 0.25, "seed {seed}: 2SLS gain error {tsls}");
         assert!(oracle < 0.01, "seed {seed}: oracle gain error {oracle}");
+        assert!(
+            unconfounded < 0.3 && unconfounded > 0.005,
+            "seed {seed}: unconfounded gain error {unconfounded}"
+        );
     }
 }
 
@@ -162,7 +170,7 @@ fn h2_instruments_two_steps_back_recover_the_expert_too() {
     // correlation between the intermediate actions' noise and the instrument: at H = 2 it
     // removes most of BC's bias, not all (see doubil.rs). ResiduIL needs no such model.
     for seed in 100..103 {
-        let [bc, doubil, residuil, tsls, oracle] = gain_errors(shared(1.0, 2), seed);
+        let [bc, doubil, residuil, tsls, oracle, unconfounded] = gain_errors(shared(1.0, 2), seed);
         assert!(bc > 1.8, "seed {seed}: BC gain error {bc} is not biased");
         assert!(doubil < 0.5 * bc, "seed {seed}: DoubIL {doubil} vs BC {bc}");
         assert!(
@@ -171,6 +179,10 @@ fn h2_instruments_two_steps_back_recover_the_expert_too() {
         );
         assert!(tsls < 0.3, "seed {seed}: 2SLS gain error {tsls}");
         assert!(oracle < 0.01, "seed {seed}: oracle gain error {oracle}");
+        assert!(
+            unconfounded < 0.3 && unconfounded > 0.005,
+            "seed {seed}: unconfounded gain error {unconfounded}"
+        );
     }
 }
 
@@ -178,7 +190,7 @@ fn h2_instruments_two_steps_back_recover_the_expert_too() {
 fn without_noise_all_three_agree_on_the_expert() {
     for horizon in [1, 2] {
         let errors = gain_errors(shared(0.0, horizon), 100 + horizon as u64);
-        for (name, e) in ["BC", "DoubIL", "ResiduIL", "2SLS", "oracle"]
+        for (name, e) in ["BC", "DoubIL", "ResiduIL", "2SLS", "oracle", "unconfounded"]
             .iter()
             .zip(errors)
         {
@@ -251,8 +263,8 @@ fn measure_tolerances() {
         for seed in 0..4 {
             let e = gain_errors(shared(sigma, h), seed);
             println!(
-                "H={h} sigma={sigma} seed={seed} bc {:.3} doubil {:.3} residuil {:.3} 2sls {:.3} oracle {:.3}",
-                e[0], e[1], e[2], e[3], e[4]
+                "H={h} sigma={sigma} seed={seed} bc {:.3} doubil {:.3} residuil {:.3} 2sls {:.3} oracle {:.3} unconfounded {:.3}",
+                e[0], e[1], e[2], e[3], e[4], e[5]
             );
         }
     }

@@ -30,6 +30,7 @@ impl Learner {
             Learner::Algo(Algo::Residuil) => "ResiduIL",
             Learner::Algo(Algo::Tsls) => "2SLS",
             Learner::Algo(Algo::Oracle) => "oracle",
+            Learner::Algo(Algo::Unconfounded) => "unconfounded",
         }
     }
 }

@@ -140,7 +140,7 @@ impl SweepConfig {
             sigmas: vec![env.default_sigma()],
             sizes: vec![10, 20, 30, 40, 50],
             seeds: 4,
-            algos: Algo::value_variants().to_vec(),
+            algos: Algo::STANDARD.to_vec(),
             noise_horizon: 1,
             noise_dims: NoiseDims::Shared,
             noise_weights: UNIT_WEIGHTS,
