@@ -476,7 +476,7 @@ pub fn table(points: &[Point]) -> String {
             sigma_text(p.sigma)
         ));
         out.push_str(&format!(
-            "{:<9} {:>5} {:>18} {:>18} {:>18} {:>18} {:>18} {:>18} {:>14}\n",
+            "{:<12} {:>5} {:>18} {:>18} {:>18} {:>18} {:>18} {:>18} {:>14}\n",
             "",
             "seeds",
             "return tcn",
@@ -492,7 +492,7 @@ pub fn table(points: &[Point]) -> String {
         );
         for q in rows {
             out.push_str(&format!(
-                "{:<9} {:>5} {:>18} {:>18} {:>18} {:>18} {:>18} {:>18} {:>14}\n",
+                "{:<12} {:>5} {:>18} {:>18} {:>18} {:>18} {:>18} {:>18} {:>14}\n",
                 q.learner.label(),
                 if q.size.is_some() {
                     q.action_error_noisy.n.to_string()
