@@ -120,32 +120,27 @@ pub struct NoiseArgs {
     /// Weights W0,W1 of the newest draw and of each older one: a_t = pi(s_t) + W0 u_t +
     /// W1 (u_{t-1} + ... + u_{t-H}) (the paper's reference code, lander: 0.1,8).
     #[arg(long, value_parser = parse_weights, default_value = "1,1", allow_hyphen_values = true)]
-    noise_weights: Weights,
+    noise_weights: [f64; 2],
 }
 
-/// Two noise weights as `W0,W1`.
-#[derive(Debug, Clone, Copy)]
-pub struct Weights(pub [f64; 2]);
-
-/// Parses `W0,W1` (finite, >= 0).
-pub fn parse_weights(text: &str) -> std::result::Result<Weights, String> {
+/// Parses noise weights `W0,W1` (finite, >= 0).
+pub fn parse_weights(text: &str) -> std::result::Result<[f64; 2], String> {
     let numbers = text
         .split(',')
         .map(|w| w.trim().parse::<f64>().map_err(|e| format!("{w:?}: {e}")))
         .collect::<std::result::Result<Vec<_>, _>>()?;
-    match numbers[..] {
-        [w0, w1] if numbers.iter().all(|w| w.is_finite() && *w >= 0.0) => Ok(Weights([w0, w1])),
-        _ => Err(format!(
-            "want two finite weights >= 0 as W0,W1 (newest draw, older draws), got {text:?}"
-        )),
-    }
+    let [w0, w1] = numbers[..] else {
+        return Err(format!("want two weights as W0,W1, got {text:?}"));
+    };
+    crate::env::noise::check_weights(&[w0, w1])?;
+    Ok([w0, w1])
 }
 
 impl NoiseArgs {
     /// The noise for `env`, with its default sigma unless given.
     pub fn config(&self, env: EnvName) -> crate::Result<NoiseConfig> {
         let config = NoiseConfig {
-            weights: self.noise_weights.0,
+            weights: self.noise_weights,
             ..NoiseConfig::new(
                 self.sigma.unwrap_or(env.default_sigma()),
                 self.horizon,

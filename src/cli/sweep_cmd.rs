@@ -66,7 +66,8 @@ struct RunArgs {
     /// Number of dataset seeds (0, 1, ...) [default: 4].
     #[arg(long)]
     seeds: Option<usize>,
-    /// The learners to train in each cell [default: all].
+    /// The learners to train in each cell [default: bc doubil residuil 2sls oracle; the
+    /// unconfounded reference is opt-in].
     #[arg(long, value_enum, num_args = 1..)]
     algos: Vec<crate::learn::Algo>,
     /// Noise scales sigma [default: 3 for half-cheetah, 2 for ant, 0.5 for lander, 1 for lqg].
@@ -81,7 +82,7 @@ struct RunArgs {
     /// Weights W0,W1 of the newest draw and of each older one: a_t = pi(s_t) + W0 u_t +
     /// W1 (u_{t-1} + ... + u_{t-H}) (the paper's reference code, lander: 0.1,8).
     #[arg(long, value_parser = super::parse_weights, default_value = "1,1", allow_hyphen_values = true)]
-    noise_weights: super::Weights,
+    noise_weights: [f64; 2],
     /// Instrument lag H of the learners (default: the noise horizon).
     #[arg(long = "lag", alias = "horizon")]
     lag: Option<usize>,
@@ -189,7 +190,7 @@ fn run_cells(args: RunArgs) -> anyhow::Result<()> {
         },
         noise_horizon: args.noise_horizon,
         noise_dims: args.noise_dims,
-        noise_weights: args.noise_weights.0,
+        noise_weights: args.noise_weights,
         learners: LearnerSettings {
             horizon: args.lag,
             fit: args.learner.fit,

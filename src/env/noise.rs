@@ -60,6 +60,16 @@ pub(crate) fn is_unit(weights: &[f64; 2]) -> bool {
     *weights == UNIT_WEIGHTS
 }
 
+/// Refuses weights that are not finite and >= 0.
+pub fn check_weights(weights: &[f64; 2]) -> std::result::Result<(), String> {
+    if weights.iter().all(|w| w.is_finite() && *w >= 0.0) {
+        return Ok(());
+    }
+    Err(format!(
+        "noise weights must be finite and >= 0 (W0 for the newest draw, W1 for the older ones), got {weights:?}"
+    ))
+}
+
 impl NoiseConfig {
     /// Noise of scale `sigma` over `horizon` past draws, plain sum.
     pub const fn new(sigma: f64, horizon: usize, dims: NoiseDims) -> Self {
@@ -91,13 +101,7 @@ impl NoiseConfig {
                 self.horizon
             )));
         }
-        if !self.weights.iter().all(|w| w.is_finite() && *w >= 0.0) {
-            return Err(Error::Invalid(format!(
-                "noise weights must be finite and >= 0, got {:?}",
-                self.weights
-            )));
-        }
-        Ok(())
+        check_weights(&self.weights).map_err(Error::Invalid)
     }
 
     /// Variance of the summed noise per dimension: `(w_0^2 + H w_1^2) sigma^2`.
@@ -245,8 +249,8 @@ mod tests {
     #[test]
     fn mean_variance_and_autocorrelation_match_the_process() {
         // The plain sum at three horizons, and the reference lander's weights (0.1 on the
-        // newest draw, 8 on the older ones), where the correlation at lag 1 is near 1 - 1/H
-        // of the older draws' share rather than H / (H + 1).
+        // newest draw, 8 on the older ones), whose correlation at lag k <= H is
+        // (w0 w1 + (H - k) w1^2) / (w0^2 + H w1^2): 0.0125 at H = 1, 0.67 at H = 3, lag 1.
         let weighted = [0.1, 8.0];
         for (horizon, weights) in [
             (0, UNIT_WEIGHTS),

@@ -182,6 +182,7 @@ impl SweepConfig {
         if let Some(s) = self.sigmas.iter().find(|s| !(s.is_finite() && **s >= 0.0)) {
             return bad(format!("sigma must be finite and >= 0, got {s}"));
         }
+        crate::env::noise::check_weights(&self.noise_weights).map_err(Error::Invalid)?;
         if let Some(n) = self.sizes.iter().find(|&&n| n < 2) {
             return bad(format!(
                 "a training set needs at least 2 episodes (one is held out for validation), got size {n}"
