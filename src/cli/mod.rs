@@ -139,14 +139,12 @@ pub fn parse_weights(text: &str) -> std::result::Result<[f64; 2], String> {
 impl NoiseArgs {
     /// The noise for `env`, with its default sigma unless given.
     pub fn config(&self, env: EnvName) -> crate::Result<NoiseConfig> {
-        let config = NoiseConfig {
-            weights: self.noise_weights,
-            ..NoiseConfig::new(
-                self.sigma.unwrap_or(env.default_sigma()),
-                self.horizon,
-                self.noise_dims,
-            )
-        };
+        let config = NoiseConfig::new(
+            self.sigma.unwrap_or(env.default_sigma()),
+            self.horizon,
+            self.noise_dims,
+        )
+        .with_weights(self.noise_weights);
         config.validate()?;
         Ok(config)
     }

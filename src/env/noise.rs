@@ -81,6 +81,11 @@ impl NoiseConfig {
         }
     }
 
+    /// The same noise with the draws weighted `weights` (newest, older).
+    pub const fn with_weights(self, weights: [f64; 2]) -> Self {
+        NoiseConfig { weights, ..self }
+    }
+
     /// No noise at all.
     pub fn none() -> Self {
         NoiseConfig::new(0.0, 0, NoiseDims::Shared)
@@ -260,10 +265,8 @@ mod tests {
             (3, weighted),
         ] {
             let sigma = 1.5;
-            let config = NoiseConfig {
-                weights,
-                ..NoiseConfig::new(sigma, horizon, NoiseDims::Independent)
-            };
+            let config =
+                NoiseConfig::new(sigma, horizon, NoiseDims::Independent).with_weights(weights);
             let runs = samples(config, EPISODES, LEN);
             let all: Vec<f64> = runs.iter().flatten().map(|n| n[0]).collect();
             let count = all.len() as f64;
@@ -303,19 +306,13 @@ mod tests {
         let text = serde_json::to_string(&plain).unwrap();
         assert!(!text.contains("weights"), "{text}");
         assert_eq!(serde_json::from_str::<NoiseConfig>(&text).unwrap(), plain);
-        let weighted = NoiseConfig {
-            weights: [0.1, 8.0],
-            ..plain
-        };
+        let weighted = plain.with_weights([0.1, 8.0]);
         let text = serde_json::to_string(&weighted).unwrap();
         assert_eq!(
             serde_json::from_str::<NoiseConfig>(&text).unwrap(),
             weighted
         );
-        let negative = NoiseConfig {
-            weights: [-1.0, 1.0],
-            ..plain
-        };
+        let negative = plain.with_weights([-1.0, 1.0]);
         assert!(negative.validate().is_err());
     }
 

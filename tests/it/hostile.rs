@@ -49,7 +49,6 @@ fn lqg_recording(dir: &Path, episodes: usize) -> PathBuf {
     path
 }
 
-/// Waits for `path` to exist, at most 60 s.
 /// Waits (at most 60 s) until `ready`; `what` names what is awaited.
 fn wait_until(what: &str, ready: impl Fn() -> bool) {
     let start = Instant::now();
@@ -62,6 +61,7 @@ fn wait_until(what: &str, ready: impl Fn() -> bool) {
     }
 }
 
+/// Waits for `path` to exist, at most 60 s.
 fn wait_for(path: &Path) {
     wait_until(&format!("{} appearing", path.display()), || path.exists());
 }

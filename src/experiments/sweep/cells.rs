@@ -206,14 +206,12 @@ pub struct Row {
 impl Row {
     /// The noise of the cell's demonstrations and TCN evaluation.
     pub fn noise(&self) -> NoiseConfig {
-        NoiseConfig {
-            weights: self.setup.noise_weights,
-            ..NoiseConfig::new(
-                self.key.sigma,
-                self.setup.noise_horizon,
-                self.setup.noise_dims,
-            )
-        }
+        NoiseConfig::new(
+            self.key.sigma,
+            self.setup.noise_horizon,
+            self.setup.noise_dims,
+        )
+        .with_weights(self.setup.noise_weights)
     }
 
     /// Refuses a row with a non-finite score (JSON has no NaN).

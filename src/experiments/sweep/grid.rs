@@ -211,10 +211,8 @@ impl SweepConfig {
 
     /// The confounding noise at scale `sigma`.
     pub fn noise(&self, sigma: f64) -> NoiseConfig {
-        NoiseConfig {
-            weights: self.noise_weights,
-            ..NoiseConfig::new(sigma, self.noise_horizon, self.noise_dims)
-        }
+        NoiseConfig::new(sigma, self.noise_horizon, self.noise_dims)
+            .with_weights(self.noise_weights)
     }
 
     /// Every cell of the sweep, in the order that numbers them for sharding: per sigma,
