@@ -142,8 +142,9 @@ fn train_and_save(
     let bar = progress(config.fit.steps as u64, config.algo.as_str());
     let mut ctx = FitContext {
         log: Some(log),
-        progress: &|stage, step, _total, val| {
+        progress: &|stage, step, total, val| {
             bar.set_prefix(stage.to_string());
+            bar.set_length(total as u64);
             bar.set_position(step as u64);
             bar.set_message(format!(
                 "val {:.4} (bc mse {:.4})",
@@ -182,6 +183,20 @@ fn train_and_save(
                 "{:<14} {:>6} steps ({}), kept step {} with val {:.5} (bc mse {:.5}), {:.1} s, {:.3} ms/step",
                 s.stage, s.steps, s.stop, s.best_step, s.best.objective, s.best.bc_mse, s.wall_s, s.ms_per_step
             );
+            if let Some(path) = &s.path {
+                let c = &path.candidates;
+                outln!(
+                    "{:<14} chose {:.0} passes, the fewest within one standard error of the best ({:.0} passes, val {:.5}); tried {}",
+                    "",
+                    c[path.chosen].epochs,
+                    c[path.best].epochs,
+                    c[path.best].objective,
+                    c.iter()
+                        .map(|c| format!("{:.0}: {:.5} ± {:.5}", c.epochs, c.objective, c.se))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                );
+            }
         }
         if outcome.fresh_states > 0 {
             outln!(

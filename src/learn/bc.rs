@@ -4,9 +4,7 @@
 
 use tch::{nn, Device, Tensor};
 
-use super::{
-    fit, mse, seeded_init, FitConfig, FitContext, FitReport, Learner, Rows, Select, Validation,
-};
+use super::{fit, mse, seeded_init, FitConfig, FitContext, FitReport, Learner, Rows, Select};
 use crate::error::Result;
 use crate::nn::nets::Mlp;
 use crate::nn::optim::Adam;
@@ -37,13 +35,15 @@ impl Learner for Bc<'_> {
         Ok(loss.double_value(&[]))
     }
 
-    fn validate(&self) -> Validation {
-        let bc_mse =
-            tch::no_grad(|| mse(&self.pi.forward(&self.val.obs), &self.val.act).double_value(&[]));
-        Validation {
-            objective: bc_mse,
-            bc_mse,
-        }
+    /// Held-out squared error per row, summed over action dimensions.
+    fn objective_rows(&self) -> Tensor {
+        (self.pi.forward(&self.val.obs) - &self.val.act)
+            .square()
+            .sum_dim_intlist(Some(&[1i64][..]), false, tch::Kind::Float)
+    }
+
+    fn val(&self) -> &Rows {
+        self.val
     }
 
     fn policy(&mut self) -> &mut Mlp {

@@ -16,12 +16,12 @@
 //! linear-Gaussian systems the resimulation is then exact.
 //!
 //! Stage 2 minimises the projected error `E_z[(E[a_t - pi(s_t) | z])^2]` with the
-//! double-sample loss, plus a penalty on the conditional variance of the policy:
+//! double-sample loss (optionally plus penalties, both off by default):
 //!
 //! ```text
 //! L = mean_rows( stopgrad(mean_A pi(s~) - a) . (mean_B pi(s~) - a) )      double sample
 //!   + mu mean_rows Var_k pi(s~_k)                                         E[Var(pi(s~) | z)]
-//!   + lambda mean_rows |pi(s_t) - a|^2                                    BC anchor (off)
+//!   + lambda mean_rows |pi(s_t) - a|^2                                    BC anchor
 //! ```
 //!
 //! with A and B disjoint random halves of the K samples: the first term's gradient is an
@@ -31,29 +31,28 @@
 //! see any change of `pi` whose conditional mean given the instrument vanishes (the
 //! problem is ill-posed), and on a finite set of rows an MLP can drive the double-sample
 //! loss down by fitting each row's recorded noise through its fixed fresh samples: the
-//! training loss keeps falling while the held-out projected error rises (measured on
-//! half-cheetah at sigma 3, 50 demonstrations, from a fresh network: 109 -> 133 over 50k
-//! steps, action error 142; the reference implementation's 1e7). BC's bias `E[u | s]` lies
-//! mostly in those unseen directions (the instrument sees about 7% of its variance there),
-//! so every stabiliser centred on BC keeps most of it: a BC anchor of 0.1 kept 62-75%, and
-//! early stopping on the noisy held-out projected error returned the BC warm start. What
-//! is used instead, each measured on 2-4 dataset seeds:
-//! - a fresh network (not the BC weights): what the instrument cannot see stays near the
-//!   initial, small outputs rather than at BC's;
-//! - the conditional-variance penalty `mu`: `mu = 1` makes the first two terms the
-//!   one-sample loss `E|pi(s~) - a|^2`, which smooths `pi` over the spread of `P(s | z)`,
-//!   exactly the noise-driven variation that carries BC's bias; it scales with the noise
-//!   (no penalty without it). On half-cheetah at 50 demonstrations: sigma 3 action error
-//!   6.6 (mu 0), 2.2 (0.5), 2.0 (1), BC 24.5; sigma 0.5 0.54 (0), 0.63 (0.5), 0.68 (1),
-//!   BC 1.21, with returns under the noise 860, 1020, 560 (BC 120): 0.5 is the default;
-//! - a fixed budget of passes over the rows (`stage2_epochs`, Landweber-style: the number
-//!   of iterations is the regulariser; 30 epochs at sigma 3 gave 2.0 against 2.85 for 60,
-//!   and at 10 demonstrations 2.6 against 8.4 for the same number of steps as at 50) and
-//!   the average of the weights over its second half, not a selection by the noisy
-//!   held-out objective.
+//! training loss keeps falling while the held-out projected error rises (the reference
+//! implementation's 1e7 action error). BC's bias `E[u | s]` lies mostly in those unseen
+//! directions (on half-cheetah at sigma 3 the instrument sees about 7% of its variance), so
+//! every stabiliser centred on BC keeps most of it: a BC anchor of 0.1 kept 62-75%, and
+//! early stopping from the BC weights returned the warm start. The regulariser is instead
+//! the number of steps from a fresh network (what the instrument cannot see stays near its
+//! small initial outputs), chosen from the data by the ladder of [`super::path`]: budgets
+//! of 1, 2, 4, ... passes, each ending in the average of its second half, the smallest
+//! within one standard error of the best held-out projected error kept. A fixed budget
+//! (30 passes, the earlier default) and the conditional-variance penalty `mu` (0.5) were a
+//! regularisation of fixed strength that did not shrink with the data: on the LQG system a
+//! linear DoubIL stayed at BC's error, and on half-cheetah at sigma 0.5 the share of BC's
+//! bias removed did not grow from 50 to 200 demonstrations. Measured with the ladder and
+//! `mu = 0` (one dataset each; action error on held-out episodes, `causil train` then
+//! `causil eval --test`): LQG linear 0.0079 (BC 0.161; 30 passes with `mu = 0.5`: 0.136),
+//! LQG MLP 0.011 (BC 0.189, before 0.081); half-cheetah sigma 3, 50 demonstrations 1.62
+//! (chose 1 pass; before 2.0-2.2, BC 24.5), sigma 0.5 0.59 (chose 32 passes, return under
+//! the noise 892; before 0.63 and 619); the lander at sigma 1, 80 demonstrations 0.195 (BC
+//! 0.292).
 //!
 //! The fit loop's guard (held-out BC error grown tenfold) still stops a run gone astray.
-//! The paper's stage 2 is `--variance 0 --stage2-init bc --doubil-select best`.
+//! The paper's stage 2 is `--stage2-init bc --doubil-select best`.
 
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -62,7 +61,6 @@ use tch::{nn, Device, Kind, Tensor};
 use super::bc::{self, Trained};
 use super::{
     fit, matrix, mse, seeded_init, FitConfig, FitContext, FitReport, Learner, Rows, Select,
-    Validation,
 };
 use crate::env::noise::{NoiseConfig, NoiseDims, Tcn};
 use crate::env::Env;
@@ -86,27 +84,27 @@ pub struct DoubilConfig {
     /// bias, 62-75% at 0.1 on half-cheetah at sigma 3).
     #[arg(long, default_value_t = 0.0)]
     pub anchor: f64,
-    /// Weight of the conditional-variance penalty `E[Var(pi(s~) | z)]` in stage 2: smooths
-    /// the policy over the noise-driven spread of the state, where BC's bias lives (1: the
-    /// one-sample loss `E|pi(s~) - a|^2`; 0: the paper's pure double-sample loss).
-    #[arg(long, default_value_t = 0.5)]
+    /// Weight of the conditional-variance penalty `E[Var(pi(s~) | z)]` in stage 2 (1: the
+    /// one-sample loss `E|pi(s~) - a|^2`; 0, the default: the paper's pure double-sample
+    /// loss). A penalty of fixed weight is a bias that does not shrink with the data.
+    #[arg(long, default_value_t = 0.0)]
     pub variance: f64,
-    /// Passes of stage 2 over the training rows (its step budget; stage 1 takes the
-    /// shared `--steps`).
-    #[arg(long, default_value_t = 30)]
+    /// Passes of stage 2 over the training rows: the largest budget of the ladder (with
+    /// `--doubil-select path`), or the budget (otherwise). Stage 1 takes the shared `--steps`.
+    #[arg(long, default_value_t = 512)]
     pub stage2_epochs: usize,
     /// Where stage 2 starts: a fresh network (what the instrument cannot see stays near
     /// its small initial outputs), or stage 1's BC weights (the paper; keeps BC's bias there).
     #[arg(long, value_enum, default_value = "fresh")]
     pub stage2_init: Stage2Init,
-    /// Which stage-2 weights DoubIL returns: the average over the second half of its
-    /// budget, or the best by the held-out projected error (too noisy to rank them: at sigma
-    /// 3 its noise is as large as the differences).
+    /// Which stage-2 weights DoubIL returns: the ladder's choice of budget by the held-out
+    /// projected error (one-standard-error rule), the average over the second half of the
+    /// whole budget, or the best single validation (too noisy to rank weights).
     #[arg(
         id = "doubil_select",
         long = "doubil-select",
         value_enum,
-        default_value = "average"
+        default_value = "path"
     )]
     pub select: Select,
 }
@@ -126,10 +124,10 @@ impl Default for DoubilConfig {
         DoubilConfig {
             samples: 4,
             anchor: 0.0,
-            variance: 0.5,
-            stage2_epochs: 30,
+            variance: 0.0,
+            stage2_epochs: 512,
             stage2_init: Stage2Init::Fresh,
-            select: Select::Average,
+            select: Select::Path,
         }
     }
 }
@@ -331,32 +329,29 @@ impl Learner for Stage2<'_> {
     }
 
     /// The objective is the held-out projected error, estimated without bias by the
-    /// U-statistic over all pairs of samples: `mean_rows |E^[pi | z] - a|^2` where the square
+    /// U-statistic over all pairs of samples: per row `|E^[pi | z] - a|^2` where the square
     /// of the conditional mean is `((sum_k pi_k)^2 - sum_k pi_k^2) / (K (K - 1))`.
-    fn validate(&self) -> Validation {
-        tch::no_grad(|| {
-            let (n, k, d) = {
-                let s = self.val_fresh.size();
-                (s[0], s[1], s[2])
-            };
-            let p = self
-                .pi
-                .forward(&self.val_fresh.reshape(&[n * k, d]))
-                .view([n, k, -1]);
-            let sum = p.sum_dim_intlist(Some(&[1i64][..]), false, Kind::Float);
-            let sum_sq = p
-                .square()
-                .sum_dim_intlist(Some(&[1i64][..]), false, Kind::Float);
-            let mean_sq = (sum.square() - sum_sq) / (k * (k - 1)) as f64;
-            let a = &self.val.act;
-            let per_dim: Tensor = mean_sq - (a * (&sum / k as f64)) * 2.0 + a.square();
-            let objective = per_dim
-                .sum_dim_intlist(Some(&[1i64][..]), false, Kind::Float)
-                .mean(Kind::Float)
-                .double_value(&[]);
-            let bc_mse = mse(&self.pi.forward(&self.val.obs), a).double_value(&[]);
-            Validation { objective, bc_mse }
-        })
+    fn objective_rows(&self) -> Tensor {
+        let (n, k, d) = {
+            let s = self.val_fresh.size();
+            (s[0], s[1], s[2])
+        };
+        let p = self
+            .pi
+            .forward(&self.val_fresh.reshape(&[n * k, d]))
+            .view([n, k, -1]);
+        let sum = p.sum_dim_intlist(Some(&[1i64][..]), false, Kind::Float);
+        let sum_sq = p
+            .square()
+            .sum_dim_intlist(Some(&[1i64][..]), false, Kind::Float);
+        let mean_sq = (sum.square() - sum_sq) / (k * (k - 1)) as f64;
+        let a = &self.val.act;
+        let per_dim: Tensor = mean_sq - (a * (&sum / k as f64)) * 2.0 + a.square();
+        per_dim.sum_dim_intlist(Some(&[1i64][..]), false, Kind::Float)
+    }
+
+    fn val(&self) -> &Rows {
+        self.val
     }
 
     fn policy(&mut self) -> &mut Mlp {

@@ -6,6 +6,7 @@
 
 pub mod bc;
 pub mod doubil;
+pub mod path;
 pub mod residuil;
 pub mod sac;
 pub mod train;
@@ -208,6 +209,9 @@ pub struct Rows {
     pub obs: Tensor,
     /// Recorded (noisy) actions `a_t` (n x act_dim).
     pub act: Tensor,
+    /// The expert's clean actions `a*_t` (n x act_dim), where the recording holds them: for
+    /// the log's diagnostic error only; no objective and no selection sees them.
+    pub expert: Option<Tensor>,
 }
 
 impl Rows {
@@ -219,6 +223,16 @@ impl Rows {
             z: normalizer.forward(&matrix(z, n as i64, obs_dim)),
             obs: normalizer.forward(&matrix(obs, n as i64, obs_dim)),
             act: matrix(act, n as i64, act_dim),
+            expert: None,
+        }
+    }
+
+    /// These rows with the expert's clean actions (`expert`: n x act_dim, row-major).
+    pub fn with_expert(self, expert: &[f64]) -> Rows {
+        let (n, d) = (self.act.size()[0], self.act.size()[1]);
+        Rows {
+            expert: Some(matrix(expert, n, d)),
+            ..self
         }
     }
 
@@ -256,6 +270,11 @@ const RIDGE: f64 = 1e-3;
 /// the conditional mean; cheap and independent of any adversary, which makes it a fair
 /// yardstick across checkpoints.
 pub(crate) fn projected_error(z: &Tensor, r: &Tensor) -> f64 {
+    projected_rows(z, r).mean(Kind::Double).double_value(&[])
+}
+
+/// The rows' terms `|Phi_i beta|^2` (n, f64) of [`projected_error`].
+pub(crate) fn projected_rows(z: &Tensor, r: &Tensor) -> Tensor {
     let n = z.size()[0];
     let phi = Tensor::cat(
         &[
@@ -273,8 +292,6 @@ pub(crate) fn projected_error(z: &Tensor, r: &Tensor) -> f64 {
     phi.matmul(&beta)
         .square()
         .sum_dim_intlist(Some(&[1i64][..]), false, Kind::Double)
-        .mean(Kind::Double)
-        .double_value(&[])
 }
 
 /// Draws minibatch indices from a seeded stream (so runs repeat whatever else uses
@@ -322,16 +339,48 @@ pub struct Validation {
     pub objective: f64,
     /// Mean squared error of the policy against the recorded actions, held out.
     pub bc_mse: f64,
+    /// Mean squared error against the expert's clean actions on the held-out rows, where
+    /// the recording holds them: a diagnostic that no stopping or selection sees.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub expert_mse: Option<f64>,
 }
 
 /// What one learner implements for the fit loop.
 pub(crate) trait Learner {
     /// One optimisation step on the minibatch `idx` (int64, batch); the training loss.
     fn step(&mut self, idx: &Tensor) -> Result<f64>;
-    /// Validates on the held-out rows.
-    fn validate(&self) -> Validation;
+    /// The learner's held-out objective, row by row (n_val): its mean is the objective,
+    /// and paired differences between two weights give the standard error that
+    /// [`Select::Path`] needs.
+    fn objective_rows(&self) -> Tensor;
+    /// The held-out rows.
+    fn val(&self) -> &Rows;
     /// The policy network.
     fn policy(&mut self) -> &mut Mlp;
+}
+
+/// Validates `learner` on its held-out rows: the validation and the objective's rows (n_val).
+fn validate(learner: &mut dyn Learner) -> (Validation, Tensor) {
+    tch::no_grad(|| {
+        let rows = learner.objective_rows().to_kind(Kind::Double);
+        let objective = rows.mean(Kind::Double).double_value(&[]);
+        let (bc_mse, expert_mse) = {
+            let val = learner.val();
+            let (obs, act) = (val.obs.shallow_clone(), val.act.shallow_clone());
+            let expert = val.expert.as_ref().map(Tensor::shallow_clone);
+            let pred = learner.policy().forward(&obs);
+            (
+                mse(&pred, &act).double_value(&[]),
+                expert.map(|e| mse(&pred, &e).double_value(&[])),
+            )
+        };
+        let val = Validation {
+            objective,
+            bc_mse,
+            expert_mse,
+        };
+        (val, rows)
+    })
 }
 
 /// Why a fit stopped.
@@ -377,6 +426,9 @@ pub struct FitReport {
     pub wall_s: f64,
     /// Milliseconds per gradient step, over the whole run.
     pub ms_per_step: f64,
+    /// With [`Select::Path`]: the budgets tried, their held-out scores and the one kept.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub path: Option<path::PathChoice>,
 }
 
 /// Where a fit reports: a JSON-lines log, a progress callback, and the Ctrl-C flag.
@@ -414,6 +466,11 @@ pub enum Select {
     /// (tail or Polyak averaging): no noisy selection, and the averaging cancels the
     /// gradient noise that drives an ill-posed objective along its flat directions.
     Average,
+    /// A ladder of budgets, 1, 2, 4, ... passes over the rows up to the step budget, each
+    /// ending in the average over its second half; keeps the smallest budget whose held-out
+    /// objective is within one standard error of the best (see [`path`]). The amount of
+    /// regularisation is chosen from the data and fades as they grow.
+    Path,
 }
 
 /// Steps between two weight snapshots of [`Select::Average`].
@@ -485,13 +542,30 @@ struct LogRow<'a> {
     train_loss: f64,
     val_objective: f64,
     val_bc_mse: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    val_expert_mse: Option<f64>,
+    /// For a candidate of [`Select::Path`]: its budget in passes (the row scores its
+    /// tail average, not the current weights).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    candidate_epochs: Option<f64>,
     elapsed_s: f64,
 }
 
+impl FitContext<'_> {
+    fn write(&mut self, row: &LogRow<'_>) -> Result<()> {
+        if let Some(log) = self.log.as_mut() {
+            let line = serde_json::to_string(row).map_err(|e| Error::Invalid(e.to_string()))?;
+            writeln!(log, "{line}").map_err(|e| Error::io("training log", e))?;
+        }
+        Ok(())
+    }
+}
+
 /// The fit loop: minibatch steps, validation every `val_every` steps, and at the end the
-/// weights `select` picks: the best by validation objective, or the average over the
-/// second half of the budget. A run that diverges (non-finite loss, held-out BC error
-/// grown [`ASTRAY`]-fold) returns the best weights before that in either mode.
+/// weights `select` picks: the best by validation objective, the average over the second
+/// half of the budget, or the choice of a ladder of budgets ([`Select::Path`]). A run that
+/// diverges (non-finite loss, held-out BC error grown [`ASTRAY`]-fold) returns the best
+/// weights before that (the ladder's choice among the budgets it completed).
 pub(crate) fn fit(
     learner: &mut dyn Learner,
     n_rows: usize,
@@ -521,7 +595,7 @@ pub(crate) fn fit(
     );
     // The untrained network is no candidate: the first validation replaces it (on a few
     // noisy episodes it can score better than any trained one, and would be returned).
-    let mut best = (learner.validate(), 0usize, learner.policy().export());
+    let mut best = (validate(learner).0, 0usize, learner.policy().export());
     let mut best_bc = f64::INFINITY;
     let mut since_best = 0;
     let mut loss_sum = 0.0;
@@ -529,6 +603,8 @@ pub(crate) fn fit(
     let mut steps = 0;
     let mut average = WeightAverage::new();
     let average_from = config.steps / 2;
+    let mut ladder =
+        (select == Select::Path).then(|| path::Ladder::new(n_rows, config.batch, config.steps));
     while steps < config.steps {
         if ctx.interrupted.load(Ordering::Relaxed) {
             stop = Stop::Interrupted;
@@ -544,22 +620,54 @@ pub(crate) fn fit(
         if select == Select::Average && steps > average_from && steps % AVERAGE_EVERY == 0 {
             average.add(&learner.policy().export());
         }
+        if let Some(ladder) = ladder.as_mut() {
+            let (snapshot, budget_ends) = ladder.after_step(steps);
+            if snapshot {
+                ladder.add(&learner.policy().export());
+            }
+            if budget_ends {
+                let current = learner.policy().export();
+                let tail = ladder.average(&current).unwrap_or_else(|| current.clone());
+                learner.policy().import(&tail)?;
+                let (val, rows) = validate(learner);
+                learner.policy().import(&current)?;
+                ctx.write(&LogRow {
+                    stage,
+                    step: steps,
+                    train_loss: f64::NAN,
+                    val_objective: val.objective,
+                    val_bc_mse: val.bc_mse,
+                    val_expert_mse: val.expert_mse,
+                    candidate_epochs: Some(steps as f64 * config.batch as f64 / n_rows as f64),
+                    elapsed_s: start.elapsed().as_secs_f64(),
+                })?;
+                let finite = val.objective.is_finite() && val.bc_mse.is_finite();
+                if finite {
+                    ladder.record(steps, val, rows, tail);
+                }
+                if !finite {
+                    stop = Stop::Diverged;
+                    break;
+                }
+                if ladder.settled() && steps < config.steps {
+                    stop = Stop::EarlyStopped;
+                    break;
+                }
+            }
+        }
         if steps % val_every == 0 || steps == config.steps {
-            let val = learner.validate();
-            let row = LogRow {
+            let (val, _) = validate(learner);
+            ctx.write(&LogRow {
                 stage,
                 step: steps,
                 train_loss: loss_sum / val_every as f64,
                 val_objective: val.objective,
                 val_bc_mse: val.bc_mse,
+                val_expert_mse: val.expert_mse,
+                candidate_epochs: None,
                 elapsed_s: start.elapsed().as_secs_f64(),
-            };
+            })?;
             loss_sum = 0.0;
-            if let Some(log) = ctx.log.as_mut() {
-                let line =
-                    serde_json::to_string(&row).map_err(|e| Error::Invalid(e.to_string()))?;
-                writeln!(log, "{line}").map_err(|e| Error::io("training log", e))?;
-            }
             (ctx.progress)(stage, steps, config.steps, &val);
             if !val.objective.is_finite() || val.bc_mse.is_nan() || val.bc_mse > ASTRAY * best_bc {
                 stop = Stop::Diverged;
@@ -578,17 +686,26 @@ pub(crate) fn fit(
             }
         }
     }
-    // The average of a finished (or interrupted) run; the best weights otherwise.
-    let averaged = match (select, stop) {
-        (Select::Average, Stop::Finished | Stop::Interrupted) => average.mean(&best.2),
-        _ => None,
-    };
-    let (kept_step, kept) = match averaged {
-        Some(layers) => {
-            learner.policy().import(&layers)?;
-            (steps, learner.validate())
+    let mut path = None;
+    let (kept_step, kept) = match (select, stop) {
+        // The average of a finished (or interrupted) run.
+        (Select::Average, Stop::Finished | Stop::Interrupted) if average.count > 0 => {
+            learner
+                .policy()
+                .import(&average.mean(&best.2).expect("one snapshot"))?;
+            (steps, validate(learner).0)
         }
-        None => {
+        // The ladder's choice among the budgets it completed, however it stopped.
+        (Select::Path, _) if ladder.as_ref().is_some_and(|l| l.choice().is_some()) => {
+            let (step, val, layers, choice) = ladder
+                .take()
+                .and_then(path::Ladder::into_chosen)
+                .expect("a candidate");
+            learner.policy().import(&layers)?;
+            path = Some(choice);
+            (step, val)
+        }
+        _ => {
             learner.policy().import(&best.2)?;
             (best.1, best.0)
         }
@@ -608,5 +725,6 @@ pub(crate) fn fit(
         stop,
         wall_s,
         ms_per_step: 1e3 * wall_s / steps.max(1) as f64,
+        path,
     })
 }

@@ -11,19 +11,23 @@
 //! its outputs, and the policy's loss may carry a BC term (off by default).
 //!
 //! Regularisation, as for DoubIL's stage 2 (see there for why not towards BC): the policy
-//! starts from a fresh network, the game runs a fixed budget of passes over the rows
-//! (`game_epochs`) and returns the average of the policy's weights over the second half.
-//! Measured on half-cheetah at 50 demonstrations (4 dataset seeds): at sigma 3 the
-//! action error is 2.7 after 30 epochs against 4.4 after 60 and 13-16 after 140 (BC
-//! 24.5); at sigma 0.5, 0.91 (30), 0.84 (60), 1.01 (15), BC 1.21. The paper's BC term of
-//! 0.05 pulls the policy towards BC's biased `E[a | s]`; its selection, the best held-out
-//! projected error (`--residuil-select best`), is as noisy as DoubIL's.
+//! starts from a fresh network and the number of game steps is chosen by the ladder of
+//! [`super::path`] on the held-out projected error (a ridge regression of the residuals on
+//! the instrument, [`super::projected_error`]). The learning rate is 5e-4, ten times the
+//! paper's: with the paper's 5e-5 and OAdam's `beta2 = 0.01` (nearly sign descent) a
+//! linear policy on the LQG system needs 512 passes to reach the truth (0.0136, BC 0.161),
+//! at 5e-4 it is there in 128 (0.0014); on half-cheetah at sigma 3 (50 demonstrations) 5e-4
+//! chose 4 passes, action error 1.74 (BC 24.5; the fixed 30 passes at 5e-5, 2.7), where
+//! the held-out objective's minimum, 16 passes, scores 3.3: the one-standard-error rule
+//! keeps the smaller budget. The paper's BC term of 0.05 pulls the policy towards BC's
+//! biased `E[a | s]`; its selection, the best single validation (`--residuil-select
+//! best`), is as noisy as DoubIL's.
 
 use serde::{Deserialize, Serialize};
 use tch::{nn, Device, Kind, Tensor};
 
 use super::bc::Trained;
-use super::{fit, seeded_init, FitConfig, FitContext, Learner, Rows, Select, Validation};
+use super::{fit, seeded_init, FitConfig, FitContext, Learner, Rows, Select};
 use crate::error::{Error, Result};
 use crate::nn::nets::{Mlp, NetConfig};
 use crate::nn::optim::{OAdam, OAdamConfig};
@@ -33,8 +37,10 @@ use crate::seeds;
 /// shape, validation and seed, but not the steps, Adam learning rate or weight decay.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, clap::Args)]
 pub struct ResiduilConfig {
-    /// OAdam learning rate of both players (paper: 5e-5).
-    #[arg(long, default_value_t = 5e-5)]
+    /// OAdam learning rate of both players (paper: 5e-5, which a linear policy needs
+    /// thousands of passes to converge with; the number of steps, chosen by the ladder, is
+    /// the regulariser).
+    #[arg(long, default_value_t = 5e-4)]
     pub game_lr: f64,
     /// OAdam's first-moment decay (paper: 0).
     #[arg(long, default_value_t = 0.0)]
@@ -52,17 +58,18 @@ pub struct ResiduilConfig {
     /// Hidden layer widths of the adversary f.
     #[arg(long, value_delimiter = ',', default_value = "256,256")]
     pub adversary_hidden: Vec<usize>,
-    /// Passes of the game over the training rows (its step budget; each step moves both
-    /// players once).
-    #[arg(long, default_value_t = 30)]
+    /// Passes of the game over the training rows (each step moves both players once): the
+    /// largest budget of the ladder (with `--residuil-select path`), or the budget.
+    #[arg(long, default_value_t = 512)]
     pub game_epochs: usize,
-    /// Which policy weights the game returns: the average over the second half of its
-    /// budget, or the best by the held-out projected error (noisy; the paper has none).
+    /// Which policy weights the game returns: the ladder's choice of budget by the held-out
+    /// projected error (one-standard-error rule), the average over the second half of the
+    /// whole budget, or the best single validation (noisy; the paper has none).
     #[arg(
         id = "residuil_select",
         long = "residuil-select",
         value_enum,
-        default_value = "average"
+        default_value = "path"
     )]
     pub select: Select,
 }
@@ -70,14 +77,14 @@ pub struct ResiduilConfig {
 impl Default for ResiduilConfig {
     fn default() -> Self {
         ResiduilConfig {
-            game_lr: 5e-5,
+            game_lr: 5e-4,
             game_beta1: 0.0,
             game_beta2: 0.01,
             f_norm_penalty: 1e-3,
             bc_reg: 0.0,
             adversary_hidden: vec![256, 256],
-            game_epochs: 30,
-            select: Select::Average,
+            game_epochs: 512,
+            select: Select::Path,
         }
     }
 }
@@ -163,14 +170,13 @@ impl Learner for Game<'_> {
     /// a ridge regression on the instrument ([`super::projected_error`]). The game's value
     /// against the current adversary is not used: it is only a lower bound, smallest
     /// where the adversary is weakest (at the start).
-    fn validate(&self) -> Validation {
-        tch::no_grad(|| {
-            let residual = &self.val.act - self.pi.forward(&self.val.obs);
-            Validation {
-                objective: super::projected_error(&self.val.z, &residual),
-                bc_mse: row_mean(residual.square()).double_value(&[]),
-            }
-        })
+    fn objective_rows(&self) -> Tensor {
+        let residual = &self.val.act - self.pi.forward(&self.val.obs);
+        super::projected_rows(&self.val.z, &residual)
+    }
+
+    fn val(&self) -> &Rows {
+        self.val
     }
 
     fn policy(&mut self) -> &mut Mlp {

@@ -149,7 +149,9 @@ pub fn train(
         ));
     }
     let normalizer = Normalizer::fit(&train.obs, train.len(), train.obs_dim)?;
-    let rows = |d: &Dataset| Rows::new(&d.z, &d.obs, &d.act, d.len(), &normalizer);
+    let rows = |d: &Dataset| {
+        Rows::new(&d.z, &d.obs, &d.act, d.len(), &normalizer).with_expert(&d.expert_act)
+    };
     let (train_rows, val_rows) = (rows(&train), rows(&val));
 
     let (pi, stages, resim_s, fresh_states) = match config.algo {
@@ -244,6 +246,11 @@ pub fn train(
     // (recorded_env has checked that the two agree).
     meta.model_hash = Some(recording.info.model_hash.clone());
     meta.noise = Some(recording.info.noise);
+    meta.selection = last
+        .path
+        .as_ref()
+        .map(|p| serde_json::to_value(p).map_err(|e| Error::Invalid(e.to_string())))
+        .transpose()?;
     if last.stop == Stop::Interrupted {
         meta.interrupted = Some(format!("{} at step {}", last.stage, last.steps));
     }

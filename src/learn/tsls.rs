@@ -124,6 +124,10 @@ pub fn train(
         Validation {
             objective: projected_error(&val.z, &residual),
             bc_mse: mse(&pi.forward(&val.obs), &val.act).double_value(&[]),
+            expert_mse: val
+                .expert
+                .as_ref()
+                .map(|e| mse(&pi.forward(&val.obs), e).double_value(&[])),
         }
     });
     let wall_s = start.elapsed().as_secs_f64();
@@ -138,6 +142,7 @@ pub fn train(
             stop: Stop::Finished,
             wall_s,
             ms_per_step: 0.0,
+            path: None,
         },
     })
 }

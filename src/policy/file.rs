@@ -68,6 +68,10 @@ pub struct PolicyMeta {
     /// stopped at; the weights are that stage's best (or average) so far.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub interrupted: Option<String>,
+    /// What the final fit chose from the data where it chooses (the budgets an IV learner
+    /// tried, their held-out scores and the one kept), as the learner reports it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub selection: Option<serde_json::Value>,
     /// The training configuration, as the algorithm's Config serialises it.
     pub config: serde_json::Value,
     /// The tool and version that wrote the file, e.g. "causil 0.1.0".
@@ -89,6 +93,7 @@ impl PolicyMeta {
             data_hash: None,
             model_hash: Some(spec.model_hash.clone()),
             interrupted: None,
+            selection: None,
             noise: None,
             config,
             created_by: concat!("causil ", env!("CARGO_PKG_VERSION")).to_string(),

@@ -1,6 +1,7 @@
 //! DoubIL's stage 2 on MuJoCo half-cheetah under heavy noise (sigma 3): the paper's pure
-//! double-sample loss runs away, the default (conditional-variance penalty, tail average)
-//! does not.
+//! double-sample loss runs away from the BC weights; the default (the same loss from a
+//! fresh network, a ladder of budgets chosen on the held-out projected error) keeps
+//! weights from before any run-away.
 //!
 //! The run-away is overfitting of the finite set of fresh samples along directions the
 //! projected error cannot see: the training loss keeps falling while the held-out BC error
@@ -50,8 +51,9 @@ fn noisy_cheetah(dir: &std::path::Path) -> Recording {
     Recording::open(&path).unwrap()
 }
 
-/// Held-out BC errors of stage 2 at every validation, and how the fit stopped.
-fn stage2(data: &Recording, doubil: DoubilConfig) -> (Vec<f64>, Stop) {
+/// Held-out BC errors of stage 2 at every validation (of the current weights, not the
+/// ladder's averages), the kept weights' one, and how the fit stopped.
+fn stage2(data: &Recording, doubil: DoubilConfig) -> (Vec<f64>, f64, Stop) {
     let config = TrainConfig {
         algo: Algo::Doubil,
         horizon: None,
@@ -81,10 +83,11 @@ fn stage2(data: &Recording, doubil: DoubilConfig) -> (Vec<f64>, Stop) {
         .unwrap()
         .lines()
         .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
-        .filter(|row| row["stage"] == "doubil-stage2")
+        .filter(|row| row["stage"] == "doubil-stage2" && row.get("candidate_epochs").is_none())
         .map(|row| row["val_bc_mse"].as_f64().unwrap())
         .collect();
-    (errors, outcome.stages.last().unwrap().stop)
+    let last = outcome.stages.last().unwrap();
+    (errors, last.best.bc_mse, last.stop)
 }
 
 /// How far the held-out BC error rose above its lowest value before.
@@ -99,7 +102,7 @@ fn growth(errors: &[f64]) -> f64 {
 }
 
 #[test]
-fn the_default_stage_2_does_not_run_away() {
+fn the_default_stage_2_keeps_weights_from_before_a_run_away() {
     let dir = tempfile::tempdir().unwrap();
     let data = noisy_cheetah(dir.path());
     // The paper's stage 2: the pure double-sample loss from the BC weights, all steps.
@@ -110,14 +113,16 @@ fn the_default_stage_2_does_not_run_away() {
         stage2_epochs: 100,
         ..DoubilConfig::default()
     };
-    let (paper, _) = stage2(&data, paper);
+    let (paper, _, _) = stage2(&data, paper);
+    // The default with a ladder shortened to 100 passes (for time).
     let ours = DoubilConfig {
         stage2_epochs: 100,
         ..DoubilConfig::default()
     };
-    let (ours, ours_stop) = stage2(&data, ours);
+    let (ours, kept, ours_stop) = stage2(&data, ours);
+    let low = ours.iter().copied().fold(f64::INFINITY, f64::min);
     println!(
-        "held-out BC error growth: paper {:.2}x {paper:?}, default {:.2}x {ours:?}",
+        "held-out BC error growth: paper {:.2}x {paper:?}; default {:.2}x {ours:?}, kept {kept:.3}",
         growth(&paper),
         growth(&ours)
     );
@@ -127,8 +132,11 @@ fn the_default_stage_2_does_not_run_away() {
         growth(&paper) > 3.0,
         "pure double-sample loss stayed bounded: {paper:?}"
     );
-    // The default: within half again of its low, never stopped as diverged (measured:
-    // 1.14x over 3750 steps).
-    assert!(growth(&ours) < 1.5, "default stage 2 grew: {ours:?}");
+    // The default: the kept weights within half again of the lowest held-out BC error of
+    // the run, and the fit not stopped as diverged.
+    assert!(
+        kept < 1.5 * low,
+        "kept {kept} against a low of {low}: {ours:?}"
+    );
     assert_ne!(ours_stop, Stop::Diverged);
 }

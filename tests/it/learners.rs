@@ -4,6 +4,7 @@
 
 use crate::common;
 
+use causil::data::eval::action_error;
 use causil::data::rollout::{episode_seeds, run_episode};
 use causil::env::lqg::LqgConfig;
 use causil::env::noise::{NoiseConfig, NoiseDims, Tcn};
@@ -72,13 +73,33 @@ fn gain(policy: &NetPolicy) -> [f64; 2] {
     [at([1.0, 0.0]) - zero, at([0.0, 1.0]) - zero]
 }
 
+/// The tool's training settings for `algo`: every default, but a linear policy if `linear`
+/// and a sixth of the episodes held out for validation.
+fn defaults(algo: Algo, linear: bool, seed: u64) -> TrainConfig {
+    TrainConfig {
+        algo,
+        horizon: None,
+        fit: FitConfig {
+            linear,
+            val_fraction: 1.0 / 6.0,
+            seed,
+            ..FitConfig::default()
+        },
+        doubil: DoubilConfig::default(),
+        residuil: residuil::ResiduilConfig::default(),
+        tsls: Default::default(),
+        model: None,
+    }
+}
+
 /// Gain errors `|K - K*|` of BC, DoubIL, ResiduIL, 2SLS, the oracle (BC on the clean
 /// expert actions) and the unconfounded reference (BC on clean actions plus the recorded
-/// noise of other rows) with linear policies, trained through the tool's pipeline on 120 LQG
-/// episodes (a sixth held out for validation) recorded under `noise`.
+/// noise of other rows) with linear policies and the learners' defaults, trained through
+/// the tool's pipeline on 60 LQG episodes (10 held out for validation) recorded under
+/// `noise`.
 fn gain_errors(noise: NoiseConfig, seed: u64) -> [f64; 6] {
     let dir = tempfile::tempdir().unwrap();
-    let data = common::lqg_recording(dir.path(), 120, noise, 10 * seed + 1);
+    let data = common::lqg_recording(dir.path(), 60, noise, 10 * seed + 1);
     let k_star = LqgExpert::new(&LqgConfig::default()).gain;
     [
         Algo::Bc,
@@ -89,38 +110,7 @@ fn gain_errors(noise: NoiseConfig, seed: u64) -> [f64; 6] {
         Algo::Unconfounded,
     ]
     .map(|algo| {
-        let config = TrainConfig {
-            algo,
-            horizon: None,
-            fit: FitConfig {
-                steps: 5000,
-                batch: 256,
-                lr: 1e-2,
-                linear: true,
-                patience: 0,
-                val_every: 500,
-                val_fraction: 1.0 / 6.0,
-                seed,
-                ..FitConfig::default()
-            },
-            // The instrument is strong here, and the truth a large gain: the estimators
-            // themselves, without the conditional-variance penalty that regularises
-            // DoubIL on the robots (it shrinks a linear gain: with the default 0.5,
-            // DoubIL's gain error is about 1.0 here); 64 passes are the 5000 steps.
-            doubil: DoubilConfig {
-                variance: 0.0,
-                stage2_epochs: 64,
-                ..DoubilConfig::default()
-            },
-            residuil: residuil::ResiduilConfig {
-                game_lr: 1e-3,
-                adversary_hidden: vec![],
-                game_epochs: 64,
-                ..Default::default()
-            },
-            tsls: Default::default(),
-            model: None,
-        };
+        let config = defaults(algo, true, seed);
         let outcome = train(&data, "test", &config, &mut FitContext::quiet()).unwrap();
         let g = gain(&outcome.policy);
         ((g[0] - k_star[0]).powi(2) + (g[1] - k_star[1]).powi(2)).sqrt()
@@ -210,6 +200,69 @@ fn correlation(x: &[f64], y: &[f64]) -> f64 {
         syy += (b - my).powi(2);
     }
     sxy / (sxx * syy).sqrt()
+}
+
+/// Action errors on 10 held-out episodes (against the optimal controller) of BC, DoubIL and
+/// ResiduIL with every default (`linear` aside), trained on `episodes` LQG episodes at
+/// sigma 1, H 1, dataset seed `seed` (the issue's setting: 50 episodes, a tenth held out).
+fn default_errors(episodes: usize, linear: bool, seed: u64) -> [f64; 3] {
+    let dir = tempfile::tempdir().unwrap();
+    let data = common::lqg_recording(dir.path(), episodes, shared(1.0, 1), 7000 + seed);
+    let test_dir = tempfile::tempdir().unwrap();
+    let test = common::lqg_recording(test_dir.path(), 10, shared(1.0, 1), 999);
+    let spec = EnvName::Lqg.make(None).unwrap().spec().clone();
+    [Algo::Bc, Algo::Doubil, Algo::Residuil].map(|algo| {
+        let config = TrainConfig {
+            fit: FitConfig {
+                val_fraction: FitConfig::default().val_fraction,
+                ..defaults(algo, linear, 0).fit
+            },
+            ..defaults(algo, linear, 0)
+        };
+        let outcome = train(&data, "test", &config, &mut FitContext::quiet()).unwrap();
+        action_error(&outcome.policy, &test, &spec).unwrap().raw
+    })
+}
+
+// The defaults on the paper's LQG system (issue "Consistent by default"), measured on
+// dataset seeds 0..4 by `measure_default_errors` below (BC / DoubIL / ResiduIL):
+// DEFAULT_ERRORS_MEASURED
+// The test runs other dataset seeds (100..103) and asks for what the issue asks: both IV
+// learners at most 0.2x BC's error on every seed, linear and MLP.
+#[test]
+fn the_defaults_remove_most_of_bcs_error_on_lqg() {
+    for linear in [true, false] {
+        for seed in 100..103 {
+            let [bc, doubil, residuil] = default_errors(50, linear, seed);
+            println!(
+                "linear {linear} seed {seed}: BC {bc:.4} DoubIL {doubil:.4} ResiduIL {residuil:.4}"
+            );
+            assert!(
+                doubil < 0.2 * bc,
+                "linear {linear}, seed {seed}: DoubIL {doubil} vs BC {bc}"
+            );
+            assert!(
+                residuil < 0.2 * bc,
+                "linear {linear}, seed {seed}: ResiduIL {residuil} vs BC {bc}"
+            );
+        }
+    }
+}
+
+/// Re-derives the figures above:
+/// `cargo test --release -- --ignored --nocapture measure_default_errors`.
+#[test]
+#[ignore]
+fn measure_default_errors() {
+    for linear in [true, false] {
+        for seed in 0..4 {
+            let e = default_errors(50, linear, seed);
+            println!(
+                "linear {linear} seed {seed}: BC {:.4} DoubIL {:.4} ResiduIL {:.4}",
+                e[0], e[1], e[2]
+            );
+        }
+    }
 }
 
 #[test]

@@ -1,0 +1,253 @@
+//! How long an ill-posed fit runs, chosen from the data ([`super::Select::Path`]).
+//!
+//! The IV learners' objective, the projected error, does not see the directions of the
+//! policy whose conditional mean given the instrument vanishes, so an unregularised fit
+//! wanders along them and fits the recorded noise. Their regulariser is the number of
+//! gradient steps from a fresh (small-output) network, Landweber-style, followed by the
+//! average of the weights over the second half of the run. A fixed budget is a fixed
+//! amount of regularisation: too much where the instrument is strong and the data many
+//! (on the LQG system a linear policy does not get near the truth in 30 passes), too
+//! little where they are weak. So the fit walks a ladder of budgets, 1, 2, 4, ... passes
+//! over the training rows, each ending in its own tail average (the window between the
+//! previous budget and this one is exactly its second half), scores each on the held-out
+//! objective, and keeps the smallest budget whose objective is within one standard error
+//! of the best one's (the one-standard-error rule of Breiman et al. 1984, as in
+//! cross-validated ridge and lasso; DeepIV and DFIV likewise select on a held-out
+//! projected loss). The standard error is that of the paired difference to the best
+//! budget over blocks of consecutive held-out rows, so what two candidates share (the
+//! noise in the recorded actions, most of the objective's variance) cancels, and the
+//! short-range correlation of rows within an episode is kept.
+//!
+//! With more data the standard errors shrink, later budgets become distinguishable and the
+//! regularisation fades: the choice follows the data instead of a constant.
+
+use serde::{Deserialize, Serialize};
+use tch::{Kind, Tensor};
+
+use super::{Validation, WeightAverage};
+use crate::nn::nets::Layer;
+
+/// Consecutive held-out rows per block of the standard error.
+const BLOCK: i64 = 20;
+
+/// Budgets in a row that leave the choice unchanged after which the ladder stops (a run of
+/// twice the chosen budget). Two changed no choice on the LQG system, half-cheetah or the
+/// lander, and cost twice as much.
+const PATIENCE: usize = 1;
+
+/// One rung of the ladder: the tail average of one budget.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Candidate {
+    /// The budget in gradient steps.
+    pub steps: usize,
+    /// The budget in passes over the training rows.
+    pub epochs: f64,
+    /// The held-out objective of its tail average.
+    pub objective: f64,
+    /// Standard error of its objective's difference to the best candidate's.
+    pub se: f64,
+    /// Held-out error against the expert's clean actions, where known (a diagnostic).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub expert_mse: Option<f64>,
+}
+
+/// What a ladder chose, and from what.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PathChoice {
+    /// The budgets tried, in order.
+    pub candidates: Vec<Candidate>,
+    /// Index of the one with the lowest held-out objective.
+    pub best: usize,
+    /// Index of the one kept: the smallest budget within one standard error of the best.
+    pub chosen: usize,
+}
+
+/// The ladder's budgets in steps: `ceil(2^j n_rows / batch)` for j = 0, 1, ... below
+/// `max_steps`, then `max_steps` itself.
+pub(crate) fn budgets(n_rows: usize, batch: usize, max_steps: usize) -> Vec<usize> {
+    let pass = n_rows.div_ceil(batch.max(1)).max(1);
+    let mut out: Vec<usize> = (0..)
+        .map(|j| pass << j)
+        .take_while(|&s| s < max_steps)
+        .collect();
+    out.push(max_steps);
+    out.dedup();
+    out
+}
+
+/// The ladder as a fit walks it.
+pub(crate) struct Ladder {
+    budgets: Vec<usize>,
+    rows_per_pass: f64,
+    /// Where the current budget's averaging window starts (exclusive).
+    window_start: usize,
+    average: WeightAverage,
+    /// Each candidate: its validation, objective rows (n_val, f64) and weights.
+    tried: Vec<(usize, Validation, Tensor, Vec<Layer>)>,
+}
+
+impl Ladder {
+    /// A ladder for `n_rows` training rows in minibatches of `batch`, up to `max_steps`.
+    pub fn new(n_rows: usize, batch: usize, max_steps: usize) -> Ladder {
+        let budgets = budgets(n_rows, batch, max_steps);
+        Ladder {
+            window_start: budgets[0] / 2,
+            budgets,
+            rows_per_pass: n_rows as f64 / batch as f64,
+            average: WeightAverage::new(),
+            tried: Vec::new(),
+        }
+    }
+
+    /// The next budget, if any is left.
+    fn next_budget(&self) -> Option<usize> {
+        self.budgets.get(self.tried.len()).copied()
+    }
+
+    /// Steps between two snapshots of the current window's average.
+    fn every(&self) -> usize {
+        let end = self.next_budget().unwrap_or(self.window_start);
+        (end.saturating_sub(self.window_start) / 8).clamp(1, super::AVERAGE_EVERY)
+    }
+
+    /// After gradient step `step`: whether to add the current weights to the window's
+    /// average, and whether a budget ends here.
+    pub fn after_step(&self, step: usize) -> (bool, bool) {
+        let snapshot =
+            step > self.window_start && (step - self.window_start).is_multiple_of(self.every());
+        (snapshot, self.next_budget() == Some(step))
+    }
+
+    /// Adds weights to the current window's average.
+    pub fn add(&mut self, layers: &[Layer]) {
+        self.average.add(layers);
+    }
+
+    /// The current window's average, shaped like `like`, to score as a candidate.
+    pub fn average(&self, like: &[Layer]) -> Option<Vec<Layer>> {
+        self.average.mean(like)
+    }
+
+    /// Records the scored average of the budget ending at `step` and opens the next window.
+    pub fn record(&mut self, step: usize, val: Validation, rows: Tensor, layers: Vec<Layer>) {
+        self.tried.push((step, val, rows, layers));
+        self.window_start = step;
+        self.average = WeightAverage::new();
+    }
+
+    /// Whether the ladder is past its choice: the last [`PATIENCE`] budgets left the
+    /// one-standard-error choice where it was. A later budget changes it only by beating
+    /// the chosen one by more than a standard error, which a fit past its best does not.
+    pub fn settled(&self) -> bool {
+        self.choice()
+            .is_some_and(|c| c.chosen + PATIENCE < c.candidates.len())
+    }
+
+    /// The one-standard-error choice among the candidates so far; `None` before the first.
+    pub fn choice(&self) -> Option<PathChoice> {
+        let best = (0..self.tried.len()).min_by(|&i, &j| {
+            self.tried[i]
+                .1
+                .objective
+                .total_cmp(&self.tried[j].1.objective)
+        })?;
+        let best_rows = &self.tried[best].2;
+        let candidates: Vec<Candidate> = self
+            .tried
+            .iter()
+            .map(|(steps, val, rows, _)| Candidate {
+                steps: *steps,
+                epochs: *steps as f64 / self.rows_per_pass,
+                objective: val.objective,
+                se: paired_se(rows, best_rows),
+                expert_mse: val.expert_mse,
+            })
+            .collect();
+        let chosen = candidates
+            .iter()
+            .position(|c| c.objective - candidates[best].objective <= c.se)
+            .unwrap_or(best);
+        Some(PathChoice {
+            candidates,
+            best,
+            chosen,
+        })
+    }
+
+    /// The chosen candidate: its step, validation and weights, with the choice.
+    pub fn into_chosen(mut self) -> Option<(usize, Validation, Vec<Layer>, PathChoice)> {
+        let choice = self.choice()?;
+        let (step, val, _, layers) = self.tried.swap_remove(choice.chosen);
+        Some((step, val, layers, choice))
+    }
+}
+
+/// Standard error of `mean(a - b)` over rows `a`, `b` (n, f64), from the means of blocks of
+/// [`BLOCK`] consecutive rows (a trailing partial block dropped; 0 with fewer than 2 blocks).
+fn paired_se(a: &Tensor, b: &Tensor) -> f64 {
+    let n = a.size()[0];
+    let blocks = n / BLOCK;
+    if blocks < 2 {
+        return 0.0;
+    }
+    let means = (a - b)
+        .narrow(0, 0, blocks * BLOCK)
+        .view([blocks, BLOCK])
+        .mean_dim(Some(&[1i64][..]), false, Kind::Double);
+    means.std(true).double_value(&[]) / (blocks as f64).sqrt()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn budgets_double_from_one_pass_and_end_at_the_maximum() {
+        assert_eq!(budgets(1000, 100, 100), vec![10, 20, 40, 80, 100]);
+        assert_eq!(budgets(1000, 100, 80), vec![10, 20, 40, 80]);
+        assert_eq!(budgets(1000, 100, 5), vec![5]);
+    }
+
+    fn ladder_with(objectives: &[f64], noise: f64) -> Ladder {
+        let mut ladder = Ladder::new(1000, 100, 10 << objectives.len());
+        // Rows share a large common noise (cancels in paired differences) plus a small
+        // candidate-specific one of scale `noise`.
+        let common = Tensor::randn(&[2000], (Kind::Double, tch::Device::Cpu)) * 10.0;
+        for (j, &o) in objectives.iter().enumerate() {
+            let own = Tensor::randn(&[2000], (Kind::Double, tch::Device::Cpu)) * noise;
+            let rows = &common - common.mean(Kind::Double) + o + own;
+            let val = Validation {
+                objective: rows.mean(Kind::Double).double_value(&[]),
+                bc_mse: 0.0,
+                expert_mse: None,
+            };
+            ladder.record(10 << j, val, rows, Vec::new());
+        }
+        ladder
+    }
+
+    #[test]
+    fn the_smallest_budget_within_one_standard_error_is_chosen() {
+        tch::manual_seed(0);
+        // The paired standard error here is about 1 / sqrt(100 blocks * 20) * sqrt(2) ~ 0.03.
+        let ladder = ladder_with(&[3.0, 2.0, 1.01, 1.0, 1.5], 1.0);
+        let choice = ladder.choice().unwrap();
+        assert_eq!(choice.best, 3, "{choice:?}");
+        assert_eq!(choice.chosen, 2, "{choice:?}");
+        assert!(choice.candidates[0].se > 0.01 && choice.candidates[0].se < 0.1);
+        // Clearly separated candidates: the best is kept.
+        let choice = ladder_with(&[3.0, 2.0, 1.5, 1.0], 1.0).choice().unwrap();
+        assert_eq!((choice.best, choice.chosen), (3, 3), "{choice:?}");
+    }
+
+    #[test]
+    fn the_ladder_stops_one_budget_after_its_choice() {
+        tch::manual_seed(1);
+        assert!(!ladder_with(&[3.0, 2.0, 1.0], 1.0).settled());
+        assert!(ladder_with(&[3.0, 2.0, 1.0, 1.5], 1.0).settled());
+        // A new best within the noise of the chosen budget does not keep it going...
+        assert!(ladder_with(&[3.0, 2.0, 1.0, 0.999], 1.0).settled());
+        // ...a clearly better one does.
+        assert!(!ladder_with(&[3.0, 2.0, 1.0, 0.9], 1.0).settled());
+    }
+}
