@@ -19,9 +19,11 @@
 //! 8. [`experiments`]: the sweep over the paper's grid and the demo.
 //! 9. [`cli`]: the command line.
 //!
-//! [`error`], [`files`] (atomic writes, bounded inputs), [`tensors`] (safetensors files)
-//! and [`seeds`] serve every layer.
+//! [`error`], [`files`] (atomic writes, bounded inputs), [`tensors`] (safetensors files),
+//! [`seeds`] and [`defaults`] (settings' defaults from their clap attributes) serve every
+//! layer.
 
+pub mod defaults;
 pub mod error;
 pub mod files;
 pub mod seeds;

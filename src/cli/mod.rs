@@ -271,10 +271,11 @@ mod tests {
         sac: crate::learn::sac::SacConfig,
     }
 
-    /// The defaults are written twice, in the clap attributes (what `train` and `sweep`
-    /// parse) and in `impl Default` (what the library and the demo use): they must agree.
+    /// `Default` is taken from the clap attributes (what `train` and `sweep` parse): it
+    /// must build for every config, and give the settings the docs state.
     #[test]
-    fn parsing_no_flags_gives_every_configs_default() {
+    fn the_defaults_are_the_documented_settings() {
+        use crate::learn::Select;
         let parsed = Probe::parse_from(["probe"]).learner;
         assert_eq!(parsed.fit, FitConfig::default());
         assert_eq!(parsed.doubil, DoubilConfig::default());
@@ -282,5 +283,19 @@ mod tests {
         assert_eq!(parsed.tsls, TslsConfig::default());
         let sac = SacProbe::parse_from(["probe"]).sac;
         assert_eq!(sac, crate::learn::sac::SacConfig::default());
+        let fit = FitConfig::default();
+        assert_eq!((fit.steps, fit.batch, fit.lr), (50_000, 128, 3e-4));
+        assert_eq!(fit.hidden, vec![256, 256]);
+        let d = DoubilConfig::default();
+        assert_eq!(
+            (d.samples, d.variance, d.stage2_epochs, d.select),
+            (4, 0.0, 512, Select::Path)
+        );
+        let r = ResiduilConfig::default();
+        assert_eq!(
+            (r.game_lr, r.game_beta2, r.game_epochs, r.select),
+            (5e-4, 0.01, 512, Select::Path)
+        );
+        assert_eq!(TslsConfig::default().tsls_ridge, 1e-3);
     }
 }

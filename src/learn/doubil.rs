@@ -120,15 +120,9 @@ pub enum Stage2Init {
 }
 
 impl Default for DoubilConfig {
+    /// The defaults of the `#[arg]` attributes above.
     fn default() -> Self {
-        DoubilConfig {
-            samples: 4,
-            anchor: 0.0,
-            variance: 0.0,
-            stage2_epochs: 512,
-            stage2_init: Stage2Init::Fresh,
-            select: Select::Path,
-        }
+        crate::defaults::parsed()
     }
 }
 

@@ -120,21 +120,9 @@ pub struct FitConfig {
 }
 
 impl Default for FitConfig {
+    /// The defaults of the `#[arg]` attributes above.
     fn default() -> Self {
-        FitConfig {
-            steps: 50_000,
-            batch: 128,
-            lr: 3e-4,
-            weight_decay: 0.0,
-            decay_mode: DecayMode::Decoupled,
-            clip_grad: 0.0,
-            hidden: vec![256, 256],
-            linear: false,
-            val_fraction: 0.1,
-            val_every: 1000,
-            patience: 10,
-            seed: 0,
-        }
+        crate::defaults::parsed()
     }
 }
 

@@ -31,9 +31,10 @@ use crate::nn::nets::Layer;
 const BLOCK: i64 = 20;
 
 /// Budgets in a row that leave the choice unchanged after which the ladder stops (a run of
-/// twice the chosen budget). Two changed no choice on the LQG system, half-cheetah or the
-/// lander, and cost twice as much.
-const PATIENCE: usize = 1;
+/// four times the chosen budget). One is not enough: early in a fit the objective can sit
+/// on a plateau (the LQG system's MLP ResiduIL: 0.057 and 0.051 at 1 and 2 passes, within
+/// a standard error, then 0.002 at 4), and one budget stopped it there.
+const PATIENCE: usize = 2;
 
 /// One rung of the ladder: the tail average of one budget.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -63,7 +64,10 @@ pub struct PathChoice {
 }
 
 /// The ladder's budgets in steps: `ceil(2^j n_rows / batch)` for j = 0, 1, ... below
-/// `max_steps`, then `max_steps` itself.
+/// `max_steps`, then `max_steps` itself. (Budgets of less than a pass were tried, from an
+/// eighth: on the ant, where one pass is chosen, they score worse against the expert, 1.17
+/// and 1.13 for an eighth and a quarter against 1.07, and their flat held-out objective
+/// stops the ladder before it reaches one pass.)
 pub(crate) fn budgets(n_rows: usize, batch: usize, max_steps: usize) -> Vec<usize> {
     let pass = n_rows.div_ceil(batch.max(1)).max(1);
     let mut out: Vec<usize> = (0..)
@@ -241,13 +245,14 @@ mod tests {
     }
 
     #[test]
-    fn the_ladder_stops_one_budget_after_its_choice() {
+    fn the_ladder_stops_two_budgets_after_its_choice() {
         tch::manual_seed(1);
         assert!(!ladder_with(&[3.0, 2.0, 1.0], 1.0).settled());
-        assert!(ladder_with(&[3.0, 2.0, 1.0, 1.5], 1.0).settled());
-        // A new best within the noise of the chosen budget does not keep it going...
-        assert!(ladder_with(&[3.0, 2.0, 1.0, 0.999], 1.0).settled());
+        assert!(!ladder_with(&[3.0, 2.0, 1.0, 1.5], 1.0).settled());
+        assert!(ladder_with(&[3.0, 2.0, 1.0, 1.5, 1.6], 1.0).settled());
+        // New bests within the noise of the chosen budget do not keep it going...
+        assert!(ladder_with(&[3.0, 2.0, 1.0, 0.999, 0.998], 1.0).settled());
         // ...a clearly better one does.
-        assert!(!ladder_with(&[3.0, 2.0, 1.0, 0.9], 1.0).settled());
+        assert!(!ladder_with(&[3.0, 2.0, 1.0, 1.5, 0.9], 1.0).settled());
     }
 }

@@ -75,17 +75,9 @@ pub struct ResiduilConfig {
 }
 
 impl Default for ResiduilConfig {
+    /// The defaults of the `#[arg]` attributes above.
     fn default() -> Self {
-        ResiduilConfig {
-            game_lr: 5e-4,
-            game_beta1: 0.0,
-            game_beta2: 0.01,
-            f_norm_penalty: 1e-3,
-            bc_reg: 0.0,
-            adversary_hidden: vec![256, 256],
-            game_epochs: 512,
-            select: Select::Path,
-        }
+        crate::defaults::parsed()
     }
 }
 

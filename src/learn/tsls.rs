@@ -33,8 +33,9 @@ pub struct TslsConfig {
 }
 
 impl Default for TslsConfig {
+    /// The defaults of the `#[arg]` attributes above.
     fn default() -> Self {
-        TslsConfig { tsls_ridge: 1e-3 }
+        crate::defaults::parsed()
     }
 }
 

@@ -140,27 +140,9 @@ pub struct SacConfig {
 }
 
 impl Default for SacConfig {
+    /// The defaults of the `#[arg]` attributes above.
     fn default() -> Self {
-        SacConfig {
-            steps: 1_000_000,
-            seed: 0,
-            hidden: vec![256, 256],
-            lr: 3e-4,
-            batch: 256,
-            gamma: 0.99,
-            tau: 0.005,
-            warmup: 10_000,
-            updates_per_step: 1,
-            buffer: 1_000_000,
-            init_alpha: 1.0,
-            eval_every: 20_000,
-            eval_episodes: 10,
-            target_return: None,
-            checkpoint_minutes: 5.0,
-            log_every: 1000,
-            noise: NoiseConfig::none(),
-            noise_ramp: 0,
-        }
+        crate::defaults::parsed()
     }
 }
 

@@ -1,0 +1,12 @@
+//! Settings' defaults written once: in the clap attributes of a settings struct, which
+//! `--help` shows and the command line parses; `Default` takes them from there.
+
+/// The value of the settings `T` when no flag is given. Panics if a field has no default
+/// (a programming error, caught by the configs' tests).
+pub fn parsed<T: clap::Args + clap::FromArgMatches>() -> T {
+    let command = T::augment_args(clap::Command::new("defaults").no_binary_name(true));
+    let matches = command
+        .try_get_matches_from(std::iter::empty::<&str>())
+        .expect("every setting has a default");
+    T::from_arg_matches(&matches).expect("every setting has a default")
+}
