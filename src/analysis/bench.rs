@@ -221,12 +221,12 @@ pub struct TrainBench {
     pub bc_ms: f64,
     /// DoubIL stage 1 (BC on the same data).
     pub doubil_stage1_ms: f64,
-    /// DoubIL stage 2 (the K = 4 fresh samples of every row through the network with
-    /// gradient: the double-sample loss and the conditional-variance penalty).
+    /// DoubIL stage 2 with its default, the paper's double-sample loss (the K = 4 fresh
+    /// samples of every row through the network with gradient, where the paper's sends two
+    /// of them without).
     pub doubil_stage2_ms: f64,
-    /// DoubIL stage 2 with the paper's loss (`--variance 0`), in the same step (all K
-    /// samples with gradient, where the paper's sends two of them without).
-    pub doubil_stage2_paper_ms: f64,
+    /// DoubIL stage 2 with the conditional-variance penalty (`--variance 0.5`).
+    pub doubil_stage2_penalty_ms: f64,
     /// ResiduIL (two players, OAdam).
     pub residuil_ms: f64,
     /// The paper's PyTorch loops from Python (`bench/peer_train.py` on Debian's
@@ -239,10 +239,10 @@ pub struct TrainBench {
     pub speedup_bc: f64,
     /// See `speedup_bc`.
     pub speedup_residuil: f64,
-    /// See `speedup_bc`.
-    pub speedup_doubil_stage2: f64,
     /// See `speedup_bc`: the like-for-like ratio for DoubIL's stage 2.
-    pub speedup_doubil_stage2_paper: f64,
+    pub speedup_doubil_stage2: f64,
+    /// See `speedup_bc`: with the variance penalty, which the paper's loop has not.
+    pub speedup_doubil_stage2_penalty: f64,
     /// Wall time of DoubIL's resimulation on all cores in seconds.
     pub resim_s: f64,
     /// Fresh states per second on all cores.
@@ -411,7 +411,8 @@ pub fn train(episodes: usize, steps: usize, peer: Option<&Peer>) -> Result<Train
         patience: 0,
         ..FitConfig::default()
     };
-    // The IV learners' budgets are passes over the training rows: as many as make `steps`.
+    // The IV learners' budgets are passes over the training rows: as many as make `steps`,
+    // all of them run (the whole budget averaged, not the ladder, which may stop early).
     let rows = crate::data::Dataset::new(&recording, 1)?.len() as f64 * (1.0 - fit.val_fraction);
     let epochs = ((steps * fit.batch) as f64 / rows).ceil().max(1.0) as usize;
     let run = |algo, doubil: DoubilConfig| -> Result<crate::learn::train::Outcome> {
@@ -421,10 +422,12 @@ pub fn train(episodes: usize, steps: usize, peer: Option<&Peer>) -> Result<Train
             fit: fit.clone(),
             doubil: DoubilConfig {
                 stage2_epochs: epochs,
+                select: Select::Average,
                 ..doubil
             },
             residuil: crate::learn::residuil::ResiduilConfig {
                 game_epochs: epochs,
+                select: Select::Average,
                 ..Default::default()
             },
             tsls: Default::default(),
@@ -432,17 +435,17 @@ pub fn train(episodes: usize, steps: usize, peer: Option<&Peer>) -> Result<Train
         };
         crate::learn::train::train(&recording, "bench", &config, &mut FitContext::quiet())
     };
-    use crate::learn::{doubil::DoubilConfig, Algo};
+    use crate::learn::{doubil::DoubilConfig, Algo, Select};
     let bc = run(Algo::Bc, DoubilConfig::default())?;
     stage_s.push(("bc".to_string(), bc.wall_s));
     let doubil = run(Algo::Doubil, DoubilConfig::default())?;
     stage_s.push(("doubil".to_string(), doubil.wall_s));
-    let paper_loss = DoubilConfig {
-        variance: 0.0,
+    let penalty = DoubilConfig {
+        variance: 0.5,
         ..DoubilConfig::default()
     };
-    let doubil_paper = run(Algo::Doubil, paper_loss)?;
-    stage_s.push(("doubil --variance 0".to_string(), doubil_paper.wall_s));
+    let doubil_penalty = run(Algo::Doubil, penalty)?;
+    stage_s.push(("doubil --variance 0.5".to_string(), doubil_penalty.wall_s));
     let residuil = run(Algo::Residuil, DoubilConfig::default())?;
     stage_s.push(("residuil".to_string(), residuil.wall_s));
 
@@ -540,12 +543,12 @@ pub fn train(episodes: usize, steps: usize, peer: Option<&Peer>) -> Result<Train
         bc_ms: ms(&bc, 0),
         doubil_stage1_ms: ms(&doubil, 0),
         doubil_stage2_ms: ms(&doubil, 1),
-        doubil_stage2_paper_ms: ms(&doubil_paper, 1),
+        doubil_stage2_penalty_ms: ms(&doubil_penalty, 1),
         residuil_ms: ms(&residuil, 0),
         speedup_bc: base.bc_ms / ms(&bc, 0),
         speedup_residuil: base.residuil_ms / ms(&residuil, 0),
         speedup_doubil_stage2: base.doubil_stage2_ms / ms(&doubil, 1),
-        speedup_doubil_stage2_paper: base.doubil_stage2_ms / ms(&doubil_paper, 1),
+        speedup_doubil_stage2_penalty: base.doubil_stage2_ms / ms(&doubil_penalty, 1),
         resim_s: doubil.resim_s,
         resim_states_per_s: doubil.fresh_states as f64 / doubil.resim_s,
         resim_states_per_s_one_core: resim_one,

@@ -407,8 +407,8 @@ pub fn bench(cmd: BenchCommand) -> anyhow::Result<()> {
             );
             outln!("  doubil stage 1   {:.3} ms/step", r.doubil_stage1_ms);
             outln!(
-                "  doubil stage 2   {:.3} ms/step with the variance penalty ({:.2}x the paper's loop, which has none); --variance 0: {:.3} ms/step ({:.2}x)",
-                r.doubil_stage2_ms, r.speedup_doubil_stage2, r.doubil_stage2_paper_ms, r.speedup_doubil_stage2_paper
+                "  doubil stage 2   {:.3} ms/step ({:.2}x the paper's loop); with --variance 0.5, which it has not: {:.3} ms/step ({:.2}x)",
+                r.doubil_stage2_ms, r.speedup_doubil_stage2, r.doubil_stage2_penalty_ms, r.speedup_doubil_stage2_penalty
             );
             outln!(
                 "  residuil         {:.3} ms/step ({:.2}x the paper's loop)",

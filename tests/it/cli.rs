@@ -166,9 +166,9 @@ fn the_training_benchmark_measures_its_peer_in_the_same_run() {
         ("bc_ms", "bc_ms", "speedup_bc"),
         ("residuil_ms", "residuil_ms", "speedup_residuil"),
         (
-            "doubil_stage2_paper_ms",
             "doubil_stage2_ms",
-            "speedup_doubil_stage2_paper",
+            "doubil_stage2_ms",
+            "speedup_doubil_stage2",
         ),
     ] {
         let (ours, peer, speedup) = (f(&r[ours]), f(&r["peer"][peer]), f(&r[speedup]));

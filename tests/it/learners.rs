@@ -312,8 +312,13 @@ fn resimulated_states_are_independent_of_the_recorded_noise() {
 #[test]
 #[ignore]
 fn measure_tolerances() {
-    for (sigma, h) in [(1.0, 1), (1.0, 2), (0.0, 1), (0.0, 2)] {
-        for seed in 0..4 {
+    for (sigma, h, seeds) in [
+        (1.0, 1, 0..3),
+        (1.0, 2, 0..3),
+        (0.0, 1, 0..1),
+        (0.0, 2, 0..1),
+    ] {
+        for seed in seeds {
             let e = gain_errors(shared(sigma, h), seed);
             println!(
                 "H={h} sigma={sigma} seed={seed} bc {:.3} doubil {:.3} residuil {:.3} 2sls {:.3} oracle {:.3} unconfounded {:.3}",
