@@ -32,13 +32,7 @@ fn run(noise: NoiseConfig, seed: u64) -> DetectReport {
                 ..FitConfig::default()
             },
             doubil: Default::default(),
-            // About the 4000 steps of BC on each half's 3.2k rows.
-            residuil: ResiduilConfig {
-                game_lr: 1e-3,
-                adversary_hidden: vec![],
-                game_epochs: 300,
-                ..Default::default()
-            },
+            residuil: ResiduilConfig::default(),
             tsls: Default::default(),
             model: None,
         },
@@ -50,10 +44,12 @@ fn noise(sigma: f64, horizon: usize) -> NoiseConfig {
     NoiseConfig::new(sigma, horizon, NoiseDims::Shared)
 }
 
-// Measured by `measure_false_alarms` (seeds 10..20, these settings): no false alarm in
-// 20 unconfounded recordings (10 with sigma 0, 10 with independent noise and no
-// carry-over), 7 detections in 10 confounded ones (8 before ResiduIL's budget became
-// passes over the rows). The tests run seeds 0..3.
+// Measured by `measure_false_alarms` (seeds 10..20) with ResiduIL's settings of before
+// its defaults chose their budget (game lr 1e-3, a linear adversary, 300 passes): no
+// false alarm in 20 unconfounded recordings (10 with sigma 0, 10 with independent noise
+// and no carry-over), 7 detections in 10 confounded ones. Those settings under the ladder
+// missed the confounding on seed 0 (the halves' gaps pointed apart, cosine -0.7); the
+// tests now run ResiduIL's defaults, on seeds 0..3. Not re-measured over seeds 10..20.
 
 #[test]
 fn flags_confounded_data() {
