@@ -7,7 +7,7 @@ use causil::analysis::detect::{detect, DetectConfig, DetectReport};
 use causil::env::noise::{NoiseConfig, NoiseDims};
 use causil::learn::residuil::ResiduilConfig;
 use causil::learn::train::TrainConfig;
-use causil::learn::{Algo, FitConfig, FitContext};
+use causil::learn::{Algo, FitConfig, FitContext, Select};
 
 fn run(noise: NoiseConfig, seed: u64) -> DetectReport {
     let dir = tempfile::tempdir().unwrap();
@@ -32,7 +32,16 @@ fn run(noise: NoiseConfig, seed: u64) -> DetectReport {
                 ..FitConfig::default()
             },
             doubil: Default::default(),
-            residuil: ResiduilConfig::default(),
+            // For time, and because each half holds only one or two validation episodes,
+            // too few for the ladder to choose a budget on: a fixed budget of about the
+            // 4000 steps of BC on each half's 3.2k rows, averaged, with a linear adversary.
+            residuil: ResiduilConfig {
+                game_lr: 1e-3,
+                adversary_hidden: vec![],
+                game_epochs: 300,
+                select: Select::Average,
+                ..Default::default()
+            },
             tsls: Default::default(),
             model: None,
         },
@@ -44,12 +53,13 @@ fn noise(sigma: f64, horizon: usize) -> NoiseConfig {
     NoiseConfig::new(sigma, horizon, NoiseDims::Shared)
 }
 
-// Measured by `measure_false_alarms` (seeds 10..20) with ResiduIL's settings of before
-// its defaults chose their budget (game lr 1e-3, a linear adversary, 300 passes): no
-// false alarm in 20 unconfounded recordings (10 with sigma 0, 10 with independent noise
-// and no carry-over), 7 detections in 10 confounded ones. Those settings under the ladder
-// missed the confounding on seed 0 (the halves' gaps pointed apart, cosine -0.7); the
-// tests now run ResiduIL's defaults, on seeds 0..3. Not re-measured over seeds 10..20.
+// Measured by `measure_false_alarms` (seeds 10..20, these settings): no false alarm in
+// 20 unconfounded recordings (10 with sigma 0, 10 with independent noise and no
+// carry-over), 7 detections in 10 confounded ones (8 before ResiduIL's budget became
+// passes over the rows). The tests run seeds 0..3. (The same settings with the ladder,
+// ResiduIL's default selection, missed the confounding on seed 0: the halves' gaps
+// pointed apart, cosine -0.7; ResiduIL's full defaults detected it on seeds 0..2 but take
+// about 15 minutes here.)
 
 #[test]
 fn flags_confounded_data() {
