@@ -527,7 +527,9 @@ const VAL_PASSES: usize = 20;
 struct LogRow<'a> {
     stage: &'a str,
     step: usize,
-    train_loss: f64,
+    /// Mean training loss since the last validation (none on a ladder's candidate rows).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    train_loss: Option<f64>,
     val_objective: f64,
     val_bc_mse: f64,
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -622,11 +624,11 @@ pub(crate) fn fit(
                 ctx.write(&LogRow {
                     stage,
                     step: steps,
-                    train_loss: f64::NAN,
+                    train_loss: None,
                     val_objective: val.objective,
                     val_bc_mse: val.bc_mse,
                     val_expert_mse: val.expert_mse,
-                    candidate_epochs: Some(steps as f64 * config.batch as f64 / n_rows as f64),
+                    candidate_epochs: Some(ladder.epochs(steps)),
                     elapsed_s: start.elapsed().as_secs_f64(),
                 })?;
                 let finite = val.objective.is_finite() && val.bc_mse.is_finite();
@@ -648,7 +650,7 @@ pub(crate) fn fit(
             ctx.write(&LogRow {
                 stage,
                 step: steps,
-                train_loss: loss_sum / val_every as f64,
+                train_loss: Some(loss_sum / val_every as f64),
                 val_objective: val.objective,
                 val_bc_mse: val.bc_mse,
                 val_expert_mse: val.expert_mse,

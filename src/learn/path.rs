@@ -103,6 +103,11 @@ impl Ladder {
         }
     }
 
+    /// A budget of `steps` in passes over the training rows.
+    pub fn epochs(&self, steps: usize) -> f64 {
+        steps as f64 / self.rows_per_pass
+    }
+
     /// The next budget, if any is left.
     fn next_budget(&self) -> Option<usize> {
         self.budgets.get(self.tried.len()).copied()
@@ -161,7 +166,7 @@ impl Ladder {
             .iter()
             .map(|(steps, val, rows, _)| Candidate {
                 steps: *steps,
-                epochs: *steps as f64 / self.rows_per_pass,
+                epochs: self.epochs(*steps),
                 objective: val.objective,
                 se: paired_se(rows, best_rows),
                 expert_mse: val.expert_mse,
