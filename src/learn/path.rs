@@ -220,11 +220,14 @@ mod tests {
     fn ladder_with(objectives: &[f64], noise: f64) -> Ladder {
         let mut ladder = Ladder::new(1000, 100, 10 << objectives.len());
         // Rows share a large common noise (cancels in paired differences) plus a small
-        // candidate-specific one of scale `noise`.
-        let common = Tensor::randn(&[2000], (Kind::Double, tch::Device::Cpu)) * 10.0;
+        // candidate-specific one of scale `noise`, both of mean zero, so each candidate's
+        // objective is exactly its `o` (libtorch's generator is shared by the tests that
+        // run at once: the draws, not the means, depend on which ran first).
+        let centred = |t: Tensor| &t - t.mean(Kind::Double);
+        let common = centred(Tensor::randn(&[2000], (Kind::Double, tch::Device::Cpu)) * 10.0);
         for (j, &o) in objectives.iter().enumerate() {
-            let own = Tensor::randn(&[2000], (Kind::Double, tch::Device::Cpu)) * noise;
-            let rows = &common - common.mean(Kind::Double) + o + own;
+            let own = centred(Tensor::randn(&[2000], (Kind::Double, tch::Device::Cpu)) * noise);
+            let rows = &common + o + own;
             let val = Validation {
                 objective: rows.mean(Kind::Double).double_value(&[]),
                 bc_mse: 0.0,
@@ -237,7 +240,6 @@ mod tests {
 
     #[test]
     fn the_smallest_budget_within_one_standard_error_is_chosen() {
-        tch::manual_seed(0);
         // The paired standard error here is about 1 / sqrt(100 blocks * 20) * sqrt(2) ~ 0.03.
         let ladder = ladder_with(&[3.0, 2.0, 1.01, 1.0, 1.5], 1.0);
         let choice = ladder.choice().unwrap();
@@ -251,7 +253,6 @@ mod tests {
 
     #[test]
     fn the_ladder_stops_two_budgets_after_its_choice() {
-        tch::manual_seed(1);
         assert!(!ladder_with(&[3.0, 2.0, 1.0], 1.0).settled());
         assert!(!ladder_with(&[3.0, 2.0, 1.0, 1.5], 1.0).settled());
         assert!(ladder_with(&[3.0, 2.0, 1.0, 1.5, 1.6], 1.0).settled());
