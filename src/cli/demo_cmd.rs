@@ -7,26 +7,31 @@ use clap::Args;
 use super::interrupt_flag;
 use super::output::{outln, print_json, progress};
 use crate::env::EnvName;
-use crate::experiments::demo::{run, DemoConfig};
+use crate::experiments::demo::{run, Act, DemoConfig};
 use crate::learn::FitContext;
 
-/// Records confounded half-cheetah demonstrations with the shipped expert (20 at the
-/// paper's sigma 3), trains BC, DoubIL, ResiduIL, 2SLS and the oracle (the network fitted
-/// to the clean expert actions: the best this policy class does on these states), evaluates
-/// them, and prints one comparison table (returns under TCN and without noise, action error
-/// against the expert raw and clamped, the share of BC's bias removed, wall time).
+/// The whole method on shipped defaults, in two acts. Each records confounded
+/// demonstrations with the shipped expert, trains learners on them, evaluates them and
+/// prints one comparison table (returns under TCN and without noise, action error against
+/// the expert raw and clamped, the share of BC's bias removed, wall time). Act 1: 20
+/// half-cheetah demonstrations at the paper's sigma 3, BC, DoubIL, ResiduIL, 2SLS and the
+/// oracle (the network fitted to the clean expert actions: the best this policy class does
+/// on these states); the confounding is plain, but no policy runs under such noise. Act 2:
+/// sigma 0.5, where the expert runs, so BC's bias shows in the returns; one episode of each
+/// policy under the noise is written with the robot's scene (`act2/watch-*.mcap`, for
+/// Foxglove). `--env` or `--sigma` runs one act with those settings instead.
 #[derive(Args)]
 pub struct DemoArgs {
     /// A reduced run (a few episodes, short fits) that checks the pipeline in seconds.
     #[arg(long)]
     quick: bool,
-    /// The robot (or lqg).
+    /// One act on this robot (or lqg) at its default noise.
     #[arg(long, value_enum)]
     env: Option<EnvName>,
-    /// Training demonstrations.
+    /// Training demonstrations of every act.
     #[arg(long)]
     episodes: Option<usize>,
-    /// Confounding noise scale.
+    /// One act at this confounding noise scale.
     #[arg(long)]
     sigma: Option<f64>,
     /// Gradient steps of BC, the oracle and DoubIL's stage 1 (at most; early-stopped).
@@ -53,23 +58,30 @@ pub struct DemoArgs {
 
 pub fn run_demo(args: DemoArgs) -> anyhow::Result<()> {
     crate::nn::nets::init_torch(1)?;
-    let base = if args.quick {
-        DemoConfig::quick(args.output)
+    let standard = DemoConfig::standard(args.output);
+    let mut acts = if args.env.is_some() || args.sigma.is_some() {
+        let mut act = Act::of(args.env.unwrap_or(EnvName::HalfCheetah));
+        if let Some(sigma) = args.sigma {
+            act.noise.sigma = sigma;
+        }
+        vec![act]
     } else {
-        DemoConfig::standard(args.output)
+        standard.acts
     };
-    let mut config = DemoConfig {
-        env: args.env.unwrap_or(base.env),
-        episodes: args.episodes.unwrap_or(base.episodes),
-        steps: args.steps.unwrap_or(base.steps),
-        eval_episodes: args.eval_episodes.unwrap_or(base.eval_episodes),
+    for act in &mut acts {
+        if args.quick {
+            *act = act.clone().quick();
+        }
+        act.episodes = args.episodes.unwrap_or(act.episodes);
+        act.steps = args.steps.unwrap_or(act.steps);
+        act.eval_episodes = args.eval_episodes.unwrap_or(act.eval_episodes);
+    }
+    let config = DemoConfig {
+        acts,
         seed: args.seed,
         expert: args.expert,
-        ..base
+        ..standard
     };
-    if let Some(sigma) = args.sigma {
-        config.noise.sigma = sigma;
-    }
     let bar = progress(0, "demo");
     let mut ctx = FitContext {
         log: None,

@@ -1,27 +1,32 @@
-//! The one-command demonstration: record confounded demonstrations with the shipped
-//! expert, train BC, DoubIL, ResiduIL, 2SLS and the oracle (the same network fitted to the
-//! clean expert actions) on them, evaluate all against the expert, and print one
-//! comparison table with the share of BC's bias each removes. It is one cell of the
-//! sweep's pipeline and uses its pieces ([`crate::experiments::sweep::record_expert`], [`crate::experiments::sweep::score`]).
+//! The one-command demonstration, in acts: each records confounded demonstrations with
+//! the shipped expert, trains learners on them (BC, DoubIL, ResiduIL, 2SLS, and the oracle:
+//! the same network fitted to the clean expert actions), evaluates all against the expert,
+//! and prints one comparison table with the share of BC's bias each removes. The first act
+//! shows the confounding at the paper's sigma 3, the second the returns at a noise where
+//! the expert still runs. An act is one cell of the sweep's pipeline and uses its pieces ([`crate::experiments::sweep::record_expert`], [`crate::experiments::sweep::score`]).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 
 use crate::data::eval::bias_removed;
 use crate::data::record::RecordConfig;
+use crate::data::RecordingInfo;
 use crate::env::noise::{NoiseConfig, NoiseDims};
 use crate::env::{short_hash, EnvName, Reward};
 use crate::error::Result;
-use crate::experiments::sweep::{record_expert, score, TestSets};
+use crate::experiments::sweep::{record_expert, record_to, score, TestSets};
 use crate::learn::train::{train, TrainConfig};
 use crate::learn::{Algo, FitConfig, FitContext};
 use crate::policy::Policy;
 
-/// What the demo runs.
+/// One act of the demo: demonstrations recorded under one noise, the learners trained on
+/// them, and each scored against the expert.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct DemoConfig {
+pub struct Act {
+    /// What the act shows, in a line.
+    pub title: String,
     /// The robot.
     pub env: EnvName,
     /// Training demonstrations (episodes).
@@ -31,44 +36,97 @@ pub struct DemoConfig {
     /// The confounding noise of the demonstrations and of the TCN evaluation.
     pub noise: NoiseConfig,
     /// Gradient steps of BC, the oracle and DoubIL's stage 1 (early-stopped); the IV
-    /// learners' own budgets are their defaults' passes over the data.
+    /// learners' own budgets are their defaults'.
     pub steps: usize,
     /// Evaluation episodes per learner and noise setting.
     pub eval_episodes: usize,
+    /// The learners, in the table's order (the expert comes first).
+    pub algos: Vec<Algo>,
+    /// Episodes of each policy under the noise written with the robot's scene, to watch in
+    /// Foxglove (0: none).
+    pub watch_episodes: usize,
+}
+
+/// What the demo runs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DemoConfig {
+    /// The acts, in order.
+    pub acts: Vec<Act>,
     /// Seed of everything.
     pub seed: u64,
-    /// Where the recordings and policies go.
+    /// Where the recordings and policies go (a folder per act).
     pub out_dir: PathBuf,
     /// The expert's policy file (None: the shipped expert).
     pub expert: Option<PathBuf>,
 }
 
-impl DemoConfig {
-    /// The shipped defaults: half-cheetah, 20 demonstrations at the paper's sigma 3 (where
-    /// the confounding is plain: BC's action error is several times the zero policy's),
-    /// 20k steps per fit at most; a few minutes on two cores.
-    pub fn standard(out_dir: PathBuf) -> DemoConfig {
-        DemoConfig {
+impl Act {
+    /// The first act of the shipped demo: 20 half-cheetah demonstrations at the paper's
+    /// sigma 3, where the confounding is plain (BC's action error is several times the zero
+    /// policy's) but no policy runs, the expert's included; every standard learner.
+    pub fn confounding() -> Act {
+        Act {
+            title: "the confounding: BC learns the noise".into(),
             env: EnvName::HalfCheetah,
             episodes: 20,
             test_episodes: 5,
             noise: NoiseConfig::new(3.0, 1, NoiseDims::Shared),
             steps: 20_000,
             eval_episodes: 20,
-            seed: 0,
-            out_dir,
-            expert: None,
+            algos: Algo::STANDARD.to_vec(),
+            watch_episodes: 0,
         }
     }
 
-    /// A reduced run for CI: the whole pipeline on a few episodes and short fits.
-    pub fn quick(out_dir: PathBuf) -> DemoConfig {
-        DemoConfig {
+    /// The second act: half-cheetah at sigma 0.5, where the expert still runs under the
+    /// noise, so the bias shows in the returns; BC, the IV learners and the oracle, one
+    /// episode of each written for Foxglove.
+    pub fn returns() -> Act {
+        Act {
+            title: "where policies run: the returns under the noise".into(),
+            noise: NoiseConfig::new(0.5, 1, NoiseDims::Shared),
+            episodes: SECOND_ACT_EPISODES,
+            algos: vec![Algo::Bc, Algo::Doubil, Algo::Residuil, Algo::Oracle],
+            watch_episodes: 1,
+            ..Act::confounding()
+        }
+    }
+
+    /// One act of `env` at its default noise, every standard learner (what `causil demo
+    /// --env` runs).
+    pub fn of(env: EnvName) -> Act {
+        Act {
+            title: format!("{env} at its default noise"),
+            env,
+            noise: NoiseConfig::new(env.default_sigma(), 1, NoiseDims::Shared),
+            ..Act::confounding()
+        }
+    }
+
+    /// The act reduced for CI: a few episodes and short fits.
+    pub fn quick(self) -> Act {
+        Act {
             episodes: 4,
             test_episodes: 2,
             steps: 300,
             eval_episodes: 2,
-            ..DemoConfig::standard(out_dir)
+            ..self
+        }
+    }
+}
+
+/// Demonstrations of the second act.
+const SECOND_ACT_EPISODES: usize = 20;
+
+impl DemoConfig {
+    /// The shipped defaults: [`Act::confounding`] and [`Act::returns`]; a few minutes on
+    /// two cores.
+    pub fn standard(out_dir: PathBuf) -> DemoConfig {
+        DemoConfig {
+            acts: vec![Act::confounding(), Act::returns()],
+            seed: 0,
+            out_dir,
+            expert: None,
         }
     }
 }
@@ -99,11 +157,13 @@ pub struct DemoRow {
     pub train_s: f64,
 }
 
-/// The demo's results.
+/// What one act found.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct DemoReport {
+pub struct ActReport {
     /// What ran.
-    pub config: DemoConfig,
+    pub act: Act,
+    /// The act's folder of recordings and policies.
+    pub dir: PathBuf,
     /// Wall time of recording in seconds.
     pub record_s: f64,
     /// Wall time of evaluation in seconds.
@@ -112,6 +172,20 @@ pub struct DemoReport {
     pub total_s: f64,
     /// Expert first, then the learners.
     pub rows: Vec<DemoRow>,
+    /// The files of episodes under the noise with the scene, one per row (none when the
+    /// act writes none).
+    pub watch: Vec<PathBuf>,
+}
+
+/// The demo's results.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DemoReport {
+    /// What ran.
+    pub config: DemoConfig,
+    /// Each act's results.
+    pub acts: Vec<ActReport>,
+    /// Total wall time in seconds.
+    pub total_s: f64,
 }
 
 /// Runs the demo; `status` hears of each stage as it starts.
@@ -121,32 +195,53 @@ pub fn run(
     status: &dyn Fn(&str),
 ) -> Result<DemoReport> {
     let start = Instant::now();
-    std::fs::create_dir_all(&config.out_dir).map_err(|e| crate::Error::io(&config.out_dir, e))?;
-    let expert =
-        crate::policy::experts::load(config.env.make(None)?.spec(), config.expert.as_deref())?;
+    let mut acts = Vec::new();
+    for (i, act) in config.acts.iter().enumerate() {
+        status(&format!("act {}: {}", i + 1, act.title));
+        let dir = config.out_dir.join(format!("act{}", i + 1));
+        acts.push(run_act(act, config, &dir, ctx, status)?);
+    }
+    Ok(DemoReport {
+        config: config.clone(),
+        acts,
+        total_s: start.elapsed().as_secs_f64(),
+    })
+}
+
+/// Runs one act in `dir`.
+fn run_act(
+    act: &Act,
+    config: &DemoConfig,
+    dir: &Path,
+    ctx: &mut FitContext<'_>,
+    status: &dyn Fn(&str),
+) -> Result<ActReport> {
+    let start = Instant::now();
+    std::fs::create_dir_all(dir).map_err(|e| crate::Error::io(dir, e))?;
+    let env = act.env.make(None)?;
+    let expert = crate::policy::experts::load(env.spec(), config.expert.as_deref())?;
     status("recording demonstrations and test sets");
     let t = Instant::now();
-    let dir = &config.out_dir;
     let train_path = dir.join("train.mcap");
-    let record = |episodes, noise, seed, path: &std::path::Path| {
+    let record = |episodes, noise, seed, path: &Path| {
         let record_config = RecordConfig {
             episodes,
             noise,
             seed,
         };
-        record_expert(config.env, &expert, &record_config, path, ctx.interrupted)
+        record_expert(act.env, &expert, &record_config, path, ctx.interrupted)
     };
-    let data = record(config.episodes, config.noise, config.seed, &train_path)?;
+    let data = record(act.episodes, act.noise, config.seed, &train_path)?;
     let test_seed = crate::seeds::derive(config.seed, "demo-test", 0);
     let tests = TestSets {
         noisy: record(
-            config.test_episodes,
-            config.noise,
+            act.test_episodes,
+            act.noise,
             test_seed,
             &dir.join("test-noisy.mcap"),
         )?,
         noiseless: record(
-            config.test_episodes,
+            act.test_episodes,
             NoiseConfig::none(),
             test_seed,
             &dir.join("test-noiseless.mcap"),
@@ -156,15 +251,16 @@ pub fn run(
     let data_hash =
         short_hash(&std::fs::read(&train_path).map_err(|e| crate::Error::io(&train_path, e))?);
 
-    let mut learned: Vec<(String, Box<dyn Policy>, f64)> = Vec::new();
-    for algo in Algo::STANDARD {
+    // (name, policy, its hash, training seconds)
+    let mut learned: Vec<(String, Box<dyn Policy>, String, f64)> = Vec::new();
+    for &algo in &act.algos {
         status(&format!("training {}", algo.as_str()));
         let train_config = TrainConfig {
             algo,
             horizon: None,
             fit: FitConfig {
-                steps: config.steps,
-                val_every: (config.steps / 10).max(1),
+                steps: act.steps,
+                val_every: (act.steps / 10).max(1),
                 seed: config.seed,
                 ..FitConfig::default()
             },
@@ -174,33 +270,59 @@ pub fn run(
             model: None,
         };
         let outcome = train(&data, &data_hash, &train_config, ctx)?;
-        crate::policy::file::save(
-            &dir.join(format!("{}.policy", algo.as_str())),
-            &outcome.policy,
-            &outcome.meta,
-        )?;
+        let path = dir.join(format!("{}.policy", algo.as_str()));
+        crate::policy::file::save(&path, &outcome.policy, &outcome.meta)?;
+        let hash = short_hash(&std::fs::read(&path).map_err(|e| crate::Error::io(&path, e))?);
         learned.push((
             algo.as_str().to_string(),
             Box::new(outcome.policy),
+            hash,
             outcome.wall_s,
         ));
     }
 
     status("evaluating");
     let t = Instant::now();
-    let env = config.env.make(None)?;
     let eval_seed = crate::seeds::derive(config.seed, "demo-eval", 0);
     let mut rows = Vec::new();
-    let candidates = std::iter::once(("expert".to_string(), expert.policy, 0.0)).chain(learned);
-    for (name, policy, train_s) in candidates {
+    let mut watch = Vec::new();
+    let candidates = std::iter::once((
+        "expert".to_string(),
+        expert.policy,
+        expert.hash.clone(),
+        0.0,
+    ))
+    .chain(learned);
+    for (name, policy, hash, train_s) in candidates {
         let scores = score(
             env.as_ref(),
             policy.as_ref(),
-            config.noise,
-            config.eval_episodes,
+            act.noise,
+            act.eval_episodes,
             eval_seed,
             &tests,
         )?;
+        if act.watch_episodes > 0 {
+            let path = dir.join(format!("watch-{name}.mcap"));
+            let info = RecordingInfo {
+                scene: true,
+                ..RecordingInfo::new(env.spec(), act.noise, &name, &hash, eval_seed)
+            };
+            let watch_config = RecordConfig {
+                episodes: act.watch_episodes,
+                noise: act.noise,
+                seed: eval_seed,
+            };
+            record_to(
+                env.as_ref(),
+                policy.as_ref(),
+                info,
+                &watch_config,
+                &path,
+                ctx.interrupted,
+            )?;
+            watch.push(path);
+        }
         rows.push(DemoRow {
             name,
             return_tcn: scores.tcn.mean,
@@ -224,18 +346,38 @@ pub fn run(
             row.bias_removed = Some(bias_removed(bc, row.action_error_noisy, oracle));
         }
     }
-    Ok(DemoReport {
-        config: config.clone(),
+    Ok(ActReport {
+        act: act.clone(),
+        dir: dir.to_path_buf(),
         record_s,
         eval_s: t.elapsed().as_secs_f64(),
         total_s: start.elapsed().as_secs_f64(),
         rows,
+        watch,
     })
 }
 
 impl std::fmt::Display for DemoReport {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        let c = &self.config;
+        for (i, act) in self.acts.iter().enumerate() {
+            if i > 0 {
+                writeln!(f)?;
+            }
+            write!(f, "Act {}, {}. {act}", i + 1, act.act.title)?;
+            writeln!(f)?;
+        }
+        write!(
+            f,
+            "total {:.1} s (results in {})",
+            self.total_s,
+            self.config.out_dir.display()
+        )
+    }
+}
+
+impl std::fmt::Display for ActReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let c = &self.act;
         writeln!(
             f,
             "{}: {} demonstrations under TCN (sigma {}, H {}), {} steps per fit, {} evaluation episodes per cell",
@@ -271,13 +413,17 @@ impl std::fmt::Display for DemoReport {
                 r.train_s
             )?;
         }
+        if let Some(first) = self.watch.first() {
+            writeln!(
+                f,
+                "episodes under the noise to watch in Foxglove: {} (and one per learner beside it)",
+                first.display()
+            )?;
+        }
         write!(
             f,
-            "recording {:.1} s, evaluation {:.1} s, total {:.1} s (results in {})",
-            self.record_s,
-            self.eval_s,
-            self.total_s,
-            c.out_dir.display()
+            "recording {:.1} s, evaluation {:.1} s, act {:.1} s",
+            self.record_s, self.eval_s, self.total_s
         )
     }
 }

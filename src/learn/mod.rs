@@ -7,6 +7,7 @@
 pub mod bc;
 pub mod doubil;
 pub mod path;
+pub mod projection;
 pub mod residuil;
 pub mod sac;
 pub mod train;
@@ -247,39 +248,6 @@ pub(crate) fn mse(pred: &Tensor, target: &Tensor) -> Tensor {
     // torch's fused mean over all elements, times the width: one op each way instead of
     // four.
     pred.mse_loss(target, tch::Reduction::Mean) * pred.size()[1] as f64
-}
-
-/// Ridge penalty of [`projected_error`], relative to the number of rows.
-const RIDGE: f64 = 1e-3;
-
-/// Estimates the projected error `E_z[|E[r | z]|^2]` of residuals `r` (n x act_dim) given
-/// instruments `z` (n x obs_dim, normalised) by a ridge regression of `r` on `[1, z]`:
-/// `mean_rows |Phi beta|^2`. Linear in the instrument, so it sees the first-order part of
-/// the conditional mean; cheap and independent of any adversary, which makes it a fair
-/// yardstick across checkpoints.
-pub(crate) fn projected_error(z: &Tensor, r: &Tensor) -> f64 {
-    projected_rows(z, r).mean(Kind::Double).double_value(&[])
-}
-
-/// The rows' terms `|Phi_i beta|^2` (n, f64) of [`projected_error`].
-pub(crate) fn projected_rows(z: &Tensor, r: &Tensor) -> Tensor {
-    let n = z.size()[0];
-    let phi = Tensor::cat(
-        &[
-            Tensor::ones(&[n, 1], (Kind::Float, z.device())),
-            z.shallow_clone(),
-        ],
-        1,
-    )
-    .to_kind(Kind::Double);
-    let r = r.to_kind(Kind::Double);
-    let p = phi.size()[1];
-    let gram = phi.transpose(0, 1).matmul(&phi)
-        + Tensor::eye(p, (Kind::Double, z.device())) * (RIDGE * n as f64);
-    let beta = Tensor::linalg_solve(&gram, &phi.transpose(0, 1).matmul(&r), true);
-    phi.matmul(&beta)
-        .square()
-        .sum_dim_intlist(Some(&[1i64][..]), false, Kind::Double)
 }
 
 /// Draws minibatch indices from a seeded stream (so runs repeat whatever else uses

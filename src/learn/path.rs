@@ -36,6 +36,12 @@ const BLOCK: i64 = 20;
 /// a standard error, then 0.002 at 4), and one budget stopped it there.
 const PATIENCE: usize = 2;
 
+/// Budgets the ladder tries at least (up to 16 passes), whatever it chose. Early in a fit
+/// the objective can jump (the LQG system's MLP ResiduIL on one dataset: 0.027, 0.17 and
+/// 0.019 at 1, 2 and 4 passes, then 0.002 at 8), and two budgets of patience after the
+/// first kept one pass, 5x the error of the 16 it keeps now.
+const MIN_BUDGETS: usize = 5;
+
 /// One rung of the ladder: the tail average of one budget.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Candidate {
@@ -144,12 +150,13 @@ impl Ladder {
         self.average = WeightAverage::new();
     }
 
-    /// Whether the ladder is past its choice: the last [`PATIENCE`] budgets left the
-    /// one-standard-error choice where it was. A later budget changes it only by beating
+    /// Whether the ladder is past its choice: it tried [`MIN_BUDGETS`] budgets, and the
+    /// last [`PATIENCE`] left the one-standard-error choice where it was. A later budget changes it only by beating
     /// the chosen one by more than a standard error, which a fit past its best does not.
     pub fn settled(&self) -> bool {
-        self.choice()
-            .is_some_and(|c| c.chosen + PATIENCE < c.candidates.len())
+        self.choice().is_some_and(|c| {
+            c.chosen + PATIENCE < c.candidates.len() && c.candidates.len() >= MIN_BUDGETS
+        })
     }
 
     /// The one-standard-error choice among the candidates so far; `None` before the first.
@@ -252,7 +259,7 @@ mod tests {
     }
 
     #[test]
-    fn the_ladder_stops_two_budgets_after_its_choice() {
+    fn the_ladder_stops_two_budgets_after_its_choice_and_not_before_the_fifth() {
         assert!(!ladder_with(&[3.0, 2.0, 1.0], 1.0).settled());
         assert!(!ladder_with(&[3.0, 2.0, 1.0, 1.5], 1.0).settled());
         assert!(ladder_with(&[3.0, 2.0, 1.0, 1.5, 1.6], 1.0).settled());
@@ -260,5 +267,8 @@ mod tests {
         assert!(ladder_with(&[3.0, 2.0, 1.0, 0.999, 0.998], 1.0).settled());
         // ...a clearly better one does.
         assert!(!ladder_with(&[3.0, 2.0, 1.0, 1.5, 0.9], 1.0).settled());
+        // A choice of the first budget still looks as far as the fifth.
+        assert!(!ladder_with(&[1.0, 3.0, 2.0, 2.5], 1.0).settled());
+        assert!(ladder_with(&[1.0, 3.0, 2.0, 2.5, 2.6], 1.0).settled());
     }
 }

@@ -2,34 +2,29 @@
 //! instrument `z`: the objective an offline IV learner (ResiduIL, 2SLS) is scored on,
 //! without a simulator to draw fresh states from.
 //!
-//! `E[r | z]` is estimated by a ridge regression of `r` on features of the instrument
-//! (`z` itself and [`FEATURES`] fixed random ReLU features of it, so the estimate sees more
-//! than the conditional mean's linear part), cross-fitted: the rows are cut into [`FOLDS`]
-//! contiguous folds, each fold's conditional mean `g` is fitted on the other folds, and row
-//! `i` scores `r_i . g(z_i)`. Its expectation is `E[E[r | z] . g(z)]`, the projected error
-//! where `g` is right, with none of the upward bias of scoring a regression on the rows it
-//! was fitted to (which fits the recorded noise, most of `r`). The ridge strength of each
-//! fold is chosen by generalised cross-validation on its training rows, so it adapts to the
-//! number of rows and the noise. Contiguous folds keep an episode's rows together: only
-//! rows within the noise's reach of a fold boundary share noise with the other side.
+//! `E[r | z]` is estimated by a ridge regression of `r` on `[1, z]`, cross-fitted: the rows
+//! are cut into [`FOLDS`] contiguous folds, each fold's conditional mean `g` is fitted on the
+//! other folds, and row `i` scores `r_i . g(z_i)`. Its expectation is `E[E[r | z] . g(z)]`,
+//! the projected error where `g` is right. Scoring the regression on the rows it was fitted
+//! to instead (`|g(z_i)|^2` in-sample) rewards a policy for learning the confounding: the
+//! fitted `g(z_i)` holds a share of row i's own noise, which the noise in `a_t` shares with
+//! the state, so a policy that follows the noise lowers it. On half-cheetah at sigma 3 the
+//! in-sample score fell at every budget of ResiduIL's ladder from 4 to 128 passes while the
+//! error against the expert rose from 1.7 to 32 (BC: 29); the cross-fitted one is flat
+//! there, and the one-standard-error rule keeps 4 passes.
 //!
-//! The features and each fold's eigendecomposition depend on the instrument alone, so they
-//! are computed once per validation set ([`Projection::new`]) and every candidate policy is
-//! scored on the same regression basis: what candidates share cancels in their paired
-//! differences.
+//! The ridge strength of each fold is chosen by generalised cross-validation on its
+//! training rows. Contiguous folds keep an episode's rows together: only the rows within
+//! the noise's reach of a fold boundary share noise with the other side. Each fold's
+//! eigendecomposition depends on the instrument alone, so it is computed once per
+//! validation set ([`Projection::new`]) and every candidate policy is scored on the same
+//! regression basis. (Richer bases were tried, 256 random ReLU features of `z` beside it:
+//! noisier, they stopped the ladder early on the LQG system and the lander.)
 
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, StandardNormal};
 use tch::{Kind, Tensor};
 
-use crate::seeds;
-
-/// Random ReLU features of the instrument, beside the instrument itself.
-pub(crate) const FEATURES: usize = 256;
-
 /// Contiguous folds of the cross-fit.
-pub(crate) const FOLDS: usize = 5;
+pub(crate) const FOLDS: i64 = 5;
 
 /// Ridge strengths tried by generalised cross-validation, as multiples of the mean
 /// eigenvalue of a fold's Gram matrix.
@@ -41,59 +36,39 @@ struct Fold {
     start: i64,
     /// Rows in the fold.
     len: i64,
-    /// Mean feature vector of the training rows (p).
+    /// Mean instrument of the training rows (d).
     mean: Tensor,
-    /// Eigenvalues of the training rows' centred Gram matrix (p).
+    /// Eigenvalues of the training rows' centred Gram matrix (d).
     eigenvalues: Tensor,
-    /// Its eigenvectors (p x p).
+    /// Its eigenvectors (d x d).
     eigenvectors: Tensor,
 }
 
 /// The cross-fitted projection of residuals on one set of instruments.
 pub(crate) struct Projection {
-    /// Features of the instruments (n x p, f64).
-    phi: Tensor,
+    /// The instruments (n x d, f64).
+    z: Tensor,
     folds: Vec<Fold>,
 }
 
-/// `[z, relu(z W + b)]` (n x (d + FEATURES), f64) with `W`, `b` standard normal (`W` over
-/// `sqrt(d)`) from a fixed seed, each random feature standardised over the rows.
-fn features(z: &Tensor) -> Tensor {
-    let z = z.to_kind(Kind::Double);
-    let d = z.size()[1];
-    let mut rng = ChaCha8Rng::seed_from_u64(seeds::derive(0, "projection-features", d as u64));
-    let mut draw = |len: usize, scale: f64| -> Tensor {
-        let v: Vec<f64> = (0..len)
-            .map(|_| StandardNormal.sample(&mut rng))
-            .map(|x: f64| x * scale)
-            .collect();
-        Tensor::of_slice(&v)
-    };
-    let w = draw(d as usize * FEATURES, 1.0 / (d.max(1) as f64).sqrt()).view([d, -1]);
-    let b = draw(FEATURES, 1.0);
-    let h = (z.matmul(&w) + b).relu();
-    let mean = h.mean_dim(Some(&[0i64][..]), true, Kind::Double);
-    let std = h.std_dim(Some(&[0i64][..]), true, true);
-    let h = (h - mean) / (std + 1e-8);
-    Tensor::cat(&[z, h], 1)
+/// `sum_rows x` (d x ...) of a tensor's rows, in f64.
+fn row_sum(x: &Tensor) -> Tensor {
+    x.sum_dim_intlist(Some(&[0i64][..]), false, Kind::Double)
 }
 
 impl Projection {
-    /// The projection on instruments `z` (n x d, normalised). Fewer than two rows per fold
-    /// fall back to fewer folds.
+    /// The projection on instruments `z` (n x d). With fewer than [`FOLDS`] pairs of rows
+    /// there are fewer folds; with one, the fold is scored on itself.
     pub fn new(z: &Tensor) -> Projection {
-        let phi = features(z);
-        let n = phi.size()[0];
-        let folds = (FOLDS as i64).min(n / 2).max(1);
+        let z = z.to_kind(Kind::Double);
+        let n = z.size()[0];
+        let folds = FOLDS.min(n / 2).max(1);
         let bounds: Vec<i64> = (0..=folds).map(|k| k * n / folds).collect();
         let sums: Vec<(Tensor, Tensor)> = bounds
             .windows(2)
             .map(|w| {
-                let rows = phi.narrow(0, w[0], w[1] - w[0]);
-                (
-                    rows.transpose(0, 1).matmul(&rows),
-                    rows.sum_dim_intlist(Some(&[0i64][..]), false, Kind::Double),
-                )
+                let rows = z.narrow(0, w[0], w[1] - w[0]);
+                (rows.transpose(0, 1).matmul(&rows), row_sum(&rows))
             })
             .collect();
         let gram_all: Tensor = sums.iter().map(|(g, _)| g).sum();
@@ -103,7 +78,6 @@ impl Projection {
             .zip(&sums)
             .map(|(w, (gram_k, sum_k))| {
                 let len = w[1] - w[0];
-                // With one fold, the fold is scored on itself.
                 let (gram, sum, n_train) = if folds > 1 {
                     (&gram_all - gram_k, &sum_all - sum_k, n - len)
                 } else {
@@ -121,7 +95,7 @@ impl Projection {
                 }
             })
             .collect();
-        Projection { phi, folds }
+        Projection { z, folds }
     }
 
     /// Each row's `r_i . g(z_i)` (n, f64) for residuals `r` (n x act_dim), `g` the
@@ -129,33 +103,35 @@ impl Projection {
     pub fn rows(&self, r: &Tensor) -> Tensor {
         let r = r.to_kind(Kind::Double);
         let n = r.size()[0];
-        let fold_sums: Vec<(Tensor, Tensor)> = self
+        // Per fold: (z_k^T r_k, sum r_k, sum |r_k|^2).
+        let fold_sums: Vec<(Tensor, Tensor, Tensor)> = self
             .folds
             .iter()
             .map(|f| {
-                let phi = self.phi.narrow(0, f.start, f.len);
+                let z = self.z.narrow(0, f.start, f.len);
                 let rk = r.narrow(0, f.start, f.len);
                 (
-                    phi.transpose(0, 1).matmul(&rk),
-                    rk.sum_dim_intlist(Some(&[0i64][..]), false, Kind::Double),
+                    z.transpose(0, 1).matmul(&rk),
+                    row_sum(&rk),
+                    rk.square().sum(Kind::Double),
                 )
             })
             .collect();
-        let cross_all: Tensor = fold_sums.iter().map(|(c, _)| c).sum();
-        let sum_all: Tensor = fold_sums.iter().map(|(_, s)| s).sum();
-        let sq_all = r.square().sum(Kind::Double);
+        let total = |pick: fn(&(Tensor, Tensor, Tensor)) -> &Tensor| -> Tensor {
+            fold_sums.iter().map(pick).sum()
+        };
+        let (cross_all, sum_all, sq_all) = (total(|s| &s.0), total(|s| &s.1), total(|s| &s.2));
         let several = self.folds.len() > 1;
         let scored: Vec<Tensor> = self
             .folds
             .iter()
             .zip(&fold_sums)
-            .map(|(f, (cross_k, sum_k))| {
-                let rk = r.narrow(0, f.start, f.len);
+            .map(|(f, (cross_k, sum_k, sq_k))| {
                 let (cross, sum, sq, n_train) = if several {
                     (
                         &cross_all - cross_k,
                         &sum_all - sum_k,
-                        &sq_all - rk.square().sum(Kind::Double),
+                        &sq_all - sq_k,
                         n - f.len,
                     )
                 } else {
@@ -167,40 +143,48 @@ impl Projection {
                     )
                 };
                 let r_mean = &sum / n_train as f64;
-                // Centred cross products, rotated: c = V^T (Phi - 1 m^T)^T (r - 1 rbar^T).
-                let centred = cross - f.mean.outer(&sum);
-                let c = f.eigenvectors.transpose(0, 1).matmul(&centred);
-                let rss0 = sq - (&sum * &r_mean).sum(Kind::Double);
-                let w = ridge_weights(&f.eigenvalues, &c, rss0.double_value(&[]), n_train);
+                // The centred cross products, rotated: c = V^T (Z - 1 m^T)^T (R - 1 rbar^T).
+                let c = f
+                    .eigenvectors
+                    .transpose(0, 1)
+                    .matmul(&(cross - f.mean.outer(&sum)));
+                let rss0 = (sq - (&sum * &r_mean).sum(Kind::Double)).double_value(&[]);
+                let w = ridge_weights(&f.eigenvalues, &c, rss0, n_train);
                 let beta = f.eigenvectors.matmul(&(w.unsqueeze(1) * c));
-                let phi = self.phi.narrow(0, f.start, f.len);
-                let g = (phi - &f.mean).matmul(&beta) + r_mean;
-                (rk * g).sum_dim_intlist(Some(&[1i64][..]), false, Kind::Double)
+                let z = self.z.narrow(0, f.start, f.len);
+                let g = (z - &f.mean).matmul(&beta) + r_mean;
+                (r.narrow(0, f.start, f.len) * g).sum_dim_intlist(
+                    Some(&[1i64][..]),
+                    false,
+                    Kind::Double,
+                )
             })
             .collect();
         Tensor::cat(&scored, 0)
     }
 
-    /// The mean of [`Projection::rows`].
+    /// The projected error: the mean of [`Projection::rows`].
     pub fn error(&self, r: &Tensor) -> f64 {
         self.rows(r).mean(Kind::Double).double_value(&[])
     }
 }
 
-/// The shrinkage `1 / (s_k + lambda)` (p) of the ridge strength in [`RIDGES`] (times the
+/// The shrinkage `1 / (s_k + lambda)` (d) of the ridge strength of [`RIDGES`] (times the
 /// mean eigenvalue) with the least generalised cross-validation score
-/// `RSS / (1 - df / n)^2` on `n` training rows, from the eigenvalues `s` (p), the rotated
-/// cross products `c` (p x act_dim) and the residuals' centred sum of squares `rss0`.
+/// `RSS / (1 - df / n)^2` on `n` training rows, from the eigenvalues `s` (d), the rotated
+/// cross products `c` (d x act_dim) and the residuals' centred sum of squares `rss0`.
 fn ridge_weights(s: &Tensor, c: &Tensor, rss0: f64, n: i64) -> Tensor {
     let scale = s.mean(Kind::Double).double_value(&[]).max(1e-12);
-    let c2 = c.square().sum_dim_intlist(Some(&[1i64][..]), false, Kind::Double);
+    let c2 = c
+        .square()
+        .sum_dim_intlist(Some(&[1i64][..]), false, Kind::Double);
     let score = |lambda: f64| -> (f64, Tensor) {
         let w = (s + lambda * scale).reciprocal();
-        // RSS = |r_c|^2 - sum_k c_k^2 (2 w_k - w_k^2 s_k), the columns of Phi V orthogonal
-        // with squared norms s_k.
+        // RSS = |r_c|^2 - sum_k c_k^2 (2 w_k - w_k^2 s_k): the columns of (Z - 1 m^T) V are
+        // orthogonal with squared norms s_k.
         let explained = (&c2 * (&w * 2.0 - w.square() * s)).sum(Kind::Double);
         let rss = (rss0 - explained.double_value(&[])).max(0.0);
-        let df = (s * &w).sum(Kind::Double).double_value(&[]);
+        let df = 1.0 + (s * &w).sum(Kind::Double).double_value(&[]);
         let gcv = rss / (1.0 - df / n as f64).max(1e-6).powi(2);
         (gcv, w)
     };
@@ -215,34 +199,45 @@ fn ridge_weights(s: &Tensor, c: &Tensor, rss0: f64, n: i64) -> Tensor {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+    use rand_distr::{Distribution, StandardNormal};
 
     fn normal(n: i64, d: i64, seed: u64) -> Tensor {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let v: Vec<f64> = (0..n * d).map(|_| StandardNormal.sample(&mut rng)).collect();
+        let v: Vec<f64> = (0..n * d)
+            .map(|_| StandardNormal.sample(&mut rng))
+            .collect();
         Tensor::of_slice(&v).view([n, d])
     }
 
-    #[test]
-    fn noise_independent_of_the_instrument_projects_to_about_zero() {
-        let z = normal(4000, 3, 1);
-        let r = normal(4000, 2, 2);
-        let rows = Projection::new(&z).rows(&r);
-        let (mean, se) = (
+    /// Mean and standard error of rows (n).
+    fn mean_se(rows: &Tensor) -> (f64, f64) {
+        let n = rows.size()[0] as f64;
+        (
             rows.mean(Kind::Double).double_value(&[]),
-            rows.std(true).double_value(&[]) / (4000f64).sqrt(),
-        );
-        // The in-sample fit would score about p / n * 2 = 0.13 here.
-        assert!(mean.abs() < 4.0 * se + 1e-3, "mean {mean} se {se}");
+            rows.std(true).double_value(&[]) / n.sqrt(),
+        )
     }
 
     #[test]
-    fn a_nonlinear_conditional_mean_is_seen_beyond_its_linear_part() {
-        // r = z0^2 - 1 + noise: no linear part, projected error E[(z0^2 - 1)^2] = 2.
+    fn noise_independent_of_the_instrument_projects_to_zero_not_to_its_overfit() {
+        // 40 instruments on 1000 rows: the in-sample fit of the noise scores about
+        // (1 + 40) / 1000 * 2 dims = 0.08.
+        let z = normal(1000, 40, 1);
+        let r = normal(1000, 2, 2);
+        let (mean, se) = mean_se(&Projection::new(&z).rows(&r));
+        assert!(se < 0.02, "se {se}");
+        assert!(mean.abs() < 4.0 * se, "mean {mean} se {se}");
+    }
+
+    #[test]
+    fn a_linear_conditional_mean_is_recovered() {
+        // r = z b + noise with |b|^2 = 1.25 and E|E[r | z]|^2 = |b|^2 for z standard normal.
         let z = normal(4000, 3, 3);
-        let noise = normal(4000, 1, 4);
-        let z0 = z.narrow(1, 0, 1);
-        let r = z0.square() - 1.0 + noise;
-        let error = Projection::new(&z).error(&r);
-        assert!(error > 1.2 && error < 2.2, "{error}");
+        let b = Tensor::of_slice(&[1.0f64, -0.5, 0.0]).view([3, 1]);
+        let r = z.matmul(&b) + normal(4000, 1, 4);
+        let (mean, se) = mean_se(&Projection::new(&z).rows(&r));
+        assert!((mean - 1.25).abs() < 4.0 * se, "mean {mean} se {se}");
     }
 }

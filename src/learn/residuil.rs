@@ -12,14 +12,14 @@
 //!
 //! Regularisation, as for DoubIL's stage 2 (see there for why not towards BC): the policy
 //! starts from a fresh network and the number of game steps is chosen by the ladder of
-//! [`super::path`] on the held-out projected error (a ridge regression of the residuals on
-//! the instrument, [`super::projected_error`]). The learning rate is 5e-4, ten times the
+//! [`super::path`] on the held-out projected error (a cross-fitted ridge regression of the
+//! residuals on the instrument, [`Projection`]). The learning rate is 5e-4, ten times the
 //! paper's: with the paper's 5e-5 and OAdam's `beta2 = 0.01` (nearly sign descent) a
 //! linear policy on the LQG system needs 512 passes to reach the truth (0.0136, BC 0.161),
-//! at 5e-4 it is there in 128 (0.0014); on half-cheetah at sigma 3 (50 demonstrations) 5e-4
-//! chose 4 passes, action error 1.74 (BC 24.5; the fixed 30 passes at 5e-5, 2.7), where
-//! the held-out objective's minimum, 16 passes, scores 3.3: the one-standard-error rule
-//! keeps the smaller budget. The paper's BC term of 0.05 pulls the policy towards BC's
+//! at 5e-4 it is there in 128 (0.0014); on half-cheetah at sigma 3 (50 demonstrations,
+//! the sweep's datasets 0 and 1) the ladder keeps 4 passes, action error 2.31 and 2.82 (BC
+//! about 25), where its held-out objective keeps falling slightly to 16 passes (within a
+//! standard error) and the error against the expert rises to 5.7. The paper's BC term of 0.05 pulls the policy towards BC's
 //! biased `E[a | s]`; its selection, the best single validation (`--residuil-select
 //! best`), is as noisy as DoubIL's.
 
@@ -27,6 +27,7 @@ use serde::{Deserialize, Serialize};
 use tch::{nn, Device, Kind, Tensor};
 
 use super::bc::Trained;
+use super::projection::Projection;
 use super::{fit, seeded_init, FitConfig, FitContext, Learner, Rows, Select};
 use crate::error::{Error, Result};
 use crate::nn::nets::{Mlp, NetConfig};
@@ -120,6 +121,8 @@ struct Game<'a> {
     config: &'a ResiduilConfig,
     train: &'a Rows,
     val: &'a Rows,
+    /// The held-out rows' projection on their instruments.
+    projection: Projection,
 }
 
 /// Sums over action dimensions, averages over rows: `mean_rows sum_dims x` (b x act_dim).
@@ -159,12 +162,12 @@ impl Learner for Game<'_> {
     }
 
     /// The objective is the held-out projected error with `E[a - pi(s) | z]` estimated by
-    /// a ridge regression on the instrument ([`super::projected_error`]). The game's value
-    /// against the current adversary is not used: it is only a lower bound, smallest
+    /// a cross-fitted ridge regression on the instrument ([`Projection`]). The game's
+    /// value against the current adversary is not used: it is only a lower bound, smallest
     /// where the adversary is weakest (at the start).
     fn objective_rows(&self) -> Tensor {
         let residual = &self.val.act - self.pi.forward(&self.val.obs);
-        super::projected_rows(&self.val.z, &residual)
+        self.projection.rows(&residual)
     }
 
     fn val(&self) -> &Rows {
@@ -205,6 +208,7 @@ pub fn train(
         config,
         train,
         val,
+        projection: Projection::new(&val.z),
     };
     let report = fit(
         &mut game,

@@ -20,7 +20,8 @@ use serde::{Deserialize, Serialize};
 use tch::{nn, Device, Tensor};
 
 use super::bc::Trained;
-use super::{mse, projected_error, FitConfig, FitReport, Rows, Stop, Validation};
+use super::projection::Projection;
+use super::{mse, FitConfig, FitReport, Rows, Stop, Validation};
 use crate::error::{Error, Result};
 use crate::nn::nets::{Layer, Mlp, NetConfig};
 
@@ -123,7 +124,7 @@ pub fn train(
     let best = tch::no_grad(|| {
         let residual = &val.act - pi.forward(&val.obs);
         Validation {
-            objective: projected_error(&val.z, &residual),
+            objective: Projection::new(&val.z).error(&residual),
             bc_mse: mse(&pi.forward(&val.obs), &val.act).double_value(&[]),
             expert_mse: val
                 .expert

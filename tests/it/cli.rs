@@ -98,7 +98,28 @@ fn ctrl_c_during_record_keeps_the_complete_episodes() {
 }
 
 #[test]
-fn the_quick_demo_compares_every_learner() {
+fn a_demo_of_another_env_runs_one_act_at_that_envs_noise() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = causil()
+        .args(["demo", "--quick", "--env", "lqg", "--json", "--output"])
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let acts = report["acts"].as_array().unwrap();
+    assert_eq!(acts.len(), 1);
+    assert_eq!(acts[0]["act"]["env"].as_str(), Some("lqg"));
+    // The LQG system's default sigma is 1, not the half-cheetah's 3.
+    assert_eq!(acts[0]["act"]["noise"]["sigma"].as_f64(), Some(1.0));
+}
+
+#[test]
+fn the_quick_demo_compares_every_learner_in_two_acts() {
     let dir = tempfile::tempdir().unwrap();
     let out = causil()
         .args(["demo", "--quick", "--json", "--output"])
@@ -111,30 +132,64 @@ fn the_quick_demo_compares_every_learner() {
         String::from_utf8_lossy(&out.stderr)
     );
     let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    let rows = report["rows"].as_array().unwrap();
-    let names: Vec<&str> = rows.iter().map(|r| r["name"].as_str().unwrap()).collect();
+    let acts = report["acts"].as_array().unwrap();
+    assert_eq!(acts.len(), 2);
+    let names = |act: &serde_json::Value| -> Vec<String> {
+        act["rows"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|r| r["name"].as_str().unwrap().to_string())
+            .collect()
+    };
     assert_eq!(
-        names,
+        names(&acts[0]),
         ["expert", "bc", "doubil", "residuil", "2sls", "oracle"]
     );
-    for row in rows {
-        for field in [
-            "return_tcn",
-            "return_noiseless",
-            "action_error_noisy",
-            "action_error_noiseless",
-            "action_error_noisy_clamped",
-        ] {
-            let v = row[field].as_f64().unwrap_or(f64::NAN);
-            assert!(v.is_finite(), "{}: {field} = {v}", row["name"]);
+    assert_eq!(
+        names(&acts[1]),
+        ["expert", "bc", "doubil", "residuil", "oracle"]
+    );
+    assert_eq!(acts[0]["act"]["noise"]["sigma"].as_f64(), Some(3.0));
+    assert_eq!(acts[1]["act"]["noise"]["sigma"].as_f64(), Some(0.5));
+    for act in acts {
+        let rows = act["rows"].as_array().unwrap();
+        for row in rows {
+            for field in [
+                "return_tcn",
+                "return_noiseless",
+                "action_error_noisy",
+                "action_error_noiseless",
+                "action_error_noisy_clamped",
+            ] {
+                let v = row[field].as_f64().unwrap_or(f64::NAN);
+                assert!(v.is_finite(), "{}: {field} = {v}", row["name"]);
+            }
         }
+        // The expert matches itself (up to the rounding of batched against single inference).
+        assert!(rows[0]["action_error_noisy"].as_f64().unwrap() < 1e-9);
+        // The share of BC's bias removed: none for the expert, 0 for BC, 1 for the oracle.
+        assert!(rows[0]["bias_removed"].is_null());
+        assert_eq!(rows[1]["bias_removed"].as_f64(), Some(0.0));
+        let oracle = rows.last().unwrap();
+        assert!((oracle["bias_removed"].as_f64().unwrap() - 1.0).abs() < 1e-12);
+        assert!(act["total_s"].as_f64().unwrap() > 0.0);
     }
-    // The expert matches itself (up to the rounding of batched against single inference).
-    assert!(rows[0]["action_error_noisy"].as_f64().unwrap() < 1e-9);
-    // The share of BC's bias removed: none for the expert, 0 for BC, 1 for the oracle.
-    assert!(rows[0]["bias_removed"].is_null());
-    assert_eq!(rows[1]["bias_removed"].as_f64(), Some(0.0));
-    assert!((rows[5]["bias_removed"].as_f64().unwrap() - 1.0).abs() < 1e-12);
+    // The second act writes one episode of each policy under the noise, with the scene.
+    assert!(acts[0]["watch"].as_array().unwrap().is_empty());
+    let watch = acts[1]["watch"].as_array().unwrap();
+    assert_eq!(watch.len(), 5);
+    for (path, row) in watch.iter().zip(acts[1]["rows"].as_array().unwrap()) {
+        let recording = causil::data::Recording::open(path.as_str().unwrap()).unwrap();
+        assert!(recording.info.scene, "{path}");
+        assert_eq!(recording.episodes.len(), 1, "{path}");
+        assert_eq!(recording.info.noise.sigma, 0.5, "{path}");
+        assert_eq!(
+            recording.info.expert,
+            row["name"].as_str().unwrap(),
+            "{path}"
+        );
+    }
     assert!(report["total_s"].as_f64().unwrap() > 0.0);
 }
 

@@ -152,7 +152,7 @@ pub fn record_expert(
     path: &Path,
     interrupted: &AtomicBool,
 ) -> Result<Recording> {
-    let mut e = env.make(None)?;
+    let e = env.make(None)?;
     let info = RecordingInfo {
         expert_training: Some(expert.training.clone()),
         ..RecordingInfo::new(
@@ -163,10 +163,32 @@ pub fn record_expert(
             config.seed,
         )
     };
+    record_to(
+        e.as_ref(),
+        expert.policy.as_ref(),
+        info,
+        config,
+        path,
+        interrupted,
+    )
+}
+
+/// Records `config.episodes` episodes of `policy` acting in a fork of `env` into a new
+/// file at `path` described by `info` (replacing one there) and reads it back; as
+/// [`record_expert`] on Ctrl-C.
+pub fn record_to(
+    env: &dyn Env,
+    policy: &dyn Policy,
+    info: RecordingInfo,
+    config: &RecordConfig,
+    path: &Path,
+    interrupted: &AtomicBool,
+) -> Result<Recording> {
+    let mut e = env.fork()?;
     let mut recorder = Recorder::create(path, info, true)?;
     let written = record(
         e.as_mut(),
-        expert.policy.as_ref(),
+        policy,
         config,
         &mut recorder,
         interrupted,
