@@ -170,7 +170,7 @@ pub fn record(name: EnvName, episodes: usize) -> Result<RecordBench> {
             &policy,
             &config,
             &mut recorder,
-            &never,
+            &[&never],
             &|_, s| steps.set(steps.get() + s.steps),
         )?;
         let written = recorder.finish()?;
@@ -397,7 +397,7 @@ pub fn train(episodes: usize, steps: usize, peer: Option<&Peer>) -> Result<Train
         policy.as_ref(),
         &config,
         &mut recorder,
-        &never,
+        &[&never],
         &|_, _| {},
     )?;
     recorder.finish()?;

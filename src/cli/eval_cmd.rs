@@ -211,7 +211,7 @@ fn record_policy(
         policy,
         &config,
         &mut recorder,
-        super::interrupt_flag(),
+        &[super::interrupt_flag()],
         &|_, _| {},
     )?;
     recorder.finish()?;

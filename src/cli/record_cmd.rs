@@ -85,7 +85,7 @@ pub fn run_record(args: RecordArgs) -> anyhow::Result<()> {
         expert.policy.as_ref(),
         &config,
         &mut recorder,
-        interrupted,
+        &[interrupted],
         &|done, summary| {
             bar.set_position(done as u64);
             bar.set_message(format!("return {:.1}", summary.ret()));

@@ -25,18 +25,19 @@ pub struct RecordConfig {
 }
 
 /// Records `config.episodes` episodes of `policy` acting on `env` into `recorder`, which
-/// must have been created with the same environment, noise and seed. `interrupted` is
-/// checked between episodes and at every step: once set, the episode under way is dropped
-/// and recording stops. `progress` hears of every episode completed (episodes done so far,
+/// must have been created with the same environment, noise and seed. The flags of `stop`
+/// are checked between episodes and at every step: once one is set, the episode under way
+/// is dropped and recording stops. `progress` hears of every episode completed (episodes done so far,
 /// its summary). Returns the number of episodes written; the caller finishes the recorder.
 pub fn record(
     env: &mut dyn Env,
     policy: &dyn Policy,
     config: &RecordConfig,
     recorder: &mut Recorder,
-    interrupted: &AtomicBool,
+    stop: &[&AtomicBool],
     progress: &dyn Fn(usize, &EpisodeSummary),
 ) -> Result<usize> {
+    let interrupted = || stop.iter().any(|flag| flag.load(Ordering::SeqCst));
     config.noise.validate()?;
     let info = recorder.info();
     let problem = info
@@ -73,7 +74,7 @@ pub fn record(
         let mut noise = Tcn::new(config.noise, env.spec().act_dim);
         let mut simulated = 0;
         let outcome = loop {
-            if simulated == config.episodes || interrupted.load(Ordering::SeqCst) {
+            if simulated == config.episodes || interrupted() {
                 break Ok(());
             }
             let index = first + simulated;
@@ -86,7 +87,7 @@ pub fn record(
                 (env_seed, noise_seed),
                 true,
                 &mut |step| {
-                    if interrupted.load(Ordering::SeqCst) {
+                    if interrupted() {
                         return Err(Error::Interrupted);
                     }
                     steps.push(step);

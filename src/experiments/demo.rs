@@ -134,7 +134,13 @@ pub fn run(
             noise,
             seed,
         };
-        record_expert(config.env, &expert, &record_config, path, ctx.interrupted)
+        record_expert(
+            config.env,
+            &expert,
+            &record_config,
+            path,
+            &[ctx.interrupted],
+        )
     };
     let data = record(config.episodes, config.noise, config.seed, &train_path)?;
     let test_seed = crate::seeds::derive(config.seed, "demo-test", 0);

@@ -27,7 +27,7 @@ pub fn lqg_recording(dir: &Path, episodes: usize, noise: NoiseConfig, seed: u64)
         expert.policy.as_ref(),
         &config,
         &mut recorder,
-        &never,
+        &[&never],
         &|_, _| {},
     )
     .unwrap();

@@ -40,7 +40,7 @@ pub(super) fn record_with(
     };
     let mut recorder = Recorder::create(path, info(env, seed), false).unwrap();
     let never = AtomicBool::new(false);
-    let written = record(env, policy, &config, &mut recorder, &never, &|_, _| {}).unwrap();
+    let written = record(env, policy, &config, &mut recorder, &[&never], &|_, _| {}).unwrap();
     assert_eq!(written, episodes);
     recorder.finish().unwrap()
 }
@@ -310,7 +310,15 @@ fn an_interrupted_recording_keeps_exactly_the_complete_episodes() {
             flag.store(true, Ordering::SeqCst);
         }
     };
-    let written = record(&mut *env, &expert, &config, &mut recorder, &flag, &progress).unwrap();
+    let written = record(
+        &mut *env,
+        &expert,
+        &config,
+        &mut recorder,
+        &[&flag],
+        &progress,
+    )
+    .unwrap();
     assert_eq!(written, 2);
     recorder.finish().unwrap();
     let read = Recording::open(&path).unwrap();
@@ -331,7 +339,7 @@ fn an_interrupted_recording_keeps_exactly_the_complete_episodes() {
         &policy,
         &config,
         &mut recorder,
-        &flag,
+        &[&*flag],
         &|_, _| {},
     )
     .unwrap();

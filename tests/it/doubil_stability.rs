@@ -43,7 +43,7 @@ fn noisy_cheetah(dir: &std::path::Path) -> Recording {
         &expert,
         &config,
         &mut recorder,
-        &AtomicBool::new(false),
+        &[&AtomicBool::new(false)],
         &|_, _| {},
     )
     .unwrap();

@@ -7,20 +7,20 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-fn causil() -> Command {
+pub(crate) fn causil() -> Command {
     Command::new(env!("CARGO_BIN_EXE_causil"))
 }
 
-fn run(args: &[&str]) -> Output {
+pub(crate) fn run(args: &[&str]) -> Output {
     causil().args(args).output().unwrap()
 }
 
-fn stderr(out: &Output) -> String {
+pub(crate) fn stderr(out: &Output) -> String {
     String::from_utf8_lossy(&out.stderr).into_owned()
 }
 
 /// Asserts a clean failure: exit code `code`, no panic, a message holding every part.
-fn assert_fails(out: &Output, code: i32, parts: &[&str]) {
+pub(crate) fn assert_fails(out: &Output, code: i32, parts: &[&str]) {
     let err = stderr(out);
     assert_eq!(out.status.code(), Some(code), "stderr: {err}");
     assert!(!err.contains("panicked"), "a panic: {err}");
@@ -29,12 +29,12 @@ fn assert_fails(out: &Output, code: i32, parts: &[&str]) {
     }
 }
 
-fn path_str(p: &Path) -> &str {
+pub(crate) fn path_str(p: &Path) -> &str {
     p.to_str().unwrap()
 }
 
 /// An LQG recording of `episodes` episodes made through the command line.
-fn lqg_recording(dir: &Path, episodes: usize) -> PathBuf {
+pub(crate) fn lqg_recording(dir: &Path, episodes: usize) -> PathBuf {
     let path = dir.join("lqg.mcap");
     let out = run(&[
         "record",
@@ -50,7 +50,7 @@ fn lqg_recording(dir: &Path, episodes: usize) -> PathBuf {
 }
 
 /// Waits (at most 60 s) until `ready`; `what` names what is awaited.
-fn wait_until(what: &str, ready: impl Fn() -> bool) {
+pub(crate) fn wait_until(what: &str, ready: impl Fn() -> bool) {
     let start = Instant::now();
     while !ready() {
         assert!(
@@ -62,11 +62,11 @@ fn wait_until(what: &str, ready: impl Fn() -> bool) {
 }
 
 /// Waits for `path` to exist, at most 60 s.
-fn wait_for(path: &Path) {
+pub(crate) fn wait_for(path: &Path) {
     wait_until(&format!("{} appearing", path.display()), || path.exists());
 }
 
-fn kill(child: &std::process::Child, signal: &str) {
+pub(crate) fn kill(child: &std::process::Child, signal: &str) {
     let status = Command::new("kill")
         .args([signal, &child.id().to_string()])
         .status()
@@ -212,10 +212,13 @@ fn sigterm_during_record_keeps_the_complete_episodes() {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    wait_until("the recording beginning", || {
-        !crate::common::temp_files(&out).is_empty()
+    // Once the temporary file holds more than its header, an episode is complete (each
+    // is flushed as one chunk when it ends): no fixed wait, whatever the machine's load.
+    wait_until("the first episode recorded", || {
+        crate::common::temp_files(&out)
+            .iter()
+            .any(|p| fs::metadata(p).is_ok_and(|m| m.len() > 32 << 10))
     });
-    std::thread::sleep(Duration::from_millis(1500));
     kill(&child, "-TERM");
     let output = child.wait_with_output().unwrap();
     assert_fails(&output, 130, &["interrupted"]);
@@ -662,25 +665,29 @@ fn plots_on_a_full_disk_leave_no_truncated_image() {
 fn two_sweeps_on_one_results_file_do_not_both_run() {
     let dir = tempfile::tempdir().unwrap();
     let results = dir.path().join("r.jsonl");
-    let sweep = || {
+    let sweep = |size: &str| {
         let mut c = causil();
         c.args(["sweep", "--env", "lqg", "--results", path_str(&results)])
             .args(["--work-dir", path_str(&dir.path().join("work"))])
-            .args(["--sizes", "4", "--seeds", "1", "--algos", "bc"])
+            .args(["--sizes", size, "--seeds", "1", "--algos", "bc"])
             .stderr(Stdio::piped())
             .stdout(Stdio::null());
         c
     };
-    let first = sweep().spawn().unwrap();
-    std::thread::sleep(Duration::from_millis(300));
-    let second = sweep().output().unwrap();
-    let first = first.wait_with_output().unwrap();
-    assert!(first.status.success(), "{}", stderr(&first));
+    // The second starts once the first holds the lock (its plan is printed after it took
+    // it), and the first records 100000 episodes, so it holds the lock until stopped:
+    // whatever the machine's load, the second comes second.
+    let (mut first, rest) = crate::hostile_two::spawn_locked(sweep("100000"));
+    let second = sweep("4").output().unwrap();
     assert_fails(
         &second,
         1,
         &["in use by another causil process", "sweep merge"],
     );
+    kill(&first, "-TERM");
+    let status = first.wait().unwrap();
+    let text = rest.join().unwrap();
+    assert_eq!(status.code(), Some(130), "{text}");
 }
 
 #[test]

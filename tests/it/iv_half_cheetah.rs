@@ -37,7 +37,7 @@ fn recording(dir: &std::path::Path, name: &str, episodes: usize, seed: u64) -> R
         &expert,
         &config,
         &dir.join(name),
-        &AtomicBool::new(false),
+        &[&AtomicBool::new(false)],
     )
     .unwrap()
 }

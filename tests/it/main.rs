@@ -9,6 +9,7 @@ mod doubil_stability;
 mod env;
 mod golden;
 mod hostile;
+mod hostile_two;
 mod interop;
 mod iv_half_cheetah;
 mod kappa;

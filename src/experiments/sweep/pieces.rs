@@ -143,14 +143,14 @@ pub fn score(
 }
 
 /// Records `config.episodes` episodes of `expert` acting on the shipped `env` into `path`
-/// and reads the file back. Ctrl-C (`interrupted`) gives [`Error::Interrupted`]; the
-/// episodes completed until then stay in the file.
+/// and reads the file back. A flag of `stop` set (Ctrl-C) gives [`Error::Interrupted`];
+/// the episodes completed until then stay in the file.
 pub fn record_expert(
     env: EnvName,
     expert: &Expert,
     config: &RecordConfig,
     path: &Path,
-    interrupted: &AtomicBool,
+    stop: &[&AtomicBool],
 ) -> Result<Recording> {
     let mut e = env.make(None)?;
     let info = RecordingInfo {
@@ -169,12 +169,13 @@ pub fn record_expert(
         expert.policy.as_ref(),
         config,
         &mut recorder,
-        interrupted,
+        stop,
         &|_, _| {},
     )?;
-    recorder.finish()?;
     if written < config.episodes {
+        // Dropped, the recorder keeps the complete episodes, if there are any.
         return Err(Error::Interrupted);
     }
+    recorder.finish()?;
     Recording::open(path)
 }

@@ -30,7 +30,8 @@ pub enum Event<'a> {
 /// Where a sweep reports, and how it is stopped.
 pub struct Hooks<'a> {
     /// Once set, no further cell starts: the one in progress finishes and is written
-    /// (the command line's first Ctrl-C).
+    /// (the command line's first Ctrl-C), unless it is recording its data, which stops at
+    /// the next episode.
     pub stop: &'a AtomicBool,
     /// Once set, the cell in progress stops at its next fit step or recorded episode and
     /// is not written, and no further cell starts.
@@ -217,17 +218,16 @@ impl Pipeline<'_> {
         } else {
             (hooks.event)(Event::Note(&format!("{problem}: {note}")));
         }
-        let mut file = crate::files::Pending::new(path)?;
-        let mut recorded = record_expert(
+        // Written into a temporary file by the recorder and renamed into place, so that
+        // concurrent shards do not collide; either signal stops it at its next episode
+        // (recording is no cell's result: nothing is lost).
+        record_expert(
             self.config.env,
             &self.expert,
             record,
-            file.path(),
-            hooks.abort,
-        )?;
-        file.commit()?;
-        recorded.path = path.to_path_buf();
-        Ok(recorded)
+            path,
+            &[hooks.stop, hooks.abort],
+        )
     }
 
     /// Where the recording of `kind` under `noise` seeded `seed` is cached: named by
