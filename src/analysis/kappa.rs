@@ -343,13 +343,20 @@ pub fn kappa_stationary(config: &KappaConfig, horizon: usize) -> Result<f64> {
 /// errors on an empty item, a reversed range, a non-number or a horizon listed twice.
 pub fn parse_horizons(text: &str) -> Result<Vec<usize>> {
     let invalid = |problem: String| Error::Invalid(format!("horizons {text:?}: {problem}"));
+    let max = crate::env::noise::MAX_HORIZON;
     let number = |s: &str| {
         let s = s.trim();
-        s.parse::<usize>().map_err(|_| {
+        let h = s.parse::<usize>().map_err(|_| {
             invalid(format!(
                 "{s:?} is not a non-negative whole number (write e.g. 1..10 or 1,2,5)"
             ))
-        })
+        })?;
+        if h > max {
+            return Err(invalid(format!(
+                "horizon {h} is more than the noise horizon's limit, {max}"
+            )));
+        }
+        Ok(h)
     };
     let mut horizons = Vec::new();
     for item in text.split(',') {

@@ -25,17 +25,17 @@ pub struct DetectArgs {
     /// The IV learner compared with BC.
     #[arg(long, value_enum, default_value = "residuil")]
     iv: Algo,
-    /// Random splits of the episodes into halves.
-    #[arg(long, default_value_t = 4)]
+    /// Random splits of the episodes into halves (2 to 1000).
+    #[arg(long, default_value_t = 4, value_parser = super::count(2, 1000))]
     splits: usize,
-    /// Fraction of the episodes held out as the states the gap is measured on.
-    #[arg(long, default_value_t = 0.2)]
+    /// Fraction of the episodes held out as the states the gap is measured on, in (0, 1).
+    #[arg(long, default_value_t = 0.2, value_parser = super::fraction, allow_hyphen_values = true)]
     held_out: f64,
-    /// Significance level.
-    #[arg(long, default_value_t = 0.05)]
+    /// Significance level, in (0, 1).
+    #[arg(long, default_value_t = 0.05, value_parser = super::probability, allow_hyphen_values = true)]
     alpha: f64,
-    /// Least cosine similarity between the halves' gap fields for a detection.
-    #[arg(long, default_value_t = 0.25)]
+    /// Least cosine similarity between the halves' gap fields for a detection, in [-1, 1].
+    #[arg(long, default_value_t = 0.25, value_parser = super::cosine, allow_hyphen_values = true)]
     min_agreement: f64,
     /// Instrument lag H (default: the recording's noise horizon).
     #[arg(long = "lag", alias = "horizon")]

@@ -104,7 +104,55 @@ pub fn at_least_one() -> clap::builder::RangedU64ValueParser<usize> {
     clap::builder::RangedU64ValueParser::<usize>::new().range(1..)
 }
 
-/// The confounding noise of a recording or an evaluation.
+/// Parses a count in `low..=high`: the one parser of every bounded count flag, so that a
+/// value whose work or memory cannot fit is refused before anything runs.
+pub fn count(low: u64, high: u64) -> clap::builder::RangedU64ValueParser<usize> {
+    clap::builder::RangedU64ValueParser::<usize>::new().range(low..=high)
+}
+
+/// Parses a number that must lie in `[low, high]`, or in `(low, high)` when `open`: the
+/// one check behind [`probability`], [`fraction`] and [`cosine`]. NaN is in no range.
+fn number_in(text: &str, low: f64, high: f64, open: bool) -> std::result::Result<f64, String> {
+    let v: f64 = text
+        .trim()
+        .parse()
+        .map_err(|e| format!("{text:?} is not a number: {e}"))?;
+    let inside = if open {
+        low < v && v < high
+    } else {
+        low <= v && v <= high
+    };
+    if inside {
+        Ok(v)
+    } else if open {
+        Err(format!(
+            "must be strictly between {low} and {high}, got {text}"
+        ))
+    } else {
+        Err(format!("must be in [{low}, {high}], got {text}"))
+    }
+}
+
+/// Parses a probability strictly between 0 and 1 (a significance level: 0 never rejects,
+/// 1 always does).
+pub fn probability(text: &str) -> std::result::Result<f64, String> {
+    number_in(text, 0.0, 1.0, true)
+}
+
+/// Parses a fraction strictly between 0 and 1 (a share of the episodes, which leaves both
+/// parts some).
+pub fn fraction(text: &str) -> std::result::Result<f64, String> {
+    number_in(text, 0.0, 1.0, true)
+}
+
+/// Parses a cosine similarity, in [-1, 1].
+pub fn cosine(text: &str) -> std::result::Result<f64, String> {
+    number_in(text, -1.0, 1.0, false)
+}
+
+/// The confounding noise of a recording or an evaluation. Each flag left out takes its
+/// value from a base: the defaults below for `record`, the policy's training noise for
+/// `eval`.
 #[derive(Args)]
 pub struct NoiseArgs {
     /// Standard deviation of each noise draw (default: 3 for half-cheetah, 2 for ant, 0.5

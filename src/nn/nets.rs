@@ -58,14 +58,46 @@ impl NetConfig {
             .collect()
     }
 
-    /// Checks that every width is at least 1.
+    /// Checks that every width is from 1 to [`MAX_WIDTH`], that there are at most
+    /// [`MAX_HIDDEN_LAYERS`] layers and, between them, at most [`MAX_WEIGHTS`] weights:
+    /// before anything is allocated (a var store of 10^18 weights panics in torch).
     pub fn check(&self) -> Result<()> {
         if let Some(i) = self.hidden.iter().position(|&w| w == 0) {
             return Err(Error::Invalid(format!("hidden layer {i} has width 0")));
         }
+        if let Some(i) = self.hidden.iter().position(|&w| w > MAX_WIDTH) {
+            return Err(Error::Invalid(format!(
+                "hidden layer {i} has width {}: at most {MAX_WIDTH}",
+                self.hidden[i]
+            )));
+        }
+        if self.hidden.len() > MAX_HIDDEN_LAYERS {
+            return Err(Error::Invalid(format!(
+                "{} hidden layers: at most {MAX_HIDDEN_LAYERS}",
+                self.hidden.len()
+            )));
+        }
+        // Widths are at most 2^16 and layers few: the sum cannot overflow.
+        let weights: usize = self.hidden.windows(2).map(|w| w[0] * w[1]).sum();
+        if weights > MAX_WEIGHTS {
+            return Err(Error::Invalid(format!(
+                "hidden layers {:?} hold {weights} weights: at most {MAX_WEIGHTS}",
+                self.hidden
+            )));
+        }
         Ok(())
     }
 }
+
+/// The widest hidden layer a network may have.
+pub const MAX_WIDTH: usize = 1 << 16;
+
+/// The most hidden layers a network may have.
+pub const MAX_HIDDEN_LAYERS: usize = 64;
+
+/// The most weights between a network's hidden layers (2^28: 1 GiB of f32, before the
+/// optimiser's moments).
+pub const MAX_WEIGHTS: usize = 1 << 28;
 
 /// One affine layer as plain numbers: `y = W x + b`.
 #[derive(Debug, Clone, PartialEq)]
@@ -464,11 +496,13 @@ fn f32_tensor(values: &[f64]) -> Tensor {
 /// subnormals and steps get 2-3x slower; tch 0.10 has no binding for libtorch's own
 /// `set_flush_denormal`) and sets libtorch's intra-op thread count (process-wide).
 /// Call it on every thread that trains, before its first torch operation, so that the
-/// intra-op threads libtorch starts from it inherit the setting.
+/// intra-op threads libtorch starts from it inherit the setting. More threads than the
+/// machine has cores are refused: they only slow every step down, by orders of magnitude.
 pub fn init_torch(threads: usize) -> Result<()> {
-    if threads == 0 || threads > i32::MAX as usize {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    if threads == 0 || threads > cores {
         return Err(Error::Invalid(format!(
-            "torch threads must be at least 1, got {threads}"
+            "--threads must be from 1 to {cores} (this machine's cores), got {threads}"
         )));
     }
     crate::sim::cpu::flush_denormals();

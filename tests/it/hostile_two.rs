@@ -8,7 +8,20 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use crate::hostile::{assert_fails, causil, kill, path_str, wait_until};
+use crate::hostile::{assert_fails, causil, kill, lqg_recording, path_str, run, wait_until};
+
+/// Runs `command` under `sh` with an 8 GB address-space limit, so that a regression that
+/// allocates without bound fails instead of filling the machine's memory.
+fn run_limited(args: &str) -> std::process::Output {
+    Command::new("sh")
+        .arg("-c")
+        .arg(format!(
+            "ulimit -v 8000000; exec '{}' {args}",
+            env!("CARGO_BIN_EXE_causil")
+        ))
+        .output()
+        .unwrap()
+}
 
 /// A small LQG sweep command into `results` (cached recordings in `dir/work`).
 fn small_sweep(dir: &Path, results: &Path, seeds: &str) -> Command {
@@ -93,4 +106,80 @@ fn sigterm_while_a_sweep_records_its_training_set_stops_it_and_leaves_no_temp_fi
     assert_fails(&out, 130, &["interrupted"]);
     let left = temp_files_under(dir.path());
     assert!(left.is_empty(), "temporary files left: {left:?}");
+}
+
+#[test]
+fn network_widths_and_threads_beyond_bounds_are_refused_before_allocating() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = lqg_recording(dir.path(), 3);
+    let policy = dir.path().join("p.policy");
+    let log = dir.path().join("p.policy.log.jsonl");
+    let args = format!(
+        "train --algo bc --data '{}' -o '{}' --steps 20 --hidden 1000000000,1000000000",
+        data.display(),
+        policy.display()
+    );
+    let out = run_limited(&args);
+    assert_fails(
+        &out,
+        1,
+        &["hidden layer 0 has width 1000000000", "at most 65536"],
+    );
+    assert!(!policy.exists() && !log.exists(), "a file was left behind");
+    // Wide enough to take 16 GB, each width within the bound.
+    let out = run_limited(&format!(
+        "train --algo bc --data '{}' -o '{}' --steps 20 --hidden 65536,65536,65536",
+        data.display(),
+        policy.display()
+    ));
+    assert_fails(&out, 1, &["weights: at most"]);
+    let out = run_limited(
+        "expert train --env half-cheetah --steps 10 --hidden 1000000000,1000000000 -o e.policy",
+    );
+    assert_fails(&out, 1, &["width 1000000000"]);
+    let out = run(&[
+        "train",
+        "--algo",
+        "bc",
+        "--data",
+        path_str(&data),
+        "-o",
+        path_str(&policy),
+        "--threads",
+        "2000",
+    ]);
+    assert_fails(&out, 1, &["--threads must be from 1 to", "got 2000"]);
+    assert!(!policy.exists() && !log.exists());
+}
+
+#[test]
+fn huge_horizon_ranges_and_seed_counts_are_refused_before_allocating() {
+    let out = run_limited("kappa --horizons 1..1000000000");
+    assert_fails(&out, 2, &["horizon 1000000000", "limit, 10000"]);
+    let dir = tempfile::tempdir().unwrap();
+    let results = dir.path().join("r.jsonl");
+    let out = run_limited(&format!(
+        "sweep --env lqg --seeds 1000000000000 --results '{}'",
+        results.display()
+    ));
+    assert_fails(&out, 1, &["pass fewer --seeds"]);
+    assert!(!dir.path().join("sweep-work").exists());
+}
+
+#[test]
+fn detect_refuses_numbers_outside_their_range() {
+    for (flag, value) in [
+        ("--alpha", "-1"),
+        ("--alpha", "2"),
+        ("--alpha", "0"),
+        ("--min-agreement", "NaN"),
+        ("--min-agreement", "1.5"),
+        ("--held-out", "-0.5"),
+        ("--held-out", "NaN"),
+        ("--held-out", "1.5"),
+        ("--splits", "0"),
+    ] {
+        let out = run(&["detect", "--data", "d.mcap", flag, value]);
+        assert_fails(&out, 2, &[flag]);
+    }
 }

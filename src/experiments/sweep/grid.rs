@@ -93,6 +93,9 @@ impl std::str::FromStr for Shard {
     }
 }
 
+/// The most cells a sweep's grid may have (each takes seconds to hours).
+pub const MAX_CELLS: usize = 1_000_000;
+
 /// Everything a sweep runs.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SweepConfig {
@@ -205,6 +208,24 @@ impl SweepConfig {
         }
         if self.max_cells == Some(0) {
             return bad("max-cells must be at least 1".into());
+        }
+        // Per sigma, the expert's cell and one per seed, size and learner.
+        let grid = self
+            .seeds
+            .checked_mul(self.sizes.len())
+            .and_then(|n| n.checked_mul(self.algos.len()))
+            .and_then(|n| n.checked_add(1))
+            .and_then(|n| n.checked_mul(self.sigmas.len()))
+            .filter(|&n| n <= MAX_CELLS);
+        if grid.is_none() {
+            return bad(format!(
+                "{} seeds x {} sizes x {} learners x {} sigmas is more than a sweep's {MAX_CELLS} \
+                 cells: pass fewer --seeds",
+                self.seeds,
+                self.sizes.len(),
+                self.algos.len(),
+                self.sigmas.len()
+            ));
         }
         self.learners.validate()
     }
