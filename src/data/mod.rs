@@ -122,6 +122,14 @@ impl RecordingInfo {
                 self.dt
             ));
         }
+        let (obs_dim, act_dim) = self.env.dims();
+        if (self.obs_dim, self.act_dim) != (obs_dim, act_dim) {
+            return Err(format!(
+                "the recording info has obs_dim {} and act_dim {}, but the {} has {obs_dim} and \
+                 {act_dim}",
+                self.obs_dim, self.act_dim, self.env
+            ));
+        }
         self.noise.validate().map_err(|e| e.to_string())
     }
 

@@ -74,6 +74,18 @@ impl EnvName {
         }
     }
 
+    /// The observation and action lengths of this environment (a user's model of the robot
+    /// has its layout, so these too).
+    pub fn dims(self) -> (usize, usize) {
+        use mujoco::Robot;
+        match self {
+            EnvName::HalfCheetah => (HalfCheetah::OBS_DIM, HalfCheetah::ACTUATED.len()),
+            EnvName::Ant => (Ant::OBS_DIM, Ant::ACTUATED.len()),
+            EnvName::Lander => (Lander::OBS_DIM, Lander::ACTUATED.len()),
+            EnvName::Lqg => (2, 1),
+        }
+    }
+
     /// Builds the environment, from the shipped model or from a user's MJCF file with the
     /// same joint and actuator layout.
     pub fn make(self, model: Option<&Path>) -> Result<Box<dyn Env>> {

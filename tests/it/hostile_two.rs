@@ -183,3 +183,25 @@ fn detect_refuses_numbers_outside_their_range() {
         assert_fails(&out, 2, &[flag]);
     }
 }
+
+#[test]
+fn a_recording_whose_dimensions_are_not_its_envs_is_refused_by_inspect() {
+    use crate::recordings_refused::{rewrite, Edit};
+    let dir = tempfile::tempdir().unwrap();
+    let data = lqg_recording(dir.path(), 2);
+    let crafted = dir.path().join("cheetah.mcap");
+    rewrite(
+        &data,
+        &crafted,
+        &Edit {
+            info: Some(|v| v["env"] = "half-cheetah".into()),
+            ..Edit::default()
+        },
+    );
+    let out = run(&["inspect", path_str(&crafted)]);
+    assert_fails(
+        &out,
+        1,
+        &["cheetah.mcap", "but the half-cheetah has 17 and 6"],
+    );
+}

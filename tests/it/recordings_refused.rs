@@ -236,6 +236,14 @@ fn foreign_and_inconsistent_recordings_are_refused_clearly() {
             &["no \"causil\" metadata record", "not a causil recording"],
         ),
         (
+            "dimensions of another env",
+            Edit {
+                info: Some(|v| v["env"] = "half-cheetah".into()),
+                ..Edit::default()
+            },
+            &["obs_dim 2 and act_dim 1, but the half-cheetah has 17 and 6"],
+        ),
+        (
             "future format",
             Edit {
                 info: Some(|v| v["format_version"] = 2.into()),
