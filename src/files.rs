@@ -1,7 +1,9 @@
 //! The files the commands read and write: outputs are replaced only when they are regular
-//! files (never a device, a directory or a FIFO), and always atomically (a temporary file
-//! next to the target, flushed to disk, then renamed over it, so a full disk or a signal
-//! leaves the old file or none, never half of one); inputs must be regular files of a
+//! files (never a device, a directory or a FIFO) and never when they are also an input of
+//! the command, and always atomically (a temporary file next to the target, flushed to
+//! disk, then renamed over it, so a full disk or a signal leaves the old file or none,
+//! never half of one; the temporary files of processes that died, even by SIGKILL, are
+//! removed by the next output written next to them); inputs must be regular files of a
 //! bounded size; an exclusive lock keeps two processes off one file.
 
 use std::fs;
@@ -14,6 +16,13 @@ use crate::error::{Error, Result};
 /// Checks that `path` may be written: it does not exist, or it is a regular file and
 /// `force` is set. A directory, device, FIFO or socket is never replaced.
 pub fn check_output(path: &Path, force: bool) -> Result<()> {
+    use std::os::unix::ffi::OsStrExt;
+    if path.as_os_str().as_bytes().ends_with(b"/") {
+        return Err(Error::file(
+            path,
+            "names a folder (it ends with /): give the output's file name",
+        ));
+    }
     match fs::symlink_metadata(path) {
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
         Err(e) => Err(Error::io(path, e)),
@@ -25,6 +34,48 @@ pub fn check_output(path: &Path, force: bool) -> Result<()> {
             ),
         )),
         Ok(_) if !force => Err(Error::file(path, "exists: pass --force to overwrite it")),
+        Ok(_) => Ok(()),
+    }
+}
+
+/// Checks that the output `output` is none of `inputs` (the same file under any name: a
+/// link, another path), which writing it would destroy, `--force` or not.
+pub fn check_not_input(output: &Path, inputs: &[&Path]) -> Result<()> {
+    use std::os::unix::fs::MetadataExt;
+    let Ok(out) = fs::metadata(output) else {
+        // Not there (yet): it is no input. Any other problem shows when it is written.
+        return Ok(());
+    };
+    for input in inputs {
+        let same = fs::metadata(input)
+            .is_ok_and(|meta| (meta.dev(), meta.ino()) == (out.dev(), out.ino()));
+        if same {
+            return Err(Error::file(
+                output,
+                format!(
+                    "is also an input of this command ({}): writing it would destroy what \
+                     is read; name another output",
+                    input.display()
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// Checks that a file to append to, `path`, is missing or a regular file (appending to a
+/// device or a FIFO loses what is written, or blocks).
+pub fn check_appendable(path: &Path) -> Result<()> {
+    match fs::metadata(path) {
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
+        Err(e) => Err(Error::io(path, e)),
+        Ok(meta) if !meta.is_file() => Err(Error::file(
+            path,
+            format!(
+                "is {}, not a regular file: refusing to write to it",
+                kind(&meta.file_type())
+            ),
+        )),
         Ok(_) => Ok(()),
     }
 }
@@ -87,23 +138,84 @@ fn tmp_path(path: &Path) -> Result<PathBuf> {
     Ok(path.with_file_name(tmp))
 }
 
+/// Whether `file` is a temporary file of [`tmp_path`] for the target named `name`.
+fn is_tmp_of(file: &std::ffi::OsStr, name: &std::ffi::OsStr) -> bool {
+    let (Some(file), Some(name)) = (file.to_str(), name.to_str()) else {
+        return false;
+    };
+    let Some(rest) = file.strip_prefix(".tmp-") else {
+        return false;
+    };
+    let mut parts = rest.splitn(3, '-');
+    let digits =
+        |p: Option<&str>| p.is_some_and(|p| !p.is_empty() && p.bytes().all(|b| b.is_ascii_digit()));
+    digits(parts.next()) && digits(parts.next()) && parts.next() == Some(name)
+}
+
+/// Removes the temporary files of `target` left by processes that died before finishing
+/// them (a SIGKILL, a crash, a second interrupt): those whose lock nobody holds (every
+/// writer holds its temporary file's lock, and the system drops it with the process).
+/// Best effort: what cannot be read or removed stays.
+fn remove_stale_tmp(target: &Path) {
+    let (Some(name), Some(dir)) = (target.file_name(), target.parent()) else {
+        return;
+    };
+    let dir = if dir.as_os_str().is_empty() {
+        Path::new(".")
+    } else {
+        dir
+    };
+    let Ok(entries) = fs::read_dir(dir) else {
+        return;
+    };
+    for entry in entries.flatten() {
+        if !is_tmp_of(&entry.file_name(), name) {
+            continue;
+        }
+        let path = entry.path();
+        let Ok(file) = fs::OpenOptions::new().read(true).open(&path) else {
+            continue;
+        };
+        if file.try_lock().is_ok() {
+            let _ = fs::remove_file(&path);
+        }
+    }
+}
+
 /// The one way an output is written: into a temporary file next to its target (named by
 /// [`tmp_path`]), which [`Pending::commit`] flushes to disk and renames over the target.
-/// Dropped uncommitted (an error, a panic), the temporary file is removed.
+/// Dropped uncommitted (an error, a panic), the temporary file is removed; the file's lock,
+/// held while it is written, tells a later writer whether its process died.
 pub struct Pending {
     tmp: PathBuf,
     target: PathBuf,
     committed: bool,
+    /// The temporary file, locked.
+    lock: fs::File,
 }
 
 impl Pending {
-    /// A temporary path for `target`; nothing is created yet.
+    /// Creates the temporary file for `target` (empty, locked), after removing the
+    /// temporary files of `target` that dead processes left.
     pub fn new(target: &Path) -> Result<Pending> {
-        Ok(Pending {
-            tmp: tmp_path(target)?,
+        remove_stale_tmp(target);
+        let tmp = tmp_path(target)?;
+        let lock = fs::File::create(&tmp).map_err(|e| match target.parent() {
+            Some(dir) if e.kind() == std::io::ErrorKind::NotFound => Error::file(
+                target,
+                format!("cannot be created: there is no folder {}", dir.display()),
+            ),
+            _ => Error::io(target, e),
+        })?;
+        let pending = Pending {
+            tmp,
             target: target.to_path_buf(),
             committed: false,
-        })
+            lock,
+        };
+        // Dropped on an error, `pending` removes the file.
+        pending.lock.lock().map_err(|e| Error::io(target, e))?;
+        Ok(pending)
     }
 
     /// Where to write the file.

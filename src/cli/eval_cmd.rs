@@ -94,6 +94,13 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     let (policy, meta) = crate::policy::file::load(&args.policy)?;
     let env = meta.env.make(args.model.as_deref())?;
     crate::policy::file::check_env(&meta, env.spec())?;
+    if let Some(path) = &args.record_to {
+        let mut inputs = vec![args.policy.as_path()];
+        inputs.extend(args.model.as_deref());
+        inputs.extend(args.test.iter().map(PathBuf::as_path));
+        crate::files::check_not_input(path, &inputs)?;
+        crate::files::check_output(path, args.force)?;
+    }
     // Without --sigma, the noise of the policy's own training data (if its file says).
     let (tcn, noise_from) = match meta.noise {
         Some(noise) if args.tcn.sigma.is_none() => (noise, "policy"),

@@ -58,6 +58,13 @@ pub struct InspectArgs {
 }
 
 pub fn run_record(args: RecordArgs) -> anyhow::Result<()> {
+    let inputs: Vec<&std::path::Path> = args
+        .expert
+        .iter()
+        .chain(&args.model)
+        .map(PathBuf::as_path)
+        .collect();
+    crate::files::check_not_input(&args.output, &inputs)?;
     let mut env = args.env.make(args.model.as_deref())?;
     let expert = crate::policy::experts::load(env.spec(), args.expert.as_deref())?;
     let noise = args.noise.config(args.env)?;

@@ -70,6 +70,13 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         p.push(".log.jsonl");
         p.into()
     });
+    let inputs: Vec<&std::path::Path> = [&args.data]
+        .into_iter()
+        .chain(&args.config_from)
+        .chain(&args.model)
+        .map(PathBuf::as_path)
+        .collect();
+    crate::files::check_not_input(&args.output, &inputs)?;
     for path in [&args.output, &log_path] {
         crate::files::check_output(path, args.force)?;
     }

@@ -31,7 +31,7 @@ impl Topic {
     fn write(
         &mut self,
         mcap: &mut mcap::Writer<BufWriter<File>>,
-        partial: &Path,
+        path: &Path,
         log_time: u64,
         message: &impl Serialize,
     ) -> Result<()> {
@@ -45,7 +45,7 @@ impl Topic {
         };
         self.sequence = self.sequence.wrapping_add(1);
         mcap.write_to_known_channel(&header, &data)
-            .map_err(|e| mcap_error(partial, e))
+            .map_err(|e| mcap_error(path, e))
     }
 }
 
@@ -89,12 +89,12 @@ impl Recorder {
         crate::files::check_output(&path, force)?;
         let pending = Pending::new(&path)?;
         let partial = pending.path();
-        let file = File::create(partial).map_err(|e| Error::io(partial, e))?;
+        let file = File::create(partial).map_err(|e| Error::io(&path, e))?;
         // Dropped on an error, `pending` removes the file.
         let mcap = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
             .create(BufWriter::new(file))
-            .map_err(|e| mcap_error(partial, e))?;
+            .map_err(|e| mcap_error(&path, e))?;
         // At least 1 ns, so that log times increase even with sub-nanosecond steps.
         let dt_ns = ((info.dt * 1e9).round() as u64).max(1);
         // From here on, an error drops the recorder, which removes the partial file.
@@ -138,7 +138,7 @@ impl Recorder {
                 name: METADATA_NAME.into(),
                 metadata,
             })
-            .map_err(|e| mcap_error(self.file.path(), e))?;
+            .map_err(|e| mcap_error(&self.path, e))?;
         let mut ids = [0; 3];
         for (id, (topic, name, schema)) in ids.iter_mut().zip(schemas(&self.info)) {
             *id = self.add_topic(topic, name, &schema)?;
@@ -156,10 +156,10 @@ impl Recorder {
         let schema_id = self
             .mcap
             .add_schema(schema_name, "jsonschema", schema.to_string().as_bytes())
-            .map_err(|e| mcap_error(self.file.path(), e))?;
+            .map_err(|e| mcap_error(&self.path, e))?;
         self.mcap
             .add_channel(schema_id, topic, "json", &BTreeMap::new())
-            .map_err(|e| mcap_error(self.file.path(), e))
+            .map_err(|e| mcap_error(&self.path, e))
     }
 
     /// The configuration being recorded.
@@ -228,28 +228,26 @@ impl Recorder {
         // Log times only order the messages: saturating is fine.
         let (start, dt) = (self.start_ns, self.dt_ns);
         let log_time = |t: usize| start.saturating_add((t as u64).saturating_mul(dt));
-        let (mcap, partial) = (&mut self.mcap, self.file.path());
+        let (mcap, path) = (&mut self.mcap, &self.path);
         for step in &episode.steps {
             let time = log_time(step.t);
             // `check` made sure every step has its state.
             if let Some(state) = &step.state {
                 let message = StateMessage::new(episode.index, step.t, state);
-                self.state.write(mcap, partial, time, &message)?;
+                self.state.write(mcap, path, time, &message)?;
             }
             let message = StepMessage::new(episode.index, step);
-            self.step.write(mcap, partial, time, &message)?;
+            self.step.write(mcap, path, time, &message)?;
             if let (Some(topic), Some(scene)) = (self.scene.as_mut(), scenes.get(step.t)) {
-                topic.write(mcap, partial, time, scene)?;
+                topic.write(mcap, path, time, scene)?;
             }
         }
         // The /episode record shares its last step's log time, so every message of episode
         // k comes before those of episode k + 1, which starts where k ended.
         let last = log_time(episode.steps.len() - 1);
         let message = EpisodeMessage::new(episode);
-        self.episode.write(mcap, partial, last, &message)?;
-        self.mcap
-            .flush()
-            .map_err(|e| mcap_error(self.file.path(), e))?;
+        self.episode.write(mcap, path, last, &message)?;
+        self.mcap.flush().map_err(|e| mcap_error(&self.path, e))?;
         self.mid_episode = false;
         self.episodes += 1;
         self.start_ns = log_time(episode.steps.len());
@@ -267,10 +265,7 @@ impl Recorder {
         self.closed = true;
         // The mcap writer's `finish` writes the summary and footer and flushes the file (which
         // closes when the recorder drops).
-        let finished = self
-            .mcap
-            .finish()
-            .map_err(|e| mcap_error(self.file.path(), e));
+        let finished = self.mcap.finish().map_err(|e| mcap_error(&self.path, e));
         let problem = if self.mid_episode {
             Some("a write failed in the middle of an episode, so nothing was kept")
         } else if self.episodes == 0 {
@@ -297,6 +292,11 @@ impl Drop for Recorder {
     }
 }
 
+/// An error writing the recording `path` (the target, not its temporary file): an I/O
+/// error as itself ("No space left on device"), anything else as the MCAP writer says.
 fn mcap_error(path: &Path, e: mcap::McapError) -> Error {
-    Error::file(path, format!("cannot write MCAP: {e}"))
+    match e {
+        mcap::McapError::Io(e) => Error::io(path, e),
+        e => Error::file(path, format!("cannot write MCAP: {e}")),
+    }
 }

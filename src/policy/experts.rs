@@ -114,6 +114,16 @@ pub fn load(spec: &EnvSpec, path: Option<&Path>) -> Result<Expert> {
                     other.name, other.env
                 )));
             }
+            if !p.exists() {
+                let names: Vec<&str> = SHIPPED.iter().map(|s| s.name).collect();
+                return Err(Error::file(
+                    p,
+                    format!(
+                        "no such policy file, nor a shipped expert (shipped: {})",
+                        names.join(", ")
+                    ),
+                ));
+            }
             let bytes =
                 crate::files::read_input(p, crate::policy::file::MAX_FILE_LEN, "a policy file")?;
             (p.to_path_buf(), Cow::Owned(bytes))

@@ -8,7 +8,9 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use crate::hostile::{assert_fails, causil, kill, lqg_recording, path_str, run, wait_until};
+use crate::hostile::{
+    assert_fails, causil, kill, lqg_recording, path_str, run, stderr, wait_until,
+};
 
 /// Runs `command` under `sh` with an 8 GB address-space limit, so that a regression that
 /// allocates without bound fails instead of filling the machine's memory.
@@ -21,6 +23,39 @@ fn run_limited(args: &str) -> std::process::Output {
         ))
         .output()
         .unwrap()
+}
+
+/// A BC policy trained on an LQG recording of 4 episodes under noise horizon `horizon`.
+fn lqg_policy(dir: &Path, horizon: usize) -> PathBuf {
+    let data = dir.join(format!("h{horizon}.mcap"));
+    let out = run(&[
+        "record",
+        "--env",
+        "lqg",
+        "--episodes",
+        "4",
+        "--noise-horizon",
+        &horizon.to_string(),
+        "-o",
+        path_str(&data),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let policy = dir.join(format!("h{horizon}.policy"));
+    let out = run(&[
+        "train",
+        "--algo",
+        "bc",
+        "--data",
+        path_str(&data),
+        "-o",
+        path_str(&policy),
+        "--steps",
+        "20",
+        "--hidden",
+        "8",
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    policy
 }
 
 /// A small LQG sweep command into `results` (cached recordings in `dir/work`).
@@ -204,4 +239,156 @@ fn a_recording_whose_dimensions_are_not_its_envs_is_refused_by_inspect() {
         1,
         &["cheetah.mcap", "but the half-cheetah has 17 and 6"],
     );
+}
+
+#[test]
+fn sigkill_during_record_leaves_a_temp_file_that_the_next_output_removes() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("a.mcap");
+    let mut child = causil()
+        .args(["record", "--env", "ant", "--episodes", "200", "-o"])
+        .arg(&out)
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    wait_until("the recording beginning", || {
+        !crate::common::temp_files(&out).is_empty()
+    });
+    child.kill().unwrap();
+    child.wait().unwrap();
+    // As the README says: a SIGKILL leaves no recording, only the temporary file ...
+    assert!(!out.exists());
+    assert_eq!(crate::common::temp_files(&out).len(), 1);
+    // ... which the next output written to that name removes, and a running writer's
+    // temporary file is left alone.
+    let mut running = causil()
+        .args(["record", "--env", "ant", "--episodes", "200", "-o"])
+        .arg(&out)
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    wait_until("the stale temporary file removed", || {
+        crate::common::temp_files(&out).len() == 1
+            && crate::common::temp_files(&out)[0]
+                .to_string_lossy()
+                .contains(&format!(".tmp-{}-", running.id()))
+    });
+    let again = run(&[
+        "record",
+        "--env",
+        "lqg",
+        "--episodes",
+        "1",
+        "-o",
+        path_str(&out),
+    ]);
+    assert!(again.status.success(), "{}", stderr(&again));
+    assert_eq!(
+        crate::common::temp_files(&out).len(),
+        1,
+        "the running writer's file went"
+    );
+    running.kill().unwrap();
+    running.wait().unwrap();
+}
+
+#[test]
+fn an_output_that_is_also_an_input_is_refused_even_with_force() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = lqg_recording(dir.path(), 3);
+    let policy = lqg_policy(dir.path(), 1);
+    let (data_before, policy_before) = (fs::read(&data).unwrap(), fs::read(&policy).unwrap());
+    let d = path_str(&data);
+    let p = path_str(&policy);
+    let cases: [&[&str]; 4] = [
+        &["train", "--algo", "bc", "--data", d, "-o", d, "--force"],
+        &["record", "--env", "lqg", "--expert", p, "-o", p, "--force"],
+        &[
+            "eval",
+            "--policy",
+            p,
+            "--episodes",
+            "1",
+            "--record-to",
+            p,
+            "--force",
+        ],
+        &[
+            "eval",
+            "--policy",
+            p,
+            "--episodes",
+            "1",
+            "--test",
+            d,
+            "--record-to",
+            d,
+            "--force",
+        ],
+    ];
+    for args in cases {
+        let out = run(args);
+        assert_fails(&out, 1, &["is also an input of this command"]);
+    }
+    // A link to the input is the input.
+    let link = dir.path().join("link.mcap");
+    std::os::unix::fs::symlink(&data, &link).unwrap();
+    let out = run(&[
+        "train",
+        "--algo",
+        "bc",
+        "--data",
+        d,
+        "-o",
+        path_str(&link),
+        "--force",
+    ]);
+    assert_fails(&out, 1, &["link.mcap", "is also an input"]);
+    assert_eq!(fs::read(&data).unwrap(), data_before);
+    assert_eq!(fs::read(&policy).unwrap(), policy_before);
+}
+
+#[test]
+fn errors_name_the_users_path_and_the_shipped_experts() {
+    let dir = tempfile::tempdir().unwrap();
+    let missing = dir.path().join("nodir").join("x.mcap");
+    let out = run(&[
+        "record",
+        "--env",
+        "lqg",
+        "--episodes",
+        "1",
+        "-o",
+        path_str(&missing),
+    ]);
+    assert_fails(&out, 1, &["nodir/x.mcap", "there is no folder"]);
+    assert!(!stderr(&out).contains(".tmp-"), "{}", stderr(&out));
+    let folder = format!("{}/newdir/", dir.path().display());
+    let out = run(&["record", "--env", "lqg", "--episodes", "1", "-o", &folder]);
+    assert_fails(&out, 1, &["names a folder"]);
+    let out = run(&[
+        "record",
+        "--env",
+        "half-cheetah",
+        "--expert",
+        "no-such-expert",
+        "--episodes",
+        "1",
+        "-o",
+        path_str(&dir.path().join("e.mcap")),
+    ]);
+    assert_fails(&out, 1, &["no-such-expert", "shipped: half-cheetah, ant"]);
+    // A recording on a full disk: the user's path and the system's words.
+    let rec = dir.path().join("full.mcap");
+    let out = Command::new("bash")
+        .arg("-c")
+        .arg(format!(
+            "trap '' XFSZ; ulimit -f 8; exec '{}' record --env lqg --episodes 50 -o '{}'",
+            env!("CARGO_BIN_EXE_causil"),
+            rec.display()
+        ))
+        .output()
+        .unwrap();
+    assert_fails(&out, 1, &["full.mcap: File too large"]);
+    assert!(!stderr(&out).contains(".tmp-"), "{}", stderr(&out));
 }
