@@ -26,5 +26,5 @@ array=$(sbatch --parsable --array=0-$((shards - 1)) --cpus-per-task=1 \
 inputs=$(for i in $(seq 0 $((shards - 1))); do printf '%s ' "$results.shard-$i"; done)
 merge=$(sbatch --parsable --dependency=afterok:"$array" --job-name=causil-merge \
   --output=logs/merge-%j.log \
-  --wrap="$causil sweep merge $inputs -o $results --force && $causil plot --results $results -o ${results%.jsonl}-figures")
+  --wrap="$causil sweep merge $inputs -o $results --force && $causil plot --results $results -o ${results%.jsonl}-figures --force")
 echo "submitted the sweep array $array ($shards shards) and the merge job $merge"

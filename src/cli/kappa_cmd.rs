@@ -41,6 +41,9 @@ pub struct KappaArgs {
     /// Also draw kappa against H to this file (.png or .svg).
     #[arg(long)]
     plot: Option<PathBuf>,
+    /// Overwrite the --plot file if it exists.
+    #[arg(long)]
+    force: bool,
 }
 
 /// The parsed `--horizons` list (a newtype, so clap takes it as one value).
@@ -79,6 +82,7 @@ pub fn run(args: KappaArgs) -> anyhow::Result<()> {
     };
     if let Some(path) = &args.plot {
         ImageFormat::from_path(path)?;
+        crate::files::check_output(path, args.force)?;
     }
     let horizons = &args.horizons.0;
     let rows = kappa(&config, horizons)?

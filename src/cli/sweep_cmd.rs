@@ -134,6 +134,9 @@ pub struct PlotArgs {
     /// Directory for the figures.
     #[arg(short, long = "output", alias = "out")]
     output: PathBuf,
+    /// Replace figures that exist in the directory.
+    #[arg(long)]
+    force: bool,
     /// The training-settings hash to plot, when the file holds several.
     #[arg(long)]
     config: Option<String>,
@@ -289,7 +292,7 @@ fn run_cells(args: RunArgs) -> anyhow::Result<()> {
 pub fn run_plot(args: PlotArgs) -> anyhow::Result<()> {
     let rows = sweep::read_results(&args.results)?;
     let points = sweep::summarize(&rows, args.config.as_deref())?;
-    let written = sweep::plot(&points, &args.output)
+    let written = sweep::plot(&points, &args.output, args.force)
         .with_context(|| format!("plotting {}", args.results.display()))?;
     if args.json {
         let files: Vec<String> = written.iter().map(|p| p.display().to_string()).collect();

@@ -392,3 +392,152 @@ fn errors_name_the_users_path_and_the_shipped_experts() {
     assert_fails(&out, 1, &["full.mcap: File too large"]);
     assert!(!stderr(&out).contains(".tmp-"), "{}", stderr(&out));
 }
+
+#[test]
+fn figures_are_not_overwritten_without_force() {
+    let dir = tempfile::tempdir().unwrap();
+    let png = dir.path().join("kappa.png");
+    fs::write(&png, b"precious").unwrap();
+    let kappa = |extra: &[&str]| {
+        let mut args = vec![
+            "kappa",
+            "--horizons",
+            "1,3",
+            "--rollouts",
+            "40",
+            "--steps",
+            "100",
+        ];
+        args.extend(["--plot", path_str(&png)]);
+        args.extend(extra);
+        run(&args)
+    };
+    assert_fails(&kappa(&[]), 1, &["kappa.png", "--force"]);
+    assert_eq!(fs::read(&png).unwrap(), b"precious");
+    let out = kappa(&["--force"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert_ne!(fs::read(&png).unwrap(), b"precious");
+
+    let results = dir.path().join("r.jsonl");
+    let out = small_sweep(dir.path(), &results, "1").output().unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    let figs = dir.path().join("figs");
+    let plot = |extra: &[&str]| {
+        let mut args = vec![
+            "plot",
+            "--results",
+            path_str(&results),
+            "-o",
+            path_str(&figs),
+        ];
+        args.extend(extra);
+        run(&args)
+    };
+    let out = plot(&[]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let figure = fs::read_dir(&figs).unwrap().next().unwrap().unwrap().path();
+    fs::write(&figure, b"precious").unwrap();
+    assert_fails(&plot(&[]), 1, &["--force"]);
+    assert_eq!(fs::read(&figure).unwrap(), b"precious");
+    // A symbolic link in its place is not replaced, not even with --force.
+    let target = dir.path().join("elsewhere");
+    fs::write(&target, b"elsewhere").unwrap();
+    fs::remove_file(&figure).unwrap();
+    std::os::unix::fs::symlink(&target, &figure).unwrap();
+    assert_fails(&plot(&["--force"]), 1, &["a symbolic link"]);
+    assert_eq!(fs::read(&target).unwrap(), b"elsewhere");
+    fs::remove_file(&figure).unwrap();
+    let out = plot(&["--force"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+}
+
+#[test]
+fn a_full_disk_while_a_sweep_appends_leaves_the_results_file_whole() {
+    let dir = tempfile::tempdir().unwrap();
+    let results = dir.path().join("r.jsonl");
+    let out = small_sweep(dir.path(), &results, "1").output().unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    // Pad the file with rows of other seeds until it is larger than anything else the
+    // next sweep writes; a file-size limit just above it then stands in for a full disk
+    // that strikes in the middle of the next row.
+    let text = fs::read_to_string(&results).unwrap();
+    let row: serde_json::Value = text
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+        .find(|r| r["learner"] == "bc")
+        .expect("a learner's row");
+    let mut padded = text.clone();
+    for seed in 100..400 {
+        let mut r = row.clone();
+        r["seed"] = seed.into();
+        padded.push_str(&format!("{r}\n"));
+    }
+    fs::write(&results, &padded).unwrap();
+    assert!(
+        row.to_string().len() > 1024,
+        "a row shorter than the slack below"
+    );
+    let before = fs::read(&results).unwrap();
+    let limit_kib = before.len() / 1024 + 1;
+    let biggest_other = fs::read_dir(dir.path().join("work"))
+        .unwrap()
+        .flatten()
+        .filter_map(|e| e.metadata().ok())
+        .map(|m| m.len())
+        .max()
+        .unwrap();
+    assert!((biggest_other as usize) < before.len(), "pad more rows");
+    let out = Command::new("bash")
+        .arg("-c")
+        .arg(format!(
+            "trap '' XFSZ; ulimit -f {limit_kib}; exec '{}' sweep --env lqg --results '{}' \
+             --work-dir '{}' --sizes 4 --seeds 2 --algos bc --eval-episodes 2 \
+             --test-episodes 2 --steps 20 --hidden 8",
+            env!("CARGO_BIN_EXE_causil"),
+            results.display(),
+            dir.path().join("work").display()
+        ))
+        .output()
+        .unwrap();
+    assert_fails(&out, 1, &["r.jsonl", "File too large"]);
+    assert_eq!(fs::read(&results).unwrap(), before, "a half line was left");
+    let figs = dir.path().join("figs");
+    let out = run(&[
+        "plot",
+        "--results",
+        path_str(&results),
+        "-o",
+        path_str(&figs),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+}
+
+#[test]
+fn a_results_path_that_is_not_a_regular_file_is_refused_before_any_work() {
+    let dir = tempfile::tempdir().unwrap();
+    let fifo = dir.path().join("fifo");
+    assert!(Command::new("mkfifo")
+        .arg(&fifo)
+        .status()
+        .unwrap()
+        .success());
+    let folder = dir.path().join("folder");
+    fs::create_dir(&folder).unwrap();
+    for (results, what) in [(&fifo, "a FIFO"), (&folder, "a directory")] {
+        let out = run(&[
+            "sweep",
+            "--env",
+            "lqg",
+            "--results",
+            path_str(results),
+            "--sizes",
+            "4",
+            "--seeds",
+            "1",
+            "--algos",
+            "bc",
+        ]);
+        assert_fails(&out, 1, &[what, "not a regular file"]);
+    }
+    assert!(!dir.path().join("sweep-work").exists(), "work was done");
+}

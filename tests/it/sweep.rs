@@ -456,7 +456,7 @@ fn plot_draws_the_size_and_sigma_panels() {
         assert!(p.action_error_noisy_clamped.mean.is_finite());
     }
     let out = dir.join("figures");
-    let written = sweep::plot(&points, &out).unwrap();
+    let written = sweep::plot(&points, &out, false).unwrap();
     let panels = [
         "action-error-noisy",
         "action-error-noiseless",

@@ -431,20 +431,28 @@ pub fn figures(points: &[Point]) -> Vec<Figure> {
 }
 
 /// Draws the [`figures`] of summarised points into `out_dir`, each as PNG and SVG;
-/// returns the files written.
-pub fn plot(points: &[Point], out_dir: &Path) -> Result<Vec<PathBuf>> {
+/// returns the files written. An existing figure is replaced only with `force` (and only
+/// a regular file), checked for every figure before the first is drawn.
+pub fn plot(points: &[Point], out_dir: &Path, force: bool) -> Result<Vec<PathBuf>> {
     let figures = figures(points);
     if figures.is_empty() {
         return Err(Error::Invalid("no learner results to plot".into()));
     }
+    let paths: Vec<(&Figure, PathBuf)> = figures
+        .iter()
+        .flat_map(|figure| {
+            ["png", "svg"]
+                .map(|extension| (figure, out_dir.join(format!("{}.{extension}", figure.stem))))
+        })
+        .collect();
+    for (_, path) in &paths {
+        crate::files::check_output(path, force)?;
+    }
     fs::create_dir_all(out_dir).map_err(|e| Error::io(out_dir, e))?;
     let mut written = Vec::new();
-    for figure in &figures {
-        for extension in ["png", "svg"] {
-            let path = out_dir.join(format!("{}.{extension}", figure.stem));
-            figure.plot.render(&path)?;
-            written.push(path);
-        }
+    for (figure, path) in paths {
+        figure.plot.render(&path)?;
+        written.push(path);
     }
     Ok(written)
 }

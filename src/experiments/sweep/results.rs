@@ -199,8 +199,10 @@ pub fn merge(inputs: &[PathBuf], output: &Path, force: bool) -> Result<MergeRepo
     })
 }
 
-/// Locks the results file `path` (creating it and its folder) for one sweep.
+/// Locks the results file `path` (creating it and its folder) for one sweep; a path that
+/// is not a regular file (a device, a directory) is refused before anything is written.
 pub(super) fn lock_results(path: &Path) -> Result<crate::files::Lock> {
+    crate::files::check_appendable(path)?;
     if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
         fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
     }
@@ -250,14 +252,24 @@ impl ResultsLog {
         })
     }
 
-    /// Appends one row as one line, and syncs it to disk.
+    /// Appends one row as one line, and syncs it to disk: all or nothing, as a write that
+    /// fails midway (a full disk) is cut off again, leaving the file as it was.
     pub(super) fn append(&mut self, row: &Row) -> Result<()> {
         row.check()?;
         let mut line = serde_json::to_vec(row).map_err(|e| Error::Invalid(e.to_string()))?;
         line.push(b'\n');
-        self.file
+        let io = |e| Error::io(&self.path, e);
+        let len = self.file.metadata().map_err(io)?.len();
+        let written = self
+            .file
             .write_all(&line)
-            .and_then(|()| self.file.sync_data())
-            .map_err(|e| Error::io(&self.path, e))
+            .and_then(|()| self.file.sync_data());
+        if let Err(e) = written {
+            // Best effort: if even this fails, the reader treats the torn line as a
+            // killed write and the next sweep on the file drops it.
+            let _ = self.file.set_len(len).and_then(|()| self.file.sync_data());
+            return Err(io(e));
+        }
+        Ok(())
     }
 }
