@@ -85,8 +85,11 @@ struct EvalReport {
 #[derive(Serialize)]
 struct TcnReport {
     noise: NoiseConfig,
-    /// Where the noise came from: "flags", or "policy" (the noise of its training data).
+    /// Where the parameters the flags do not give came from: "policy" (the noise of its
+    /// training data) or "defaults" (a policy file that does not say).
     noise_from: &'static str,
+    /// The noise flags given, each used over the policy's or the default value.
+    flags: Vec<&'static str>,
     results: RolloutReport,
 }
 
@@ -101,10 +104,27 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         crate::files::check_not_input(path, &inputs)?;
         crate::files::check_output(path, args.force)?;
     }
-    // Without --sigma, the noise of the policy's own training data (if its file says).
-    let (tcn, noise_from) = match meta.noise {
-        Some(noise) if args.tcn.sigma.is_none() => (noise, "policy"),
-        _ => (args.tcn.config(meta.env)?, "flags"),
+    // The test recordings are read before any episode runs.
+    let tests = args
+        .test
+        .iter()
+        .map(|file| {
+            let recording = Recording::open(file)?;
+            recording.check_env(env.spec())?;
+            Ok((file, recording))
+        })
+        .collect::<crate::Result<Vec<_>>>()?;
+    // Each noise flag given over the noise of the policy's own training data (if its file
+    // says; the defaults otherwise).
+    let (tcn, flags, noise_from) = match meta.noise {
+        Some(noise) => {
+            let (tcn, flags) = args.tcn.over(noise)?;
+            (tcn, flags, "policy")
+        }
+        None => {
+            let (tcn, flags) = args.tcn.over(NoiseArgs::defaults(meta.env))?;
+            (tcn, flags, "defaults")
+        }
     };
     let name = args.policy.display().to_string();
     let run = |noise: NoiseConfig| -> anyhow::Result<RolloutReport> {
@@ -122,16 +142,17 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     };
     let under_tcn = match args.noise {
         NoiseMode::Tcn | NoiseMode::Both => {
-            if noise_from == "policy" && !args.json {
+            if noise_from == "policy" && flags.is_empty() && !args.json {
                 eprintln!(
                     "tcn: the noise of the policy's training data (sigma {}, horizon {}, {}); \
-                     --sigma overrides it",
+                     --sigma, --noise-horizon, --noise-dims and --noise-weights override it",
                     tcn.sigma, tcn.horizon, tcn.dims
                 );
             }
             Some(TcnReport {
                 noise: tcn,
                 noise_from,
+                flags,
                 results: run(tcn)?,
             })
         }
@@ -141,10 +162,8 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         record_policy(path, args.force, env.as_ref(), &policy, &name, tcn, &args)?;
     }
     let mut errors = Vec::new();
-    for file in &args.test {
-        let recording = Recording::open(file)?;
-        recording.check_env(env.spec())?;
-        let error = action_error(&policy, &recording, env.spec())?;
+    for (file, recording) in &tests {
+        let error = action_error(&policy, recording, env.spec())?;
         errors.push(ActionError {
             file: file.display().to_string(),
             steps: recording.steps(),
@@ -169,7 +188,16 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         r.print_summary()?;
     }
     if let Some(t) = &report.tcn {
-        outln!("  under tcn: {} (from the {})", t.noise, t.noise_from);
+        if t.flags.is_empty() {
+            outln!("  under tcn: {} (from the {})", t.noise, t.noise_from);
+        } else {
+            outln!(
+                "  under tcn: {} ({} from the flags, the rest from the {})",
+                t.noise,
+                t.flags.join(", "),
+                t.noise_from
+            );
+        }
         t.results.print_summary()?;
     }
     for e in &report.action_error {

@@ -159,16 +159,19 @@ pub struct NoiseArgs {
     /// for lander, 1 for lqg, as in the paper).
     #[arg(long)]
     pub(crate) sigma: Option<f64>,
-    /// How many past draws each step's noise carries (H): a_t = pi(s_t) + u_t + ... + u_{t-H}.
-    #[arg(long = "noise-horizon", alias = "horizon", default_value_t = 1)]
-    horizon: usize,
-    /// One draw per step shared by every action dimension, or one per dimension.
-    #[arg(long, value_enum, default_value = "shared")]
-    noise_dims: NoiseDims,
+    /// How many past draws each step's noise carries (H): a_t = pi(s_t) + u_t + ... + u_{t-H}
+    /// [default: 1].
+    #[arg(long = "noise-horizon", alias = "horizon")]
+    horizon: Option<usize>,
+    /// One draw per step shared by every action dimension, or one per dimension [default:
+    /// shared].
+    #[arg(long, value_enum)]
+    noise_dims: Option<NoiseDims>,
     /// Weights W0,W1 of the newest draw and of each older one: a_t = pi(s_t) + W0 u_t +
-    /// W1 (u_{t-1} + ... + u_{t-H}) (the paper's reference code, lander: 0.1,8).
-    #[arg(long, value_parser = parse_weights, default_value = "1,1", allow_hyphen_values = true)]
-    noise_weights: [f64; 2],
+    /// W1 (u_{t-1} + ... + u_{t-H}) (the paper's reference code, lander: 0.1,8) [default:
+    /// 1,1].
+    #[arg(long, value_parser = parse_weights, allow_hyphen_values = true)]
+    noise_weights: Option<[f64; 2]>,
 }
 
 /// Parses noise weights `W0,W1` (finite, >= 0).
@@ -185,16 +188,40 @@ pub fn parse_weights(text: &str) -> std::result::Result<[f64; 2], String> {
 }
 
 impl NoiseArgs {
-    /// The noise for `env`, with its default sigma unless given.
+    /// The noise for `env` when no flag is given: the env's sigma, horizon 1, shared
+    /// draws, unit weights.
+    pub fn defaults(env: EnvName) -> NoiseConfig {
+        NoiseConfig::new(env.default_sigma(), 1, NoiseDims::Shared)
+    }
+
+    /// The noise for `env`: the flags given, the defaults for the rest.
     pub fn config(&self, env: EnvName) -> crate::Result<NoiseConfig> {
-        let config = NoiseConfig::new(
-            self.sigma.unwrap_or(env.default_sigma()),
-            self.horizon,
-            self.noise_dims,
-        )
-        .with_weights(self.noise_weights);
+        Ok(self.over(NoiseArgs::defaults(env))?.0)
+    }
+
+    /// `base` with each parameter given by a flag replaced, checked; and the names of the
+    /// flags that were given (empty: `base` itself).
+    pub fn over(&self, base: NoiseConfig) -> crate::Result<(NoiseConfig, Vec<&'static str>)> {
+        let mut config = base;
+        let mut given = Vec::new();
+        if let Some(sigma) = self.sigma {
+            config.sigma = sigma;
+            given.push("--sigma");
+        }
+        if let Some(horizon) = self.horizon {
+            config.horizon = horizon;
+            given.push("--noise-horizon");
+        }
+        if let Some(dims) = self.noise_dims {
+            config.dims = dims;
+            given.push("--noise-dims");
+        }
+        if let Some(weights) = self.noise_weights {
+            config.weights = weights;
+            given.push("--noise-weights");
+        }
         config.validate()?;
-        Ok(config)
+        Ok((config, given))
     }
 }
 

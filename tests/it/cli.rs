@@ -320,7 +320,8 @@ fn eval_json_names_its_noise_and_every_episode() {
     let watched = dir.path().join("watch.mcap");
     let r = eval(&["--sigma", "2", "--record-to", watched.to_str().unwrap()]);
     assert_eq!(r["tcn"]["noise"]["sigma"], 2.0);
-    assert_eq!(r["tcn"]["noise_from"], "flags");
+    assert_eq!(r["tcn"]["noise_from"], "policy");
+    assert_eq!(r["tcn"]["flags"], serde_json::json!(["--sigma"]));
     // --record-to: the policy's episodes under that noise, with the scene topic.
     let recording = causil::data::Recording::open(&watched).unwrap();
     assert!(recording.info.scene);

@@ -541,3 +541,80 @@ fn a_results_path_that_is_not_a_regular_file_is_refused_before_any_work() {
     }
     assert!(!dir.path().join("sweep-work").exists(), "work was done");
 }
+
+#[test]
+fn eval_uses_every_noise_flag_given_over_the_policys_noise() {
+    let dir = tempfile::tempdir().unwrap();
+    let policy = lqg_policy(dir.path(), 2);
+    let eval = |extra: &[&str]| -> serde_json::Value {
+        let mut args = vec![
+            "eval",
+            "--policy",
+            path_str(&policy),
+            "--episodes",
+            "2",
+            "--noise",
+            "tcn",
+            "--json",
+        ];
+        args.extend(extra);
+        let out = run(&args);
+        assert!(out.status.success(), "{}", stderr(&out));
+        serde_json::from_slice(&out.stdout).unwrap()
+    };
+    let r = eval(&[]);
+    assert_eq!(r["tcn"]["noise"]["horizon"], 2);
+    assert_eq!(r["tcn"]["noise_from"], "policy");
+    // --sigma alone keeps the policy's horizon.
+    let r = eval(&["--sigma", "0.5"]);
+    assert_eq!(r["tcn"]["noise"]["horizon"], 2);
+    assert_eq!(r["tcn"]["noise"]["sigma"], 0.5);
+    assert_eq!(r["tcn"]["flags"], serde_json::json!(["--sigma"]));
+    // Each flag is used without --sigma.
+    let r = eval(&["--noise-horizon", "3"]);
+    assert_eq!(r["tcn"]["noise"]["horizon"], 3);
+    assert_eq!(r["tcn"]["noise"]["sigma"], 1.0);
+    let r = eval(&["--noise-weights", "0.1,8", "--noise-dims", "independent"]);
+    assert_eq!(r["tcn"]["noise"]["weights"], serde_json::json!([0.1, 8.0]));
+    assert_eq!(r["tcn"]["noise"]["dims"], "independent");
+    assert_eq!(
+        r["tcn"]["flags"],
+        serde_json::json!(["--noise-dims", "--noise-weights"])
+    );
+    let out = run(&[
+        "eval",
+        "--policy",
+        path_str(&policy),
+        "--episodes",
+        "1",
+        "--noise",
+        "tcn",
+        "--noise-horizon",
+        "3",
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        text.contains("horizon 3")
+            && text.contains("--noise-horizon from the flags, the rest from the policy"),
+        "{text}"
+    );
+}
+
+#[test]
+fn eval_reads_its_test_recordings_before_any_episode() {
+    let dir = tempfile::tempdir().unwrap();
+    let policy = lqg_policy(dir.path(), 1);
+    let start = Instant::now();
+    let out = run(&[
+        "eval",
+        "--policy",
+        path_str(&policy),
+        "--episodes",
+        "100000",
+        "--test",
+        path_str(&dir.path().join("absent.mcap")),
+    ]);
+    assert_fails(&out, 1, &["absent.mcap"]);
+    assert!(start.elapsed() < Duration::from_secs(20));
+}
