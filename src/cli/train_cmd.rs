@@ -23,7 +23,8 @@ pub struct TrainArgs {
     #[arg(long, value_enum, required_unless_present = "config_from")]
     algo: Option<Algo>,
     /// Re-run the training configuration stored in this policy file (algorithm, lag,
-    /// every learner setting, model) on --data; the learner flags are then not used.
+    /// every learner setting, model) on --data; the learner flags are then not used, and
+    /// --model replaces the stored model (which is used only if it is the recording's).
     #[arg(long, conflicts_with = "algo")]
     config_from: Option<PathBuf>,
     /// The recording (from `causil record`).
@@ -90,7 +91,14 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     let recording = Recording::open(&args.data)?;
     let bytes = std::fs::read(&args.data).map_err(|e| crate::Error::io(&args.data, e))?;
     let config = match (&args.config_from, args.algo) {
-        (Some(path), _) => stored_config(path)?,
+        (Some(path), _) => {
+            let mut config = stored_config(path)?;
+            config.model = match args.model.clone() {
+                Some(model) => Some(model),
+                None => stored_model(path, config.model.take(), &recording)?,
+            };
+            config
+        }
         (None, Some(algo)) => args.learner.config(algo, args.lag, args.model.clone()),
         (None, None) => unreachable!("clap requires --algo or --config-from"),
     };
@@ -127,6 +135,42 @@ fn stored_config(path: &std::path::Path) -> anyhow::Result<crate::learn::train::
             meta.algo
         )
     })
+}
+
+/// The largest model file a stored path may name (the shipped models are a few KiB).
+const MAX_MODEL_BYTES: u64 = 64 << 20;
+
+/// The model path `stored` in the policy file `policy`, once checked against the
+/// recording: never read for an env without model files (lqg); used only if it is a
+/// regular file whose hash is the recording's model hash; dropped if it is not, when the
+/// recording was made on the shipped model (which the run then uses); an error otherwise.
+fn stored_model(
+    policy: &std::path::Path,
+    stored: Option<PathBuf>,
+    recording: &Recording,
+) -> anyhow::Result<Option<PathBuf>> {
+    let Some(model) = stored else {
+        return Ok(None);
+    };
+    if recording.info.env == crate::env::EnvName::Lqg {
+        return Ok(None);
+    }
+    let fits = crate::files::read_input(&model, MAX_MODEL_BYTES, "a model file")
+        .is_ok_and(|bytes| short_hash(&bytes) == recording.info.model_hash);
+    if fits {
+        return Ok(Some(model));
+    }
+    let shipped = recording.info.env.make(None)?.spec().model_hash.clone();
+    if shipped == recording.info.model_hash {
+        return Ok(None);
+    }
+    anyhow::bail!(
+        "{}: its stored model {} is not the model {} was recorded on (hash {}): pass --model",
+        policy.display(),
+        model.display(),
+        recording.path.display(),
+        recording.info.model_hash
+    )
 }
 
 /// Whether `a` and `b` name one existing file.

@@ -618,3 +618,76 @@ fn eval_reads_its_test_recordings_before_any_episode() {
     assert_fails(&out, 1, &["absent.mcap"]);
     assert!(start.elapsed() < Duration::from_secs(20));
 }
+
+#[test]
+fn config_from_uses_a_stored_model_path_only_when_it_is_the_recordings() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = lqg_recording(dir.path(), 4);
+    let policy = lqg_policy(dir.path(), 1);
+    // A stored model path that is no model: lqg never reads one, and the new policy does
+    // not carry it on.
+    let (net, mut meta) = causil::policy::file::load(&policy).unwrap();
+    meta.config["model"] = serde_json::json!("/nonexistent/../../model.xml");
+    let crafted = dir.path().join("crafted.policy");
+    causil::policy::file::save(&crafted, &net, &meta).unwrap();
+    let again = dir.path().join("again.policy");
+    let out = run(&[
+        "train",
+        "--config-from",
+        path_str(&crafted),
+        "--data",
+        path_str(&data),
+        "-o",
+        path_str(&again),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let (_, meta) = causil::policy::file::load(&again).unwrap();
+    assert!(meta.config["model"].is_null(), "{}", meta.config);
+
+    // On a robot recorded with the shipped model, a stored path that is not that model
+    // is dropped (the shipped one is used).
+    let hc = dir.path().join("hc.mcap");
+    let out = run(&[
+        "record",
+        "--env",
+        "half-cheetah",
+        "--episodes",
+        "2",
+        "-o",
+        path_str(&hc),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let hc_policy = dir.path().join("hc.policy");
+    let out = run(&[
+        "train",
+        "--algo",
+        "bc",
+        "--data",
+        path_str(&hc),
+        "-o",
+        path_str(&hc_policy),
+        "--steps",
+        "10",
+        "--hidden",
+        "8",
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let (net, mut meta) = causil::policy::file::load(&hc_policy).unwrap();
+    let decoy = dir.path().join("decoy.xml");
+    fs::write(&decoy, "<mujoco/>").unwrap();
+    meta.config["model"] = serde_json::json!(decoy);
+    causil::policy::file::save(&crafted, &net, &meta).unwrap();
+    let out = run(&[
+        "train",
+        "--config-from",
+        path_str(&crafted),
+        "--data",
+        path_str(&hc),
+        "-o",
+        path_str(&again),
+        "--force",
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let (_, meta) = causil::policy::file::load(&again).unwrap();
+    assert!(meta.config["model"].is_null(), "{}", meta.config);
+}
