@@ -277,8 +277,27 @@ pub struct Peer {
     /// The interpreter (Debian's `/usr/bin/python3`, whose python3-torch is causil's
     /// libtorch).
     pub python: PathBuf,
-    /// `bench/peer_train.py`.
-    pub script: PathBuf,
+    /// The script; `None`: the project's `bench/peer_train.py`, compiled in (as the
+    /// shipped experts are), so that it runs from any directory.
+    pub script: Option<PathBuf>,
+}
+
+/// The project's peer script.
+const PEER_SCRIPT: &str = include_str!("../../bench/peer_train.py");
+
+impl Peer {
+    /// Checks that the interpreter and a given script are files, before any work.
+    fn check(&self) -> Result<()> {
+        for path in std::iter::once(&self.python).chain(&self.script) {
+            if !path.is_file() {
+                return Err(crate::Error::file(
+                    path,
+                    "the peer's interpreter or script is not a file here",
+                ));
+            }
+        }
+        Ok(())
+    }
 }
 
 /// The paper's constants, measured once on this kind of machine (the fallback baseline).
@@ -327,8 +346,16 @@ fn run_peer(
     });
     let path = dir.join("peer.json");
     std::fs::write(&path, settings.to_string()).map_err(|e| crate::Error::io(&path, e))?;
+    let script = match &peer.script {
+        Some(script) => script.clone(),
+        None => {
+            let path = dir.join("peer_train.py");
+            std::fs::write(&path, PEER_SCRIPT).map_err(|e| crate::Error::io(&path, e))?;
+            path
+        }
+    };
     let out = std::process::Command::new(&peer.python)
-        .arg(&peer.script)
+        .arg(&script)
         .arg(dir)
         .args(["--steps", &steps.to_string()])
         .output()
@@ -336,7 +363,7 @@ fn run_peer(
     if !out.status.success() {
         return Err(crate::Error::Invalid(format!(
             "the peer {} failed: {}",
-            peer.script.display(),
+            script.display(),
             String::from_utf8_lossy(&out.stderr).trim()
         )));
     }
@@ -355,6 +382,9 @@ pub fn train(episodes: usize, steps: usize, peer: Option<&Peer>) -> Result<Train
     use crate::learn::train::TrainConfig;
     use crate::learn::{FitConfig, FitContext};
     let name = EnvName::HalfCheetah;
+    if let Some(peer) = peer {
+        peer.check()?;
+    }
     crate::nn::nets::init_torch(1)?;
     let mut stage_s = Vec::new();
     let t = Instant::now();

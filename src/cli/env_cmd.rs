@@ -107,9 +107,9 @@ pub struct TrainBenchArgs {
     /// The peer's interpreter: Debian's python3, whose python3-torch is causil's libtorch.
     #[arg(long, default_value = "/usr/bin/python3")]
     peer_python: PathBuf,
-    /// The peer's script.
-    #[arg(long, default_value = "bench/peer_train.py")]
-    peer_script: PathBuf,
+    /// The peer's script [default: the project's bench/peer_train.py, built in].
+    #[arg(long)]
+    peer_script: Option<PathBuf>,
     /// Print JSON instead of text.
     #[arg(long)]
     json: bool,

@@ -276,11 +276,29 @@ fn warn_old_spellings(args: &[String]) {
     }
 }
 
+/// Prints clap's help, version or usage error, as `Cli::parse` would, but with an exit
+/// code 1 when the help cannot be written (`causil --help > /dev/full`); a closed pipe
+/// is quiet.
+fn usage(e: &clap::Error) -> ExitCode {
+    use std::io::Write;
+    let printed = e.print().and_then(|()| std::io::stdout().flush());
+    match printed {
+        Err(io) if io.kind() != std::io::ErrorKind::BrokenPipe => {
+            eprintln!("error: standard output: {io}");
+            ExitCode::from(1)
+        }
+        _ => ExitCode::from(e.exit_code().clamp(0, 255) as u8),
+    }
+}
+
 /// Parses the command line, runs the command, and maps errors to exit code 1 (2 for a
 /// usage error, as clap does; 130 after Ctrl-C).
 pub fn main() -> ExitCode {
     warn_old_spellings(&std::env::args().collect::<Vec<_>>());
-    let cli = Cli::parse();
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => return usage(&e),
+    };
     let result = match cli.command {
         Command::Env(cmd) => env_cmd::run(cmd),
         Command::Record(args) => record_cmd::run_record(args),

@@ -154,7 +154,8 @@ fn the_training_benchmark_measures_its_peer_in_the_same_run() {
             "--peer",
             "--json",
         ])
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        // Outside the checkout: the peer script is built in, as the experts are.
+        .current_dir(std::env::temp_dir())
         .output()
         .unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);

@@ -691,3 +691,36 @@ fn config_from_uses_a_stored_model_path_only_when_it_is_the_recordings() {
     let (_, meta) = causil::policy::file::load(&again).unwrap();
     assert!(meta.config["model"].is_null(), "{}", meta.config);
 }
+
+#[test]
+fn help_that_cannot_be_written_is_an_error() {
+    let out = causil()
+        .arg("--help")
+        .stdout(
+            fs::OpenOptions::new()
+                .write(true)
+                .open("/dev/full")
+                .unwrap(),
+        )
+        .output()
+        .unwrap();
+    assert_fails(&out, 1, &["No space left on device"]);
+}
+
+#[test]
+fn bench_train_peer_checks_its_interpreter_before_any_work() {
+    let start = Instant::now();
+    let out = causil()
+        .args([
+            "bench",
+            "train",
+            "--peer",
+            "--peer-python",
+            "/nonexistent/python3",
+        ])
+        .current_dir(std::env::temp_dir())
+        .output()
+        .unwrap();
+    assert_fails(&out, 1, &["/nonexistent/python3", "not a file"]);
+    assert!(start.elapsed() < Duration::from_secs(20));
+}
