@@ -14,12 +14,17 @@ from typing import List, Optional, Tuple
 import numpy as np
 from safetensors import safe_open
 
+from ._files import check_input
+
 #: Policy file layout versions this reader understands (causil's
 #: ``policy_file::FORMAT_VERSION``).
 SUPPORTED_FORMAT_VERSIONS = (1,)
 
 #: The output activations causil writes in ``net.output``.
 OUTPUTS = ("identity", "tanh")
+
+#: The largest policy file read (causil's ``policy::file::MAX_FILE_LEN``).
+MAX_FILE_BYTES = 1 << 30
 
 
 class Policy:
@@ -123,12 +128,11 @@ def load_policy(path) -> Policy:
     def problem(text):
         return ValueError(f"{path}: {text}")
 
+    check_input(path, MAX_FILE_BYTES, "a policy file")
     try:
         with safe_open(path, framework="np") as f:
             raw_meta = f.metadata() or {}
             tensors = {name: f.get_tensor(name) for name in f.keys()}
-    except OSError:
-        raise
     except Exception as e:  # safetensors' errors have no common base class
         raise problem(f"not a readable safetensors file ({type(e).__name__}: {e})") from e
 

@@ -15,11 +15,19 @@ The layout (see causil's ``src/data/messages.rs`` and the README section "Files"
 """
 
 import json
+import zlib
 from dataclasses import dataclass, field
+from io import BytesIO
 from typing import Dict, List, Optional
 
 import numpy as np
-from mcap.reader import make_reader
+import zstandard
+from mcap.data_stream import ReadDataStream
+from mcap.opcode import Opcode
+from mcap.records import Channel, Chunk, Message, Metadata
+from mcap.stream_reader import StreamReader
+
+from ._files import check_input
 
 #: Recording layout versions this reader understands (causil's ``data::FORMAT_VERSION``).
 SUPPORTED_FORMAT_VERSIONS = (1,)
@@ -30,6 +38,14 @@ EPISODE_TOPIC = "/episode"
 #: Name of the metadata record holding the recording info, and the key of the info in it.
 METADATA_NAME = "causil"
 INFO_KEY = "info"
+
+#: The largest recording read, decompressed chunk and message: causil's limits
+#: (``data::reader``), so that a damaged or hostile file costs no more memory here.
+MAX_FILE_BYTES = 16 << 30
+MAX_CHUNK_BYTES = 64 << 20
+MAX_MESSAGE_BYTES = 1 << 20
+#: The largest finite float32, the bound of every recorded number.
+F32_MAX = 3.4028234663852886e38
 
 #: The fields of a ``/state`` message that hold the state, in causil's order.
 STATE_FIELDS = ("time", "qpos", "qvel", "act", "ctrl", "qacc_warmstart")
@@ -104,12 +120,16 @@ class Recording:
 def load_recording(path) -> Recording:
     """Reads a causil MCAP recording into numpy arrays.
 
-    Checks the format version, that every episode is complete (steps and states numbered
-    t = 0 .. T-1, closed by its ``/episode`` message), that every length matches the
+    Checks, as causil does: that the file is a regular file of at most 16 GiB, every CRC,
+    that no chunk decompresses to more than 64 MiB and no message is over 1 MiB, the
+    format version, that every number is finite and within float32's range, that every
+    episode is complete (steps and states numbered t = 0 .. T-1, at most the info's
+    ``max_steps``, closed by its ``/episode`` message), that every length matches the
     info's ``obs_dim`` and ``act_dim`` and that the state sizes do not change. Any problem
-    raises ValueError naming the file.
+    (a FIFO, a directory or a missing file included) raises ValueError naming the file.
     """
     path = str(path)
+    check_input(path, MAX_FILE_BYTES, "a recording")
     try:
         return _read(path)
     except _Problem as e:
@@ -123,16 +143,94 @@ class _Problem(Exception):
     """A problem with the file, turned into a ValueError naming it by load_recording."""
 
 
+def _constant(text: str):
+    """JSON's non-standard NaN and Infinity, which causil never writes."""
+    raise _Problem(f"a message holds {text}, not a finite number")
+
+
+def _decode(data):
+    """A message's JSON; NaN and Infinity are refused (numbers beyond float32, such as
+    1e999, by :func:`_finite` on the arrays)."""
+    return json.loads(data, parse_constant=_constant)
+
+
+def _finite(values: np.ndarray, name: str, k: int) -> np.ndarray:
+    """``values``, if every number is finite and within float32's range (as causil
+    requires of what it records)."""
+    if not (np.abs(values) <= F32_MAX).all():
+        raise _Problem(
+            f"episode {k}: {name} holds a number that is not finite or beyond float32's range"
+        )
+    return values
+
+
+def _chunk_records(chunk: Chunk):
+    """The records inside a chunk, decompressed to at most MAX_CHUNK_BYTES and checked
+    against its CRC."""
+    if chunk.uncompressed_size > MAX_CHUNK_BYTES:
+        raise _Problem(
+            f"a chunk claims {chunk.uncompressed_size} bytes decompressed, more than the "
+            f"limit {MAX_CHUNK_BYTES}"
+        )
+    if chunk.compression == "zstd":
+        reader = zstandard.ZstdDecompressor().stream_reader(BytesIO(chunk.data))
+        data = reader.read(chunk.uncompressed_size + 1)
+    elif chunk.compression == "":
+        data = chunk.data
+    else:
+        raise _Problem(f"a chunk is compressed with {chunk.compression!r}, not zstd")
+    if len(data) != chunk.uncompressed_size:
+        raise _Problem(
+            f"a chunk decompresses to {'more than ' if len(data) > chunk.uncompressed_size else ''}"
+            f"{len(data)} bytes, not the {chunk.uncompressed_size} it claims"
+        )
+    if chunk.uncompressed_crc != 0 and zlib.crc32(data) != chunk.uncompressed_crc:
+        raise _Problem("a chunk's CRC does not match its data (the file is corrupt)")
+    stream = ReadDataStream(BytesIO(data))
+    while stream.count < len(data):
+        opcode = stream.read1()
+        length = stream.read8()
+        if length > len(data) - stream.count:
+            raise _Problem("a record inside a chunk runs past the chunk's end")
+        if opcode == Opcode.CHANNEL:
+            yield Channel.read(stream)
+        elif opcode == Opcode.MESSAGE:
+            if length > MAX_MESSAGE_BYTES:
+                raise _Problem(f"a message of {length} bytes is over the limit {MAX_MESSAGE_BYTES}")
+            yield Message.read(stream, length)
+        else:
+            stream.read(length)
+
+
 def _read(path) -> Recording:
     """load_recording without the path in its errors."""
+    metadata = {}
+    channels = {}
+    messages = {STEP_TOPIC: [], STATE_TOPIC: [], EPISODE_TOPIC: []}
     with open(path, "rb") as f:
         try:
-            reader = make_reader(f)
-            metadata = {m.name: m.metadata for m in reader.iter_metadata()}
-            messages = {STEP_TOPIC: [], STATE_TOPIC: [], EPISODE_TOPIC: []}
-            for _, channel, message in reader.iter_messages(topics=list(messages)):
-                messages[channel.topic].append(message.data)
-        except OSError:
+            stream = StreamReader(
+                f, emit_chunks=True, validate_crcs=True, record_size_limit=MAX_CHUNK_BYTES
+            )
+            for record in stream.records:
+                inner = _chunk_records(record) if isinstance(record, Chunk) else [record]
+                for r in inner:
+                    if isinstance(r, Metadata):
+                        metadata[r.name] = r.metadata
+                    elif isinstance(r, Channel):
+                        channels[r.id] = r.topic
+                    elif isinstance(r, Message):
+                        if len(r.data) > MAX_MESSAGE_BYTES:
+                            raise _Problem(
+                                f"a message of {len(r.data)} bytes is over the limit "
+                                f"{MAX_MESSAGE_BYTES}"
+                            )
+                        topic = channels.get(r.channel_id)
+                        if topic is None:
+                            raise _Problem(f"a message on the undeclared channel {r.channel_id}")
+                        if topic in messages:
+                            messages[topic].append(r.data)
+        except _Problem:
             raise
         except Exception as e:  # the mcap package's errors have no common base class
             raise _Problem(f"not a readable MCAP file ({type(e).__name__}: {e})") from e
@@ -141,7 +239,7 @@ def _read(path) -> Recording:
         raise _Problem(
             f"no {METADATA_NAME!r} metadata with an {INFO_KEY!r} entry: not a causil recording"
         )
-    info = json.loads(info_json)
+    info = _decode(info_json)
     version = info.get("format_version")
     if version not in SUPPORTED_FORMAT_VERSIONS:
         raise _Problem(
@@ -149,7 +247,8 @@ def _read(path) -> Recording:
             f"(this reader reads {SUPPORTED_FORMAT_VERSIONS})"
         )
     obs_dim, act_dim = info["obs_dim"], info["act_dim"]
-    decoded = {topic: [json.loads(d) for d in data] for topic, data in messages.items()}
+    max_steps = info["max_steps"]
+    decoded = {topic: [_decode(d) for d in data] for topic, data in messages.items()}
 
     # Indexed by (episode, t), so that the order of the messages in the file does not
     # matter (a step and its state share a log time).
@@ -168,8 +267,10 @@ def _read(path) -> Recording:
     used = 0
     for record in records:
         k, n = record["episode"], record["steps"]
-        if n < 1:
+        if not isinstance(n, int) or n < 1:
             raise _Problem(f"episode {k} has no steps")
+        if n > max_steps:
+            raise _Problem(f"episode {k} has {n} steps, more than the step limit {max_steps}")
         missing = [t for t in range(n) if (k, t) not in steps or (k, t) not in states]
         if missing:
             raise _Problem(
@@ -209,7 +310,7 @@ def _rows(values, width, name, k):
             raise _Problem(
                 f"episode {k} step {t}: {name} has {len(v)} numbers, expected {width}"
             )
-    return np.array(values, dtype=np.float64).reshape(len(values), width)
+    return _finite(np.array(values, dtype=np.float64).reshape(len(values), width), name, k)
 
 
 def _episode(record, steps, states, obs_dim, act_dim) -> Episode:
@@ -232,7 +333,10 @@ def _episode(record, steps, states, obs_dim, act_dim) -> Episode:
                 "step 0"
             )
     rewards = {
-        term: np.array([s["reward"][term] for s in steps], dtype=np.float64) for term in terms
+        term: _finite(
+            np.array([s["reward"][term] for s in steps], dtype=np.float64), f"reward {term}", k
+        )
+        for term in terms
     }
     terminated = np.array([s["terminated"] for s in steps], dtype=bool)
     truncated = np.array([s["truncated"] for s in steps], dtype=bool)
@@ -243,7 +347,9 @@ def _episode(record, steps, states, obs_dim, act_dim) -> Episode:
             "last step and only there"
         )
 
-    state_arrays = {"time": np.array([s["time"] for s in states], dtype=np.float64)}
+    state_arrays = {
+        "time": _finite(np.array([s["time"] for s in states], dtype=np.float64), "time", k)
+    }
     for name in STATE_FIELDS[1:]:
         width = len(states[0][name])
         state_arrays[name] = _rows([s[name] for s in states], width, name, k)
@@ -260,7 +366,8 @@ def _episode(record, steps, states, obs_dim, act_dim) -> Episode:
             raise _Problem(
                 f"episode {k}: final_obs has {len(final)} numbers, expected {obs_dim}"
             )
-        obs_with_final = np.vstack([arrays["obs"], np.array(final, dtype=np.float64)])
+        final = _finite(np.array(final, dtype=np.float64), "final_obs", k)
+        obs_with_final = np.vstack([arrays["obs"], final])
 
     return Episode(
         index=k,

@@ -12,14 +12,17 @@ import json
 import math
 import os
 import shutil
+import signal
+import struct
 import subprocess
 import tempfile
 import unittest
 from pathlib import Path
 
 import numpy as np
+import zstandard
 from mcap.reader import make_reader
-from mcap.writer import Writer
+from mcap.writer import CompressionType, Writer
 
 from causil_py import load_policy, load_recording, to_transitions
 
@@ -40,9 +43,10 @@ def causil(*args, cwd):
     return done.stdout
 
 
-def rewrite(src, dst, edit_info=None, edit_episode=None):
+def rewrite(src, dst, edit_info=None, edit_episode=None, edit_step=None, compression=None):
     """Copies a recording with Python's mcap writer, editing the info dict and the
-    ``/episode`` messages (``edit_episode(message_dict)`` changes it in place)."""
+    ``/episode`` and ``/step`` messages (``edit_episode(message_dict)`` changes it in
+    place), its chunks compressed with ``compression`` (default: zstd)."""
     with open(src, "rb") as f:
         reader = make_reader(f)
         metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
@@ -52,7 +56,7 @@ def rewrite(src, dst, edit_info=None, edit_episode=None):
         edit_info(info)
         metadata["causil"]["info"] = json.dumps(info)
     with open(dst, "wb") as f:
-        writer = Writer(f)
+        writer = Writer(f) if compression is None else Writer(f, compression=compression)
         writer.start(profile="", library="causil_py tests")
         for name, entries in metadata.items():
             writer.add_metadata(name, entries)
@@ -64,9 +68,10 @@ def rewrite(src, dst, edit_info=None, edit_episode=None):
                     channel.topic, channel.message_encoding, sid
                 )
             data = message.data
-            if channel.topic == "/episode" and edit_episode is not None:
+            edit = {"/episode": edit_episode, "/step": edit_step}.get(channel.topic)
+            if edit is not None:
                 record = json.loads(data)
-                edit_episode(record)
+                edit(record)
                 data = json.dumps(record).encode()
             writer.add_message(
                 channels[channel.id], message.log_time, data, message.publish_time,
@@ -378,6 +383,112 @@ class TestHalfCheetah(_Checks, unittest.TestCase):
         obs = np.concatenate([e.obs for e in self.rec.episodes])
         recorded = np.concatenate([e.expert_actions for e in self.rec.episodes])
         np.testing.assert_allclose(policy(obs), recorded, atol=1e-4)
+
+
+def raw_mcap(chunk_data, uncompressed_size, compression="zstd"):
+    """An MCAP file of a header, one chunk of ``chunk_data`` claiming
+    ``uncompressed_size`` bytes, and a footer: what a damaged or hostile writer makes."""
+    def record(opcode, body):
+        return bytes([opcode]) + struct.pack("<Q", len(body)) + body
+
+    def string(text):
+        return struct.pack("<I", len(text)) + text.encode()
+
+    magic = b"\x89MCAP0\r\n"
+    header = record(0x01, string("") + string("hostile"))
+    chunk = record(0x06, struct.pack("<QQQI", 0, 0, uncompressed_size, 0) + string(compression)
+                   + struct.pack("<Q", len(chunk_data)) + chunk_data)
+    footer = record(0x02, struct.pack("<QQI", 0, 0, 0))
+    return magic + header + chunk + footer + magic
+
+
+class TestHostileFiles(unittest.TestCase):
+    """Files that causil refuses are refused here too, with a ValueError naming them,
+    without blocking or allocating without bound."""
+
+    @classmethod
+    def setUpClass(cls):
+        cls.tmp = tempfile.mkdtemp(prefix="causil_py_hostile_")
+        causil("record", "--env", "lqg", "--episodes", "2", "-o", "x.mcap", cwd=cls.tmp)
+        causil("train", "--algo", "bc", "--data", "x.mcap", "-o", "p.policy", "--steps", "20",
+               "--hidden", "8", cwd=cls.tmp)
+        cls.mcap = os.path.join(cls.tmp, "x.mcap")
+        cls.policy_path = os.path.join(cls.tmp, "p.policy")
+
+    @classmethod
+    def tearDownClass(cls):
+        shutil.rmtree(cls.tmp, ignore_errors=True)
+
+    def path(self, name):
+        return os.path.join(self.tmp, name)
+
+    def assertRefused(self, load, path, pattern):
+        """``load(path)`` raises a ValueError naming ``path`` and matching ``pattern``,
+        within 20 s (a FIFO would block forever, a bomb take minutes)."""
+        signal.signal(signal.SIGALRM, lambda *_: (_ for _ in ()).throw(TimeoutError(path)))
+        signal.alarm(20)
+        try:
+            with self.assertRaisesRegex(ValueError, pattern) as caught:
+                load(path)
+        finally:
+            signal.alarm(0)
+        self.assertIn(path, str(caught.exception))
+
+    def test_a_digit_flipped_inside_a_chunk_is_refused_by_its_crc(self):
+        plain = self.path("plain.mcap")
+        rewrite(self.mcap, plain, compression=CompressionType.NONE)
+        self.assertEqual(len(load_recording(plain).episodes), 2)
+        data = bytearray(Path(plain).read_bytes())
+        at = data.index(b'"obs":[') + len(b'"obs":[')
+        while not chr(data[at]).isdigit():
+            at += 1
+        data[at] = ord("9") if data[at] != ord("9") else ord("8")
+        flipped = self.path("flipped.mcap")
+        Path(flipped).write_bytes(bytes(data))
+        self.assertRefused(load_recording, flipped, "CRC")
+
+    def test_nan_in_a_step_is_refused(self):
+        path = self.path("nan.mcap")
+
+        def poison(step):
+            if step["t"] == 3:
+                step["obs"][0] = float("nan")
+
+        rewrite(self.mcap, path, edit_step=poison)
+        self.assertRefused(load_recording, path, "NaN, not a finite number")
+
+        def huge(step):
+            if step["t"] == 3:
+                step["action"][0] = 1e300
+
+        rewrite(self.mcap, path, edit_step=huge)
+        self.assertRefused(load_recording, path, "beyond float32")
+
+    def test_a_decompression_bomb_and_huge_counts_are_refused_without_allocating(self):
+        bomb = zstandard.ZstdCompressor().compress(b"\0" * (256 << 20))
+        self.assertLess(len(bomb), 100_000)
+        path = self.path("bomb.mcap")
+        Path(path).write_bytes(raw_mcap(bomb, 100))
+        self.assertRefused(load_recording, path, "decompresses to more than")
+        Path(path).write_bytes(raw_mcap(bomb, 10**12))
+        self.assertRefused(load_recording, path, "claims 1000000000000 bytes")
+
+        def endless(record):
+            record["steps"] = 10**15
+
+        rewrite(self.mcap, path, edit_episode=endless)
+        self.assertRefused(load_recording, path, "more than the step limit")
+
+    def test_fifos_directories_and_tiny_files_are_refused_with_value_errors(self):
+        fifo = self.path("fifo")
+        os.mkfifo(fifo)
+        tiny = self.path("tiny")
+        Path(tiny).write_bytes(b"\x89MCAP0\r\n")
+        for load in (load_recording, load_policy):
+            self.assertRefused(load, fifo, "a FIFO, not a regular file")
+            self.assertRefused(load, self.tmp, "a directory, not a regular file")
+            self.assertRefused(load, tiny, "not a readable")
+            self.assertRefused(load, self.path("absent"), "No such file")
 
 
 if __name__ == "__main__":
