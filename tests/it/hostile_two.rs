@@ -724,3 +724,101 @@ fn bench_train_peer_checks_its_interpreter_before_any_work() {
     assert_fails(&out, 1, &["/nonexistent/python3", "not a file"]);
     assert!(start.elapsed() < Duration::from_secs(20));
 }
+
+/// Rewrites the safetensors file `path`: `meta` changes the `causil` state JSON of its
+/// `__metadata__`, `data` the tensor data (with the header, to find a tensor's bytes).
+fn edit_checkpoint(
+    path: &Path,
+    meta: impl FnOnce(&mut serde_json::Value),
+    data: impl FnOnce(&serde_json::Value, &mut [u8]),
+) {
+    let bytes = fs::read(path).unwrap();
+    let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    let mut header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
+    let mut state: serde_json::Value =
+        serde_json::from_str(header["__metadata__"]["causil"].as_str().unwrap()).unwrap();
+    meta(&mut state);
+    header["__metadata__"]["causil"] = state.to_string().into();
+    let mut tensors = bytes[8 + n..].to_vec();
+    data(&header, &mut tensors);
+    let mut text = header.to_string();
+    while !text.len().is_multiple_of(8) {
+        text.push(' ');
+    }
+    let mut out = (text.len() as u64).to_le_bytes().to_vec();
+    out.extend(text.as_bytes());
+    out.extend(tensors);
+    fs::write(path, out).unwrap();
+}
+
+#[test]
+fn a_resumed_expert_run_checks_its_checkpoint_against_the_run_directory() {
+    let dir = tempfile::tempdir().unwrap();
+    let run_dir = dir.path().join("run");
+    let policy = dir.path().join("e.policy");
+    let expert = |steps: &str, resume: bool| {
+        let mut args = vec![
+            "expert",
+            "train",
+            "--env",
+            "half-cheetah",
+            "--warmup",
+            "300",
+        ];
+        args.extend(["--steps", steps, "--run-dir", path_str(&run_dir)]);
+        args.extend(["-o", path_str(&policy)]);
+        if resume {
+            args.push("--resume");
+        }
+        run(&args)
+    };
+    let out = expert("300", false);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let checkpoint = run_dir.join("checkpoint.safetensors");
+    let log = run_dir.join("log.jsonl");
+    let good = fs::read(&checkpoint).unwrap();
+    let log_before = fs::read(&log).unwrap();
+    edit_checkpoint(
+        &checkpoint,
+        |s| s["run"]["log_bytes"] = 1_000_000_000_000u64.into(),
+        |_, _| {},
+    );
+    assert_fails(
+        &expert("400", true),
+        1,
+        &["log.jsonl", "does not match its checkpoint"],
+    );
+    assert_eq!(fs::read(&log).unwrap(), log_before, "the log was extended");
+    fs::write(&checkpoint, &good).unwrap();
+    edit_checkpoint(
+        &checkpoint,
+        |s| s["step"] = 1_000_000_000_000_000u64.into(),
+        |_, _| {},
+    );
+    assert_fails(
+        &expert("400", true),
+        1,
+        &["checkpoint.safetensors", "is beyond the run's"],
+    );
+    fs::write(&checkpoint, &good).unwrap();
+    edit_checkpoint(
+        &checkpoint,
+        |_| {},
+        |header, data| {
+            let (name, tensor) = header
+                .as_object()
+                .unwrap()
+                .iter()
+                .find(|(name, _)| name.starts_with("actor.") && name.ends_with("weight"))
+                .expect("an actor weight");
+            let start = tensor["data_offsets"][0].as_u64().unwrap() as usize;
+            data[start..start + 4].copy_from_slice(&f32::NAN.to_le_bytes());
+            println!("poisoned {name}");
+        },
+    );
+    assert_fails(
+        &expert("400", true),
+        1,
+        &["checkpoint.safetensors", "is not finite"],
+    );
+}

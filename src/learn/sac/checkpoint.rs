@@ -153,13 +153,30 @@ impl Sac {
             )));
         }
         state.config.validate()?;
+        // What the rest of the state must fit, before any of it is used.
+        if state.step > state.config.steps {
+            return Err(bad(format!(
+                "step {} is beyond the run's {} steps",
+                state.step, state.config.steps
+            )));
+        }
+        if state.episode.t > spec.max_steps {
+            return Err(bad(format!(
+                "the episode is at step {}, beyond the env's {} steps",
+                state.episode.t, spec.max_steps
+            )));
+        }
         let mut sac = Sac::build(env, state.config)?;
         for (prefix, vs) in sac.stores() {
             for (name, mut var) in vs.variables() {
                 let size = var.size();
                 let shape: Vec<usize> = size.iter().map(|&d| d as usize).collect();
                 let values = file.values::<f32>(&format!("{prefix}.{name}"), &shape);
-                let values = Tensor::of_slice(&values.map_err(bad)?);
+                let values = values.map_err(bad)?;
+                if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+                    return Err(bad(format!("{prefix}.{name}[{i}] is not finite")));
+                }
+                let values = Tensor::of_slice(&values);
                 tch::no_grad(|| var.copy_(&values.view(size.as_slice())));
             }
         }

@@ -87,6 +87,18 @@ pub fn train(
             return Err(Error::file(run_dir, "no checkpoint to resume from"));
         }
         let (mut sac, run) = Sac::load(env, run_dir)?;
+        // A resumed run cuts its log back to what the checkpoint saw: never extends it.
+        let log_len = fs::metadata(&log_path).map_or(0, |m| m.len());
+        if run.log_bytes > log_len {
+            return Err(Error::file(
+                &log_path,
+                format!(
+                    "holds {log_len} bytes, but the checkpoint says {}: the run directory \
+                     does not match its checkpoint",
+                    run.log_bytes
+                ),
+            ));
+        }
         sac.config.steps = config.steps;
         sac.config.target_return = config.target_return;
         (sac, run)
