@@ -76,13 +76,23 @@ fn ctrl_c_during_record_keeps_the_complete_episodes() {
         .arg(&expert)
         .spawn()
         .unwrap();
-    // Wait until the recording is under way, then interrupt it.
+    // Wait until the first episode is recorded (the temporary file then holds more than
+    // its header: each episode is flushed as one chunk), then interrupt it; no fixed
+    // wait, whatever the machine's load.
     let partial = || !crate::common::temp_files(&out).is_empty();
+    let recorded = || {
+        crate::common::temp_files(&out)
+            .iter()
+            .any(|p| std::fs::metadata(p).is_ok_and(|m| m.len() > 32 << 10))
+    };
     let start = Instant::now();
-    while !partial() && start.elapsed() < Duration::from_secs(30) {
+    while !recorded() {
+        assert!(
+            start.elapsed() < Duration::from_secs(120),
+            "no episode recorded"
+        );
         std::thread::sleep(Duration::from_millis(20));
     }
-    std::thread::sleep(Duration::from_millis(1500));
     let killed = Command::new("kill")
         .args(["-INT", &child.id().to_string()])
         .status()

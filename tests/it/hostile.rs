@@ -240,15 +240,19 @@ fn sigterm_during_train_keeps_the_log_and_marks_the_policy_interrupted() {
             "--steps",
             "100000000",
             "--val-every",
-            "200",
+            "1",
             "--patience",
             "0",
         ])
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    wait_for(&log);
-    std::thread::sleep(Duration::from_millis(2000));
+    // The log is buffered: once its first block reaches the file, BC has validated (and
+    // has a policy of its own) many times over, whatever the machine's load. A signal
+    // before its first validation would rightly write nothing.
+    wait_until("the first validations logged", || {
+        fs::metadata(&log).is_ok_and(|m| m.len() > 0)
+    });
     kill(&child, "-TERM");
     let output = child.wait_with_output().unwrap();
     assert_fails(&output, 130, &["interrupted"]);
