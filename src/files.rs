@@ -152,10 +152,15 @@ fn is_tmp_of(file: &std::ffi::OsStr, name: &std::ffi::OsStr) -> bool {
     digits(parts.next()) && digits(parts.next()) && parts.next() == Some(name)
 }
 
+/// How long a temporary file must have been left unmodified before it may be taken for a
+/// dead process's: a writer creates its file an instant before it locks it.
+const STALE_AFTER: std::time::Duration = std::time::Duration::from_secs(10);
+
 /// Removes the temporary files of `target` left by processes that died before finishing
 /// them (a SIGKILL, a crash, a second interrupt): those whose lock nobody holds (every
-/// writer holds its temporary file's lock, and the system drops it with the process).
-/// Best effort: what cannot be read or removed stays.
+/// writer holds its temporary file's lock, and the system drops it with the process) and
+/// that were not modified for [`STALE_AFTER`]. Best effort: what cannot be read or removed
+/// stays.
 fn remove_stale_tmp(target: &Path) {
     let (Some(name), Some(dir)) = (target.file_name(), target.parent()) else {
         return;
@@ -170,6 +175,11 @@ fn remove_stale_tmp(target: &Path) {
     };
     for entry in entries.flatten() {
         if !is_tmp_of(&entry.file_name(), name) {
+            continue;
+        }
+        let old = (entry.metadata().and_then(|m| m.modified()))
+            .is_ok_and(|t| t.elapsed().is_ok_and(|age| age > STALE_AFTER));
+        if !old {
             continue;
         }
         let path = entry.path();

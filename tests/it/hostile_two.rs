@@ -258,7 +258,19 @@ fn sigkill_during_record_leaves_a_temp_file_that_the_next_output_removes() {
     child.wait().unwrap();
     // As the README says: a SIGKILL leaves no recording, only the temporary file ...
     assert!(!out.exists());
-    assert_eq!(crate::common::temp_files(&out).len(), 1);
+    let stale = crate::common::temp_files(&out);
+    assert_eq!(stale.len(), 1);
+    // (aged: a file modified in the last seconds may be a writer's that has not locked it
+    // yet)
+    let age = |file: &Path| {
+        let aged = Command::new("touch")
+            .args(["-d", "1 hour ago"])
+            .arg(file)
+            .status()
+            .unwrap();
+        assert!(aged.success());
+    };
+    age(&stale[0]);
     // ... which the next output written to that name removes, and a running writer's
     // temporary file is left alone.
     let mut running = causil()
@@ -273,6 +285,8 @@ fn sigkill_during_record_leaves_a_temp_file_that_the_next_output_removes() {
                 .to_string_lossy()
                 .contains(&format!(".tmp-{}-", running.id()))
     });
+    // Aged too: its lock is what keeps it.
+    age(&crate::common::temp_files(&out)[0]);
     let again = run(&[
         "record",
         "--env",
