@@ -34,8 +34,8 @@ pub struct EvalArgs {
     /// A user MJCF file for the same robot instead of the shipped model.
     #[arg(long)]
     model: Option<PathBuf>,
-    /// Number of episodes per noise setting.
-    #[arg(long, default_value_t = 100, value_parser = super::at_least_one())]
+    /// Number of episodes per noise setting (at most 1000000).
+    #[arg(long, default_value_t = 100, value_parser = super::count(1, crate::data::eval::MAX_EPISODES as u64))]
     episodes: usize,
     /// Noise during the episodes.
     #[arg(long, value_enum, default_value = "both")]

@@ -20,11 +20,11 @@ pub struct KappaArgs {
     /// Horizons H: an inclusive range `1..10`, a list `1,2,5`, or both `1..3,8`.
     #[arg(long, alias = "horizon", default_value = "1..10", value_parser = horizons)]
     horizons: Horizons,
-    /// Rollouts per horizon.
-    #[arg(long, default_value_t = KappaConfig::default().rollouts)]
+    /// Rollouts per horizon (at most 1000000).
+    #[arg(long, default_value_t = KappaConfig::default().rollouts, value_parser = super::count(1, 1_000_000))]
     rollouts: usize,
-    /// Steps per rollout.
-    #[arg(long, default_value_t = KappaConfig::default().steps)]
+    /// Steps per rollout (at most 10000000: each rollout's states are kept).
+    #[arg(long, default_value_t = KappaConfig::default().steps, value_parser = super::count(1, 10_000_000))]
     steps: usize,
     /// Leading steps of each rollout left out, so the pooled states are near stationary.
     #[arg(long, default_value_t = KappaConfig::default().burn_in)]

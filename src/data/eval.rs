@@ -13,6 +13,10 @@ use crate::policy::Policy;
 /// Episodes evaluated in lockstep at once (bounds the memory of the forked envs).
 const LANES: usize = 64;
 
+/// The most episodes one evaluation runs (each keeps its summary: 10^12 of them aborted the
+/// process on a 48 TB allocation).
+pub const MAX_EPISODES: usize = 1_000_000;
+
 /// What an evaluation runs.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct EvalConfig {
@@ -32,6 +36,12 @@ pub fn evaluate(
     config: &EvalConfig,
 ) -> Result<Vec<EpisodeSummary>> {
     config.noise.validate()?;
+    if config.episodes > MAX_EPISODES {
+        return Err(Error::Invalid(format!(
+            "an evaluation runs at most {MAX_EPISODES} episodes, got {}",
+            config.episodes
+        )));
+    }
     let act_dim = env.spec().act_dim;
     let mut summaries = Vec::with_capacity(config.episodes);
     let mut start = 0;

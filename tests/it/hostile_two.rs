@@ -199,6 +199,23 @@ fn huge_horizon_ranges_and_seed_counts_are_refused_before_allocating() {
     ));
     assert_fails(&out, 1, &["pass fewer --seeds"]);
     assert!(!dir.path().join("sweep-work").exists());
+    let out = run_limited(&format!(
+        "sweep --env lqg --eval-episodes 1000000000000 --results '{}'",
+        results.display()
+    ));
+    assert_fails(
+        &out,
+        1,
+        &["eval-episodes and test-episodes must be from 1 to 1000000"],
+    );
+    // Each evaluated episode keeps its summary, each kappa rollout its states.
+    for args in [
+        "eval --policy p.policy --episodes 1000000000000",
+        "kappa --steps 1000000000000",
+        "kappa --rollouts 1000000000000",
+    ] {
+        assert_fails(&run_limited(args), 2, &["1000000000000 is not in 1..="]);
+    }
 }
 
 #[test]

@@ -197,8 +197,12 @@ impl SweepConfig {
         if distinct(&sigmas) < sigmas.len() || distinct(&sizes) < sizes.len() {
             return bad("sigmas and sizes must not repeat".into());
         }
-        if self.eval_episodes == 0 || self.test_episodes == 0 {
-            return bad("eval-episodes and test-episodes must be at least 1".into());
+        let max = crate::data::eval::MAX_EPISODES;
+        if !(1..=max).contains(&self.eval_episodes) || !(1..=max).contains(&self.test_episodes) {
+            return bad(format!(
+                "eval-episodes and test-episodes must be from 1 to {max}, got {} and {}",
+                self.eval_episodes, self.test_episodes
+            ));
         }
         if self.shard.count == 0 || self.shard.index >= self.shard.count {
             return bad(format!(
