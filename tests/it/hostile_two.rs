@@ -554,7 +554,8 @@ fn a_results_path_that_is_not_a_regular_file_is_refused_before_any_work() {
         .success());
     let folder = dir.path().join("folder");
     fs::create_dir(&folder).unwrap();
-    for (results, what) in [(&fifo, "a FIFO"), (&folder, "a directory")] {
+    // The directory first: opening the FIFO to append to it would block.
+    for (results, what) in [(&folder, "a directory"), (&fifo, "a FIFO")] {
         let out = run(&[
             "sweep",
             "--env",
@@ -642,7 +643,7 @@ fn eval_reads_its_test_recordings_before_any_episode() {
         "--policy",
         path_str(&policy),
         "--episodes",
-        "100000",
+        "1000000",
         "--test",
         path_str(&dir.path().join("absent.mcap")),
     ]);
