@@ -168,9 +168,12 @@ fn network_widths_and_threads_beyond_bounds_are_refused_before_allocating() {
         policy.display()
     ));
     assert_fails(&out, 1, &["weights: at most"]);
-    let out = run_limited(
-        "expert train --env half-cheetah --steps 10 --hidden 1000000000,1000000000 -o e.policy",
-    );
+    let out = run_limited(&format!(
+        "expert train --env half-cheetah --steps 10 --hidden 1000000000,1000000000 \
+         --run-dir '{}' -o '{}'",
+        dir.path().join("run").display(),
+        dir.path().join("e.policy").display()
+    ));
     assert_fails(&out, 1, &["width 1000000000"]);
     let out = run(&[
         "train",
