@@ -34,8 +34,8 @@ pub struct EvalArgs {
     /// A user MJCF file for the same robot instead of the shipped model.
     #[arg(long)]
     model: Option<PathBuf>,
-    /// Number of episodes per noise setting.
-    #[arg(long, default_value_t = 100, value_parser = super::at_least_one())]
+    /// Number of episodes per noise setting (at most 1000000).
+    #[arg(long, default_value_t = 100, value_parser = super::count(1, crate::data::eval::MAX_EPISODES as u64))]
     episodes: usize,
     /// Noise during the episodes.
     #[arg(long, value_enum, default_value = "both")]
@@ -85,8 +85,11 @@ struct EvalReport {
 #[derive(Serialize)]
 struct TcnReport {
     noise: NoiseConfig,
-    /// Where the noise came from: "flags", or "policy" (the noise of its training data).
+    /// Where the parameters the flags do not give came from: "policy" (the noise of its
+    /// training data) or "defaults" (a policy file that does not say).
     noise_from: &'static str,
+    /// The noise flags given, each used over the policy's or the default value.
+    flags: Vec<&'static str>,
     results: RolloutReport,
 }
 
@@ -94,10 +97,34 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     let (policy, meta) = crate::policy::file::load(&args.policy)?;
     let env = meta.env.make(args.model.as_deref())?;
     crate::policy::file::check_env(&meta, env.spec())?;
-    // Without --sigma, the noise of the policy's own training data (if its file says).
-    let (tcn, noise_from) = match meta.noise {
-        Some(noise) if args.tcn.sigma.is_none() => (noise, "policy"),
-        _ => (args.tcn.config(meta.env)?, "flags"),
+    if let Some(path) = &args.record_to {
+        let mut inputs = vec![args.policy.as_path()];
+        inputs.extend(args.model.as_deref());
+        inputs.extend(args.test.iter().map(PathBuf::as_path));
+        crate::files::check_not_input(path, &inputs)?;
+        crate::files::check_output(path, args.force)?;
+    }
+    // The test recordings are read before any episode runs.
+    let tests = args
+        .test
+        .iter()
+        .map(|file| {
+            let recording = Recording::open(file)?;
+            recording.check_env(env.spec())?;
+            Ok((file, recording))
+        })
+        .collect::<crate::Result<Vec<_>>>()?;
+    // Each noise flag given over the noise of the policy's own training data (if its file
+    // says; the defaults otherwise).
+    let (tcn, flags, noise_from) = match meta.noise {
+        Some(noise) => {
+            let (tcn, flags) = args.tcn.over(noise)?;
+            (tcn, flags, "policy")
+        }
+        None => {
+            let (tcn, flags) = args.tcn.over(NoiseArgs::defaults(meta.env))?;
+            (tcn, flags, "defaults")
+        }
     };
     let name = args.policy.display().to_string();
     let run = |noise: NoiseConfig| -> anyhow::Result<RolloutReport> {
@@ -115,16 +142,17 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     };
     let under_tcn = match args.noise {
         NoiseMode::Tcn | NoiseMode::Both => {
-            if noise_from == "policy" && !args.json {
+            if noise_from == "policy" && flags.is_empty() && !args.json {
                 eprintln!(
                     "tcn: the noise of the policy's training data (sigma {}, horizon {}, {}); \
-                     --sigma overrides it",
+                     --sigma, --noise-horizon, --noise-dims and --noise-weights override it",
                     tcn.sigma, tcn.horizon, tcn.dims
                 );
             }
             Some(TcnReport {
                 noise: tcn,
                 noise_from,
+                flags,
                 results: run(tcn)?,
             })
         }
@@ -134,10 +162,8 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         record_policy(path, args.force, env.as_ref(), &policy, &name, tcn, &args)?;
     }
     let mut errors = Vec::new();
-    for file in &args.test {
-        let recording = Recording::open(file)?;
-        recording.check_env(env.spec())?;
-        let error = action_error(&policy, &recording, env.spec())?;
+    for (file, recording) in &tests {
+        let error = action_error(&policy, recording, env.spec())?;
         errors.push(ActionError {
             file: file.display().to_string(),
             steps: recording.steps(),
@@ -162,7 +188,16 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         r.print_summary()?;
     }
     if let Some(t) = &report.tcn {
-        outln!("  under tcn: {} (from the {})", t.noise, t.noise_from);
+        if t.flags.is_empty() {
+            outln!("  under tcn: {} (from the {})", t.noise, t.noise_from);
+        } else {
+            outln!(
+                "  under tcn: {} ({} from the flags, the rest from the {})",
+                t.noise,
+                t.flags.join(", "),
+                t.noise_from
+            );
+        }
         t.results.print_summary()?;
     }
     for e in &report.action_error {
@@ -211,7 +246,7 @@ fn record_policy(
         policy,
         &config,
         &mut recorder,
-        super::interrupt_flag(),
+        &[super::interrupt_flag()],
         &|_, _| {},
     )?;
     recorder.finish()?;

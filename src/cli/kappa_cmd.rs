@@ -20,11 +20,11 @@ pub struct KappaArgs {
     /// Horizons H: an inclusive range `1..10`, a list `1,2,5`, or both `1..3,8`.
     #[arg(long, alias = "horizon", default_value = "1..10", value_parser = horizons)]
     horizons: Horizons,
-    /// Rollouts per horizon.
-    #[arg(long, default_value_t = KappaConfig::default().rollouts)]
+    /// Rollouts per horizon (at most 1000000).
+    #[arg(long, default_value_t = KappaConfig::default().rollouts, value_parser = super::count(1, 1_000_000))]
     rollouts: usize,
-    /// Steps per rollout.
-    #[arg(long, default_value_t = KappaConfig::default().steps)]
+    /// Steps per rollout (at most 10000000: each rollout's states are kept).
+    #[arg(long, default_value_t = KappaConfig::default().steps, value_parser = super::count(1, 10_000_000))]
     steps: usize,
     /// Leading steps of each rollout left out, so the pooled states are near stationary.
     #[arg(long, default_value_t = KappaConfig::default().burn_in)]
@@ -41,6 +41,9 @@ pub struct KappaArgs {
     /// Also draw kappa against H to this file (.png or .svg).
     #[arg(long)]
     plot: Option<PathBuf>,
+    /// Overwrite the --plot file if it exists.
+    #[arg(long)]
+    force: bool,
 }
 
 /// The parsed `--horizons` list (a newtype, so clap takes it as one value).
@@ -79,6 +82,7 @@ pub fn run(args: KappaArgs) -> anyhow::Result<()> {
     };
     if let Some(path) = &args.plot {
         ImageFormat::from_path(path)?;
+        crate::files::check_output(path, args.force)?;
     }
     let horizons = &args.horizons.0;
     let rows = kappa(&config, horizons)?

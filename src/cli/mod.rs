@@ -104,23 +104,74 @@ pub fn at_least_one() -> clap::builder::RangedU64ValueParser<usize> {
     clap::builder::RangedU64ValueParser::<usize>::new().range(1..)
 }
 
-/// The confounding noise of a recording or an evaluation.
+/// Parses a count in `low..=high`: the one parser of every bounded count flag, so that a
+/// value whose work or memory cannot fit is refused before anything runs.
+pub fn count(low: u64, high: u64) -> clap::builder::RangedU64ValueParser<usize> {
+    clap::builder::RangedU64ValueParser::<usize>::new().range(low..=high)
+}
+
+/// Parses a number that must lie in `[low, high]`, or in `(low, high)` when `open`: the
+/// one check behind [`probability`], [`fraction`] and [`cosine`]. NaN is in no range.
+fn number_in(text: &str, low: f64, high: f64, open: bool) -> std::result::Result<f64, String> {
+    let v: f64 = text
+        .trim()
+        .parse()
+        .map_err(|e| format!("{text:?} is not a number: {e}"))?;
+    let inside = if open {
+        low < v && v < high
+    } else {
+        low <= v && v <= high
+    };
+    if inside {
+        Ok(v)
+    } else if open {
+        Err(format!(
+            "must be strictly between {low} and {high}, got {text}"
+        ))
+    } else {
+        Err(format!("must be in [{low}, {high}], got {text}"))
+    }
+}
+
+/// Parses a probability strictly between 0 and 1 (a significance level: 0 never rejects,
+/// 1 always does).
+pub fn probability(text: &str) -> std::result::Result<f64, String> {
+    number_in(text, 0.0, 1.0, true)
+}
+
+/// Parses a fraction strictly between 0 and 1 (a share of the episodes, which leaves both
+/// parts some).
+pub fn fraction(text: &str) -> std::result::Result<f64, String> {
+    number_in(text, 0.0, 1.0, true)
+}
+
+/// Parses a cosine similarity, in [-1, 1].
+pub fn cosine(text: &str) -> std::result::Result<f64, String> {
+    number_in(text, -1.0, 1.0, false)
+}
+
+/// The confounding noise of a recording or an evaluation. Each flag left out takes its
+/// value from a base: the defaults below for `record`, the policy's training noise for
+/// `eval`.
 #[derive(Args)]
 pub struct NoiseArgs {
     /// Standard deviation of each noise draw (default: 3 for half-cheetah, 2 for ant, 0.5
     /// for lander, 1 for lqg, as in the paper).
     #[arg(long)]
     pub(crate) sigma: Option<f64>,
-    /// How many past draws each step's noise carries (H): a_t = pi(s_t) + u_t + ... + u_{t-H}.
-    #[arg(long = "noise-horizon", alias = "horizon", default_value_t = 1)]
-    horizon: usize,
-    /// One draw per step shared by every action dimension, or one per dimension.
-    #[arg(long, value_enum, default_value = "shared")]
-    noise_dims: NoiseDims,
+    /// How many past draws each step's noise carries (H): a_t = pi(s_t) + u_t + ... + u_{t-H}
+    /// [default: 1].
+    #[arg(long = "noise-horizon", alias = "horizon")]
+    horizon: Option<usize>,
+    /// One draw per step shared by every action dimension, or one per dimension [default:
+    /// shared].
+    #[arg(long, value_enum)]
+    noise_dims: Option<NoiseDims>,
     /// Weights W0,W1 of the newest draw and of each older one: a_t = pi(s_t) + W0 u_t +
-    /// W1 (u_{t-1} + ... + u_{t-H}) (the paper's reference code, lander: 0.1,8).
-    #[arg(long, value_parser = parse_weights, default_value = "1,1", allow_hyphen_values = true)]
-    noise_weights: [f64; 2],
+    /// W1 (u_{t-1} + ... + u_{t-H}) (the paper's reference code, lander: 0.1,8) [default:
+    /// 1,1].
+    #[arg(long, value_parser = parse_weights, allow_hyphen_values = true)]
+    noise_weights: Option<[f64; 2]>,
 }
 
 /// Parses noise weights `W0,W1` (finite, >= 0).
@@ -137,16 +188,40 @@ pub fn parse_weights(text: &str) -> std::result::Result<[f64; 2], String> {
 }
 
 impl NoiseArgs {
-    /// The noise for `env`, with its default sigma unless given.
+    /// The noise for `env` when no flag is given: the env's sigma, horizon 1, shared
+    /// draws, unit weights.
+    pub fn defaults(env: EnvName) -> NoiseConfig {
+        NoiseConfig::new(env.default_sigma(), 1, NoiseDims::Shared)
+    }
+
+    /// The noise for `env`: the flags given, the defaults for the rest.
     pub fn config(&self, env: EnvName) -> crate::Result<NoiseConfig> {
-        let config = NoiseConfig::new(
-            self.sigma.unwrap_or(env.default_sigma()),
-            self.horizon,
-            self.noise_dims,
-        )
-        .with_weights(self.noise_weights);
+        Ok(self.over(NoiseArgs::defaults(env))?.0)
+    }
+
+    /// `base` with each parameter given by a flag replaced, checked; and the names of the
+    /// flags that were given (empty: `base` itself).
+    pub fn over(&self, base: NoiseConfig) -> crate::Result<(NoiseConfig, Vec<&'static str>)> {
+        let mut config = base;
+        let mut given = Vec::new();
+        if let Some(sigma) = self.sigma {
+            config.sigma = sigma;
+            given.push("--sigma");
+        }
+        if let Some(horizon) = self.horizon {
+            config.horizon = horizon;
+            given.push("--noise-horizon");
+        }
+        if let Some(dims) = self.noise_dims {
+            config.dims = dims;
+            given.push("--noise-dims");
+        }
+        if let Some(weights) = self.noise_weights {
+            config.weights = weights;
+            given.push("--noise-weights");
+        }
         config.validate()?;
-        Ok(config)
+        Ok((config, given))
     }
 }
 
@@ -201,11 +276,29 @@ fn warn_old_spellings(args: &[String]) {
     }
 }
 
+/// Prints clap's help, version or usage error, as `Cli::parse` would, but with an exit
+/// code 1 when the help cannot be written (`causil --help > /dev/full`); a closed pipe
+/// is quiet.
+fn usage(e: &clap::Error) -> ExitCode {
+    use std::io::Write;
+    let printed = e.print().and_then(|()| std::io::stdout().flush());
+    match printed {
+        Err(io) if io.kind() != std::io::ErrorKind::BrokenPipe => {
+            eprintln!("error: standard output: {io}");
+            ExitCode::from(1)
+        }
+        _ => ExitCode::from(e.exit_code().clamp(0, 255) as u8),
+    }
+}
+
 /// Parses the command line, runs the command, and maps errors to exit code 1 (2 for a
 /// usage error, as clap does; 130 after Ctrl-C).
 pub fn main() -> ExitCode {
     warn_old_spellings(&std::env::args().collect::<Vec<_>>());
-    let cli = Cli::parse();
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => return usage(&e),
+    };
     let result = match cli.command {
         Command::Env(cmd) => env_cmd::run(cmd),
         Command::Record(args) => record_cmd::run_record(args),

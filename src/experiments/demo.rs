@@ -229,7 +229,7 @@ fn run_act(
             noise,
             seed,
         };
-        record_expert(act.env, &expert, &record_config, path, ctx.interrupted)
+        record_expert(act.env, &expert, &record_config, path, &[ctx.interrupted])
     };
     let data = record(act.episodes, act.noise, config.seed, &train_path)?;
     let test_seed = crate::seeds::derive(config.seed, "demo-test", 0);
@@ -319,7 +319,7 @@ fn run_act(
                 info,
                 &watch_config,
                 &path,
-                ctx.interrupted,
+                &[ctx.interrupted],
             )?;
             watch.push(path);
         }

@@ -76,13 +76,23 @@ fn ctrl_c_during_record_keeps_the_complete_episodes() {
         .arg(&expert)
         .spawn()
         .unwrap();
-    // Wait until the recording is under way, then interrupt it.
+    // Wait until the first episode is recorded (the temporary file then holds more than
+    // its header: each episode is flushed as one chunk), then interrupt it; no fixed
+    // wait, whatever the machine's load.
     let partial = || !crate::common::temp_files(&out).is_empty();
+    let recorded = || {
+        crate::common::temp_files(&out)
+            .iter()
+            .any(|p| std::fs::metadata(p).is_ok_and(|m| m.len() > 32 << 10))
+    };
     let start = Instant::now();
-    while !partial() && start.elapsed() < Duration::from_secs(30) {
+    while !recorded() {
+        assert!(
+            start.elapsed() < Duration::from_secs(120),
+            "no episode recorded"
+        );
         std::thread::sleep(Duration::from_millis(20));
     }
-    std::thread::sleep(Duration::from_millis(1500));
     let killed = Command::new("kill")
         .args(["-INT", &child.id().to_string()])
         .status()
@@ -209,7 +219,8 @@ fn the_training_benchmark_measures_its_peer_in_the_same_run() {
             "--peer",
             "--json",
         ])
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        // Outside the checkout: the peer script is built in, as the experts are.
+        .current_dir(std::env::temp_dir())
         .output()
         .unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
@@ -375,7 +386,8 @@ fn eval_json_names_its_noise_and_every_episode() {
     let watched = dir.path().join("watch.mcap");
     let r = eval(&["--sigma", "2", "--record-to", watched.to_str().unwrap()]);
     assert_eq!(r["tcn"]["noise"]["sigma"], 2.0);
-    assert_eq!(r["tcn"]["noise_from"], "flags");
+    assert_eq!(r["tcn"]["noise_from"], "policy");
+    assert_eq!(r["tcn"]["flags"], serde_json::json!(["--sigma"]));
     // --record-to: the policy's episodes under that noise, with the scene topic.
     let recording = causil::data::Recording::open(&watched).unwrap();
     assert!(recording.info.scene);

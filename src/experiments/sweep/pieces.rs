@@ -143,14 +143,14 @@ pub fn score(
 }
 
 /// Records `config.episodes` episodes of `expert` acting on the shipped `env` into `path`
-/// and reads the file back. Ctrl-C (`interrupted`) gives [`Error::Interrupted`]; the
-/// episodes completed until then stay in the file.
+/// and reads the file back. A flag of `stop` set (Ctrl-C) gives [`Error::Interrupted`];
+/// the episodes completed until then stay in the file.
 pub fn record_expert(
     env: EnvName,
     expert: &Expert,
     config: &RecordConfig,
     path: &Path,
-    interrupted: &AtomicBool,
+    stop: &[&AtomicBool],
 ) -> Result<Recording> {
     let e = env.make(None)?;
     let info = RecordingInfo {
@@ -163,40 +163,27 @@ pub fn record_expert(
             config.seed,
         )
     };
-    record_to(
-        e.as_ref(),
-        expert.policy.as_ref(),
-        info,
-        config,
-        path,
-        interrupted,
-    )
+    record_to(e.as_ref(), expert.policy.as_ref(), info, config, path, stop)
 }
 
 /// Records `config.episodes` episodes of `policy` acting in a fork of `env` into a new
 /// file at `path` described by `info` (replacing one there) and reads it back; as
-/// [`record_expert`] on Ctrl-C.
+/// [`record_expert`] when a flag of `stop` is set.
 pub fn record_to(
     env: &dyn Env,
     policy: &dyn Policy,
     info: RecordingInfo,
     config: &RecordConfig,
     path: &Path,
-    interrupted: &AtomicBool,
+    stop: &[&AtomicBool],
 ) -> Result<Recording> {
     let mut e = env.fork()?;
     let mut recorder = Recorder::create(path, info, true)?;
-    let written = record(
-        e.as_mut(),
-        policy,
-        config,
-        &mut recorder,
-        interrupted,
-        &|_, _| {},
-    )?;
-    recorder.finish()?;
+    let written = record(e.as_mut(), policy, config, &mut recorder, stop, &|_, _| {})?;
     if written < config.episodes {
+        // Dropped, the recorder keeps the complete episodes, if there are any.
         return Err(Error::Interrupted);
     }
+    recorder.finish()?;
     Recording::open(path)
 }
