@@ -107,12 +107,13 @@ fn ctrl_c_during_record_keeps_the_complete_episodes() {
     assert!(!partial());
 }
 
-#[test]
-fn a_demo_of_another_env_runs_one_act_at_that_envs_noise() {
-    let dir = tempfile::tempdir().unwrap();
+/// The JSON report of `causil demo --quick --json` with `args`, writing into `dir`.
+fn quick_demo(dir: &std::path::Path, args: &[&str]) -> serde_json::Value {
     let out = causil()
-        .args(["demo", "--quick", "--env", "lqg", "--json", "--output"])
-        .arg(dir.path())
+        .args(["demo", "--quick", "--json"])
+        .args(args)
+        .arg("--output")
+        .arg(dir)
         .output()
         .unwrap();
     assert!(
@@ -120,7 +121,13 @@ fn a_demo_of_another_env_runs_one_act_at_that_envs_noise() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+#[test]
+fn a_demo_of_another_env_runs_one_act_at_that_envs_noise() {
+    let dir = tempfile::tempdir().unwrap();
+    let report = quick_demo(dir.path(), &["--env", "lqg"]);
     let acts = report["acts"].as_array().unwrap();
     assert_eq!(acts.len(), 1);
     assert_eq!(acts[0]["act"]["env"].as_str(), Some("lqg"));
@@ -131,17 +138,7 @@ fn a_demo_of_another_env_runs_one_act_at_that_envs_noise() {
 #[test]
 fn the_quick_demo_compares_every_learner_in_two_acts() {
     let dir = tempfile::tempdir().unwrap();
-    let out = causil()
-        .args(["demo", "--quick", "--json", "--output"])
-        .arg(dir.path())
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let report = quick_demo(dir.path(), &[]);
     let acts = report["acts"].as_array().unwrap();
     assert_eq!(acts.len(), 2);
     let names = |act: &serde_json::Value| -> Vec<String> {
