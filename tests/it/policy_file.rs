@@ -204,7 +204,10 @@ fn save_replaces_atomically_and_checks_the_metadata() {
 
     let missing = dir.path().join("no/such/dir/x.policy");
     let err = policy::file::save(&missing, &policy, &meta).expect_err("no dir");
-    assert!(matches!(err, Error::Io { .. }), "{err:?}");
+    // Named by the user's path and the folder missing, not by the temporary file.
+    assert!(matches!(err, Error::File { .. }), "{err:?}");
+    assert_mentions(&err.to_string(), "there is no folder");
+    assert_mentions(&err.to_string(), "no/such/dir/x.policy");
 
     let mut wrong = meta.clone();
     wrong.obs_dim = 105;
