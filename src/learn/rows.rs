@@ -1,0 +1,105 @@
+//! Training rows as tensors, and the minibatches and seeded initialisation over them.
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use tch::Tensor;
+
+use crate::error::Result;
+use crate::nn::nets::{Mlp, Normalizer};
+
+/// Training rows as f32 tensors: observations already normalised.
+pub struct Rows {
+    /// Instruments `z = s_{t-H}`, normalised (n x obs_dim).
+    pub z: Tensor,
+    /// Observations `s_t`, normalised (n x obs_dim).
+    pub obs: Tensor,
+    /// Recorded (noisy) actions `a_t` (n x act_dim).
+    pub act: Tensor,
+    /// The expert's clean actions `a*_t` (n x act_dim), where the recording holds them: for
+    /// the log's diagnostic error only; no objective and no selection sees them.
+    pub expert: Option<Tensor>,
+}
+
+impl Rows {
+    /// Builds rows from row-major f64 arrays (`z`, `obs`: n x obs_dim; `act`: n x act_dim).
+    pub fn new(z: &[f64], obs: &[f64], act: &[f64], n: usize, normalizer: &Normalizer) -> Rows {
+        let obs_dim = normalizer.dim() as i64;
+        let act_dim = (act.len() / n.max(1)) as i64;
+        Rows {
+            z: normalizer.forward(&matrix(z, n as i64, obs_dim)),
+            obs: normalizer.forward(&matrix(obs, n as i64, obs_dim)),
+            act: matrix(act, n as i64, act_dim),
+            expert: None,
+        }
+    }
+
+    /// These rows with the expert's clean actions (`expert`: n x act_dim, row-major).
+    pub fn with_expert(self, expert: &[f64]) -> Rows {
+        let (n, d) = (self.act.size()[0], self.act.size()[1]);
+        Rows {
+            expert: Some(matrix(expert, n, d)),
+            ..self
+        }
+    }
+
+    /// Number of rows.
+    pub fn len(&self) -> usize {
+        self.act.size()[0] as usize
+    }
+
+    /// Whether there are no rows.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
+/// An `n x d` f32 tensor of row-major f64 numbers.
+pub(crate) fn matrix(values: &[f64], n: i64, d: i64) -> Tensor {
+    let values: Vec<f32> = values.iter().map(|&v| v as f32).collect();
+    Tensor::of_slice(&values).view([n, d])
+}
+
+/// Mean squared error of `pred` against `target`, summed over action dimensions and
+/// averaged over rows (the action error the paper reports).
+pub(crate) fn mse(pred: &Tensor, target: &Tensor) -> Tensor {
+    // torch's fused mean over all elements, times the width: one op each way instead of
+    // four.
+    pred.mse_loss(target, tch::Reduction::Mean) * pred.size()[1] as f64
+}
+
+/// Draws minibatch indices from a seeded stream (so runs repeat whatever else uses
+/// torch's global generator).
+pub(crate) struct Minibatches {
+    rng: ChaCha8Rng,
+    n: usize,
+    batch: usize,
+}
+
+impl Minibatches {
+    /// Batches of `batch` indices in `0..n`, drawn with replacement.
+    pub fn new(n: usize, batch: usize, seed: u64) -> Minibatches {
+        Minibatches {
+            rng: ChaCha8Rng::seed_from_u64(seed),
+            n,
+            batch,
+        }
+    }
+
+    /// The next batch, as an int64 tensor (batch).
+    pub fn next(&mut self) -> Tensor {
+        let idx: Vec<i64> = (0..self.batch)
+            .map(|_| self.rng.gen_range(0..self.n) as i64)
+            .collect();
+        Tensor::of_slice(&idx)
+    }
+}
+
+/// Initialises an MLP with [`crate::nn::nets::random_layers`], so the same seed gives the same network
+/// whatever else uses torch's global generator.
+pub(crate) fn seeded_init(mlp: &mut Mlp, seed: u64) -> Result<()> {
+    let config = mlp.config();
+    mlp.import(&crate::nn::nets::random_layers(
+        &config.widths(mlp.in_dim(), mlp.out_dim()),
+        seed,
+    ))
+}
