@@ -246,8 +246,8 @@ pub fn interrupt_flag() -> &'static AtomicBool {
     })
 }
 
-/// Flags renamed in 0.2 (command, old, new): the old spellings still parse, as hidden
-/// aliases, for one release.
+/// Flags renamed during 0.1 (command, old, new): the old spellings still parse, as hidden
+/// aliases, until 0.2.
 const RENAMED: [(&str, &str, &str); 8] = [
     ("record", "--horizon", "--noise-horizon"),
     ("eval", "--horizon", "--noise-horizon"),

@@ -20,6 +20,11 @@
 //!
 //! With more data the standard errors shrink, later budgets become distinguishable and the
 //! regularisation fades: the choice follows the data instead of a constant.
+//!
+//! BC's fit is not a candidate. Kept unless the ladder's choice beat it by a standard
+//! error (a pretest after Hausman's), it helped where BC's bias is small (the lander at
+//! sigma 0.5), but the held-out objective need not see a large bias: on half-cheetah at
+//! sigma 3 ResiduIL's scored BC (action error 21) level with its budgets (2.3), and kept it.
 
 use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor};
