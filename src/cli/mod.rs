@@ -159,9 +159,24 @@ pub struct NoiseArgs {
     /// for lander, 1 for lqg, as in the paper).
     #[arg(long)]
     pub(crate) sigma: Option<f64>,
+    #[command(flatten)]
+    pub(crate) shape: NoiseShapeArgs,
+    /// `--noise-horizon`'s old spelling (in `sweep`, `--horizon` was the lag's).
+    #[arg(long = "horizon", hide = true, conflicts_with = "horizon_shape")]
+    old_horizon: Option<usize>,
+}
+
+/// The noise's shape, apart from its scale: the flags every command that makes noise takes
+/// (`sweep` with its list of sigmas, the others with [`NoiseArgs`]).
+#[derive(Args)]
+pub struct NoiseShapeArgs {
     /// How many past draws each step's noise carries (H): a_t = pi(s_t) + u_t + ... + u_{t-H}
     /// [default: 1].
-    #[arg(long = "noise-horizon", alias = "horizon")]
+    #[arg(
+        id = "horizon_shape",
+        long = "noise-horizon",
+        value_name = "NOISE_HORIZON"
+    )]
     horizon: Option<usize>,
     /// One draw per step shared by every action dimension, or one per dimension [default:
     /// shared].
@@ -172,6 +187,27 @@ pub struct NoiseArgs {
     /// 1,1].
     #[arg(long, value_parser = parse_weights, allow_hyphen_values = true)]
     noise_weights: Option<[f64; 2]>,
+}
+
+impl NoiseShapeArgs {
+    /// `base` with each parameter given by a flag replaced (not checked); the names of
+    /// the flags given are pushed to `given`.
+    pub fn over(&self, base: NoiseConfig, given: &mut Vec<&'static str>) -> NoiseConfig {
+        let mut config = base;
+        if let Some(horizon) = self.horizon {
+            config.horizon = horizon;
+            given.push("--noise-horizon");
+        }
+        if let Some(dims) = self.noise_dims {
+            config.dims = dims;
+            given.push("--noise-dims");
+        }
+        if let Some(weights) = self.noise_weights {
+            config.weights = weights;
+            given.push("--noise-weights");
+        }
+        config
+    }
 }
 
 /// Parses noise weights `W0,W1` (finite, >= 0).
@@ -202,24 +238,17 @@ impl NoiseArgs {
     /// `base` with each parameter given by a flag replaced, checked; and the names of the
     /// flags that were given (empty: `base` itself).
     pub fn over(&self, base: NoiseConfig) -> crate::Result<(NoiseConfig, Vec<&'static str>)> {
-        let mut config = base;
         let mut given = Vec::new();
+        let mut config = base;
         if let Some(sigma) = self.sigma {
             config.sigma = sigma;
             given.push("--sigma");
         }
-        if let Some(horizon) = self.horizon {
+        if let Some(horizon) = self.old_horizon {
             config.horizon = horizon;
             given.push("--noise-horizon");
         }
-        if let Some(dims) = self.noise_dims {
-            config.dims = dims;
-            given.push("--noise-dims");
-        }
-        if let Some(weights) = self.noise_weights {
-            config.weights = weights;
-            given.push("--noise-weights");
-        }
+        let config = self.shape.over(config, &mut given);
         config.validate()?;
         Ok((config, given))
     }

@@ -10,7 +10,7 @@ use clap::{Args, Subcommand};
 
 use super::output::{outln, print_json, progress};
 use super::{interrupt_flag, LearnerArgs};
-use crate::env::noise::NoiseDims;
+use crate::env::noise::NoiseConfig;
 use crate::env::EnvName;
 use crate::experiments::sweep::{self, Event, Hooks, LearnerSettings, Shard, SweepConfig};
 
@@ -73,16 +73,8 @@ struct RunArgs {
     /// Noise scales sigma [default: 3 for half-cheetah, 2 for ant, 0.5 for lander, 1 for lqg].
     #[arg(long, num_args = 1..)]
     sigma: Vec<f64>,
-    /// How many past draws each step's noise carries (H): a_t = pi(s_t) + u_t + ... + u_{t-H}.
-    #[arg(long = "noise-horizon", default_value_t = 1)]
-    noise_horizon: usize,
-    /// One draw per step shared by every action dimension, or one per dimension.
-    #[arg(long, value_enum, default_value = "shared")]
-    noise_dims: NoiseDims,
-    /// Weights W0,W1 of the newest draw and of each older one: a_t = pi(s_t) + W0 u_t +
-    /// W1 (u_{t-1} + ... + u_{t-H}) (the paper's reference code, lander: 0.1,8).
-    #[arg(long, value_parser = super::parse_weights, default_value = "1,1", allow_hyphen_values = true)]
-    noise_weights: [f64; 2],
+    #[command(flatten)]
+    noise: super::NoiseShapeArgs,
     /// Instrument lag H of the learners (default: the noise horizon).
     #[arg(long = "lag", alias = "horizon")]
     lag: Option<usize>,
@@ -174,6 +166,11 @@ fn run_cells(args: RunArgs) -> anyhow::Result<()> {
     };
     crate::nn::nets::init_torch(args.threads)?;
     let base = SweepConfig::new(env, results.clone());
+    // The noise's shape: the flags given over the grid's defaults (checked with the grid).
+    let noise = args.noise.over(
+        NoiseConfig::new(1.0, base.noise_horizon, base.noise_dims).with_weights(base.noise_weights),
+        &mut Vec::new(),
+    );
     let config = SweepConfig {
         sigmas: if args.sigma.is_empty() {
             base.sigmas
@@ -191,9 +188,9 @@ fn run_cells(args: RunArgs) -> anyhow::Result<()> {
         } else {
             args.algos
         },
-        noise_horizon: args.noise_horizon,
-        noise_dims: args.noise_dims,
-        noise_weights: args.noise_weights,
+        noise_horizon: noise.horizon,
+        noise_dims: noise.dims,
+        noise_weights: noise.weights,
         learners: LearnerSettings {
             horizon: args.lag,
             fit: args.learner.fit,
@@ -301,4 +298,63 @@ pub fn run_plot(args: PlotArgs) -> anyhow::Result<()> {
     outln!("{}", sweep::table(&points).trim_end());
     outln!("wrote {} files to {}", written.len(), args.output.display());
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::{Args, Command};
+
+    use super::RunArgs;
+    use crate::env::EnvName;
+    use crate::experiments::sweep::SweepConfig;
+
+    /// The text of `[default: ...]` in a flag's help.
+    fn stated_default(command: &Command, flag: &str) -> String {
+        let arg = command
+            .get_arguments()
+            .find(|a| a.get_long() == Some(flag))
+            .unwrap_or_else(|| panic!("no --{flag}"));
+        let help = arg.get_help().expect("a help text").to_string();
+        let start = help.find("[default: ").expect("a stated default") + "[default: ".len();
+        let end = start + help[start..].find(']').expect("a closing bracket");
+        help[start..end].to_string()
+    }
+
+    /// The grid's defaults are written in `SweepConfig::new` and stated in the help, which
+    /// clap cannot derive for flags whose default depends on the env: the two must agree.
+    #[test]
+    fn the_sweeps_help_states_the_grids_defaults() {
+        let command = RunArgs::augment_args(Command::new("sweep"));
+        let config = SweepConfig::new(EnvName::HalfCheetah, "r.jsonl".into());
+        let words = |v: Vec<String>| v.join(" ");
+        assert_eq!(
+            stated_default(&command, "sizes"),
+            words(config.sizes.iter().map(|s| s.to_string()).collect())
+        );
+        assert_eq!(stated_default(&command, "seeds"), config.seeds.to_string());
+        assert_eq!(
+            stated_default(&command, "eval-episodes"),
+            config.eval_episodes.to_string()
+        );
+        assert_eq!(
+            stated_default(&command, "test-episodes"),
+            config.test_episodes.to_string()
+        );
+        let algos = stated_default(&command, "algos");
+        let standard = words(
+            config
+                .algos
+                .iter()
+                .map(|a| a.as_str().to_string())
+                .collect(),
+        );
+        assert!(algos.starts_with(&format!("{standard};")), "{algos}");
+        let sigmas = stated_default(&command, "sigma");
+        for &env in <EnvName as clap::ValueEnum>::value_variants() {
+            let sigma = SweepConfig::new(env, "r.jsonl".into()).sigmas;
+            assert_eq!(sigma, vec![env.default_sigma()]);
+            let stated = format!("{} for {}", env.default_sigma(), env.as_str());
+            assert!(sigmas.contains(&stated), "{sigmas} lacks {stated}");
+        }
+    }
 }
