@@ -8,9 +8,7 @@ use causil::nn::nets::NetConfig;
 use causil::policy::file::{save, PolicyMeta};
 use causil::policy::network::NetPolicy;
 
-fn causil() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_causil"))
-}
+use crate::common::{assert_ok, causil};
 
 #[test]
 fn help_and_version_explain_the_tool() {
@@ -116,11 +114,7 @@ fn quick_demo(dir: &std::path::Path, args: &[&str]) -> serde_json::Value {
         .arg(dir)
         .output()
         .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_ok(&out);
     serde_json::from_slice(&out.stdout).unwrap()
 }
 
@@ -271,11 +265,7 @@ fn config_from_reruns_a_stored_training_exactly() {
         .arg(&first)
         .output()
         .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_ok(&out);
     let again = dir.path().join("b.policy");
     let out = causil()
         .args(["train", "--config-from"])
@@ -286,11 +276,7 @@ fn config_from_reruns_a_stored_training_exactly() {
         .arg(&again)
         .output()
         .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_ok(&out);
     assert_eq!(
         std::fs::read(&first).unwrap(),
         std::fs::read(&again).unwrap()
@@ -367,11 +353,7 @@ fn eval_json_names_its_noise_and_every_episode() {
             .args(extra)
             .output()
             .unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        assert_ok(&out);
         serde_json::from_slice(&out.stdout).unwrap()
     };
     let r = eval(&[]);
@@ -417,11 +399,7 @@ fn a_moved_binary_records_with_its_shipped_expert() {
         .current_dir(&elsewhere)
         .output()
         .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_ok(&out);
     let recording = causil::data::Recording::open(elsewhere.join("x.mcap")).unwrap();
     assert_eq!(recording.info.expert, "models/experts/half-cheetah.policy");
     let training = recording.info.expert_training.unwrap();
@@ -450,11 +428,7 @@ fn record_takes_a_shipped_expert_by_name() {
             .unwrap()
     };
     let out = record("ant-tcn2");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_ok(&out);
     let recording = causil::data::Recording::open(dir.path().join("x.mcap")).unwrap();
     assert_eq!(recording.info.expert, "models/experts/ant-tcn2.policy");
     let shipped = causil::policy::experts::SHIPPED
@@ -506,11 +480,7 @@ fn noise_weights_shape_the_recorded_noise() {
         assert!(String::from_utf8_lossy(&out.stderr).contains("--noise-weights"));
     }
     let out = record("0.1,8");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_ok(&out);
     let recording = causil::data::Recording::open(&data).unwrap();
     assert_eq!(recording.info.noise.weights, [0.1, 8.0]);
     let (mut xx, mut xy, mut n) = (0.0, 0.0, 0.0);

@@ -1,7 +1,9 @@
 //! Helpers shared by the integration tests.
 
 use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
 use std::sync::atomic::AtomicBool;
+use std::time::{Duration, Instant};
 
 use causil::data::record::{record, RecordConfig};
 use causil::data::{Recorder, Recording, RecordingInfo};
@@ -49,4 +51,83 @@ pub fn temp_files(target: &Path) -> Vec<PathBuf> {
             name.starts_with(".tmp-") && name.ends_with(&suffix)
         })
         .collect()
+}
+
+/// The binary under test.
+pub(crate) fn causil() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_causil"))
+}
+
+/// Runs the binary with `args` to the end.
+pub(crate) fn run(args: &[&str]) -> Output {
+    causil().args(args).output().unwrap()
+}
+
+/// What a run wrote to stderr.
+pub(crate) fn stderr(out: &Output) -> String {
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+/// Asserts that a run succeeded (else shows its stderr); returns its stderr.
+pub(crate) fn assert_ok(out: &Output) -> String {
+    let err = stderr(out);
+    assert!(out.status.success(), "{err}");
+    err
+}
+
+/// Asserts a clean failure: exit code `code`, no panic, a message holding every part.
+pub(crate) fn assert_fails(out: &Output, code: i32, parts: &[&str]) {
+    let err = stderr(out);
+    assert_eq!(out.status.code(), Some(code), "stderr: {err}");
+    assert!(!err.contains("panicked"), "a panic: {err}");
+    for part in parts {
+        assert!(err.contains(part), "{part:?} missing from: {err}");
+    }
+}
+
+/// A path as a command-line argument.
+pub(crate) fn path_str(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+/// An LQG recording of `episodes` episodes made through the command line.
+pub(crate) fn lqg_file(dir: &Path, episodes: usize) -> PathBuf {
+    let path = dir.join("lqg.mcap");
+    let out = run(&[
+        "record",
+        "--env",
+        "lqg",
+        "--episodes",
+        &episodes.to_string(),
+        "-o",
+        path_str(&path),
+    ]);
+    assert_ok(&out);
+    path
+}
+
+/// Waits (at most 60 s) until `ready`; `what` names what is awaited.
+pub(crate) fn wait_until(what: &str, ready: impl Fn() -> bool) {
+    let start = Instant::now();
+    while !ready() {
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "{what} never happened"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// Waits for `path` to exist, at most 60 s.
+pub(crate) fn wait_for(path: &Path) {
+    wait_until(&format!("{} appearing", path.display()), || path.exists());
+}
+
+/// Sends `signal` ("-INT", "-TERM", ...) to `child`.
+pub(crate) fn kill(child: &std::process::Child, signal: &str) {
+    let status = Command::new("kill")
+        .args([signal, &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(status.success());
 }

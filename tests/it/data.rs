@@ -553,11 +553,7 @@ fn the_scene_topic_draws_the_recorded_states() {
         .arg(&path)
         .output()
         .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    crate::common::assert_ok(&out);
     let recording = Recording::open(&path).unwrap();
     assert!(recording.info.scene);
     let steps = &recording.episodes[0].steps;

@@ -73,11 +73,7 @@ fn run_cell(dir: &Path) -> Value {
         .current_dir(dir)
         .output()
         .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    crate::common::assert_ok(&out);
     let mut cell = Map::new();
     for line in std::fs::read_to_string(dir.join("r.jsonl"))
         .unwrap()

@@ -5,79 +5,16 @@
 use std::fs;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
-pub(crate) fn causil() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_causil"))
-}
-
-pub(crate) fn run(args: &[&str]) -> Output {
-    causil().args(args).output().unwrap()
-}
-
-pub(crate) fn stderr(out: &Output) -> String {
-    String::from_utf8_lossy(&out.stderr).into_owned()
-}
-
-/// Asserts a clean failure: exit code `code`, no panic, a message holding every part.
-pub(crate) fn assert_fails(out: &Output, code: i32, parts: &[&str]) {
-    let err = stderr(out);
-    assert_eq!(out.status.code(), Some(code), "stderr: {err}");
-    assert!(!err.contains("panicked"), "a panic: {err}");
-    for part in parts {
-        assert!(err.contains(part), "{part:?} missing from: {err}");
-    }
-}
-
-pub(crate) fn path_str(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
-
-/// An LQG recording of `episodes` episodes made through the command line.
-pub(crate) fn lqg_recording(dir: &Path, episodes: usize) -> PathBuf {
-    let path = dir.join("lqg.mcap");
-    let out = run(&[
-        "record",
-        "--env",
-        "lqg",
-        "--episodes",
-        &episodes.to_string(),
-        "-o",
-        path_str(&path),
-    ]);
-    assert!(out.status.success(), "{}", stderr(&out));
-    path
-}
-
-/// Waits (at most 60 s) until `ready`; `what` names what is awaited.
-pub(crate) fn wait_until(what: &str, ready: impl Fn() -> bool) {
-    let start = Instant::now();
-    while !ready() {
-        assert!(
-            start.elapsed() < Duration::from_secs(60),
-            "{what} never happened"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
-}
-
-/// Waits for `path` to exist, at most 60 s.
-pub(crate) fn wait_for(path: &Path) {
-    wait_until(&format!("{} appearing", path.display()), || path.exists());
-}
-
-pub(crate) fn kill(child: &std::process::Child, signal: &str) {
-    let status = Command::new("kill")
-        .args([signal, &child.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(status.success());
-}
+use crate::common::{
+    assert_fails, assert_ok, causil, kill, lqg_file, path_str, run, stderr, wait_for, wait_until,
+};
 
 #[test]
 fn a_log_never_overwrites_a_file_without_force_and_a_failed_run_leaves_none() {
     let dir = tempfile::tempdir().unwrap();
-    let data = lqg_recording(dir.path(), 3);
+    let data = lqg_file(dir.path(), 3);
     let copy = dir.path().join("x.mcap");
     fs::copy(&data, &copy).unwrap();
     let before = fs::read(&copy).unwrap();
@@ -230,7 +167,7 @@ fn sigterm_during_record_keeps_the_complete_episodes() {
 #[test]
 fn sigterm_during_train_keeps_the_log_and_marks_the_policy_interrupted() {
     let dir = tempfile::tempdir().unwrap();
-    let data = lqg_recording(dir.path(), 4);
+    let data = lqg_file(dir.path(), 4);
     let policy = dir.path().join("p.policy");
     let log = dir.path().join("p.policy.log.jsonl");
     let child = causil()
@@ -294,7 +231,7 @@ fn an_expert_run_killed_soon_after_start_can_be_resumed() {
     child.kill().unwrap();
     child.wait().unwrap();
     let out = args("300").arg("--resume").output().unwrap();
-    assert!(out.status.success(), "{}", stderr(&out));
+    assert_ok(&out);
     assert!(policy.is_file());
 }
 
@@ -341,7 +278,7 @@ fn sizes_that_cannot_fit_are_refused_before_allocating() {
         .output()
         .unwrap();
     assert_fails(&out, 1, &["/dev/zero", "not a regular file"]);
-    let data = lqg_recording(dir.path(), 3);
+    let data = lqg_file(dir.path(), 3);
     let policy = dir.path().join("p.policy");
     let out = run(&[
         "train",
@@ -377,7 +314,7 @@ fn a_damaged_length_in_a_recording_is_refused_without_allocating_it() {
     // The metadata record's name claims ~4 GiB. Reserving that under a 4 GB address-space
     // limit would abort the process (as a reader on the mcap crate's record decoding does).
     let dir = tempfile::tempdir().unwrap();
-    let data = lqg_recording(dir.path(), 1);
+    let data = lqg_file(dir.path(), 1);
     let mut bytes = fs::read(&data).unwrap();
     let (_, metadata) = crate::recordings_refused::records(&bytes)
         .into_iter()
@@ -403,7 +340,7 @@ fn a_damaged_length_in_a_recording_is_refused_without_allocating_it() {
 /// A DoubIL training on an LQG recording, sent `signals` SIGINTs one second into it (in its
 /// first stage, BC, whose budget is huge); its output and where its policy would go.
 fn interrupted_doubil(dir: &Path, signals: usize) -> (Output, PathBuf) {
-    let data = lqg_recording(dir, 4);
+    let data = lqg_file(dir, 4);
     let policy = dir.join("p.policy");
     let child = causil()
         .args(["train", "--algo", "doubil", "--data", path_str(&data), "-o"])
@@ -446,11 +383,11 @@ fn a_closed_pipe_is_quiet_and_a_full_stdout_an_error() {
     // The reader goes away before the first line is written.
     drop(child.stdout.take());
     let out = child.wait_with_output().unwrap();
-    assert!(out.status.success(), "{}", stderr(&out));
+    assert_ok(&out);
     assert!(stderr(&out).is_empty(), "{}", stderr(&out));
 
     let dir = tempfile::tempdir().unwrap();
-    let data = lqg_recording(dir.path(), 2);
+    let data = lqg_file(dir.path(), 2);
     let out = causil()
         .args(["inspect", path_str(&data)])
         .stdout(
@@ -502,7 +439,7 @@ fn training_that_diverges_at_once_writes_nothing() {
     // before any validation improved on the untrained network (recorded numbers beyond
     // f32, the other road here, are refused by the reader: see tests/data.rs).
     let dir = tempfile::tempdir().unwrap();
-    let data = lqg_recording(dir.path(), 3);
+    let data = lqg_file(dir.path(), 3);
     let policy = dir.path().join("p.policy");
     let out = run(&[
         "train",
@@ -564,7 +501,7 @@ fn a_policy_of_another_model_is_refused() {
             "/models/experts/half-cheetah.policy"
         ),
     ]);
-    assert!(out.status.success(), "{}", stderr(&out));
+    assert_ok(&out);
     let policy = dir.path().join("p.policy");
     let out = run(&[
         "train",
@@ -577,7 +514,7 @@ fn a_policy_of_another_model_is_refused() {
         "--steps",
         "20",
     ]);
-    assert!(out.status.success(), "{}", stderr(&out));
+    assert_ok(&out);
     // On the shipped model: refused; on the model it was trained on: evaluated.
     let out = run(&["eval", "--policy", path_str(&policy), "--episodes", "1"]);
     assert_fails(
@@ -594,7 +531,7 @@ fn a_policy_of_another_model_is_refused() {
         "--model",
         path_str(&model),
     ]);
-    assert!(out.status.success(), "{}", stderr(&out));
+    assert_ok(&out);
 }
 
 #[test]
@@ -713,7 +650,7 @@ fn a_damaged_expert_run_is_refused_in_one_line() {
         "-o",
         path_str(&policy),
     ]);
-    assert!(out.status.success(), "{}", stderr(&out));
+    assert_ok(&out);
     let checkpoint = run_dir.join("checkpoint.safetensors");
     let len = fs::metadata(&checkpoint).unwrap().len();
     fs::File::options()

@@ -8,8 +8,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use crate::hostile::{
-    assert_fails, causil, kill, lqg_recording, path_str, run, stderr, wait_until,
+use crate::common::{
+    assert_fails, assert_ok, causil, kill, lqg_file, path_str, run, stderr, wait_until,
 };
 
 /// Runs `command` under `sh` with an 8 GB address-space limit, so that a regression that
@@ -39,7 +39,7 @@ fn lqg_policy(dir: &Path, horizon: usize) -> PathBuf {
         "-o",
         path_str(&data),
     ]);
-    assert!(out.status.success(), "{}", stderr(&out));
+    assert_ok(&out);
     let policy = dir.join(format!("h{horizon}.policy"));
     let out = run(&[
         "train",
@@ -54,7 +54,7 @@ fn lqg_policy(dir: &Path, horizon: usize) -> PathBuf {
         "--hidden",
         "8",
     ]);
-    assert!(out.status.success(), "{}", stderr(&out));
+    assert_ok(&out);
     policy
 }
 
@@ -146,7 +146,7 @@ fn sigterm_while_a_sweep_records_its_training_set_stops_it_and_leaves_no_temp_fi
 #[test]
 fn network_widths_and_threads_beyond_bounds_are_refused_before_allocating() {
     let dir = tempfile::tempdir().unwrap();
-    let data = lqg_recording(dir.path(), 3);
+    let data = lqg_file(dir.path(), 3);
     let policy = dir.path().join("p.policy");
     let log = dir.path().join("p.policy.log.jsonl");
     let args = format!(
@@ -243,7 +243,7 @@ fn detect_refuses_numbers_outside_their_range() {
 fn a_recording_whose_dimensions_are_not_its_envs_is_refused_by_inspect() {
     use crate::recordings_refused::{rewrite, Edit};
     let dir = tempfile::tempdir().unwrap();
-    let data = lqg_recording(dir.path(), 2);
+    let data = lqg_file(dir.path(), 2);
     let crafted = dir.path().join("cheetah.mcap");
     rewrite(
         &data,
@@ -316,7 +316,7 @@ fn sigkill_during_record_leaves_a_temp_file_that_the_next_output_removes() {
         "-o",
         path_str(&out),
     ]);
-    assert!(again.status.success(), "{}", stderr(&again));
+    assert_ok(&again);
     assert_eq!(
         crate::common::temp_files(&out).len(),
         1,
@@ -329,7 +329,7 @@ fn sigkill_during_record_leaves_a_temp_file_that_the_next_output_removes() {
 #[test]
 fn an_output_that_is_also_an_input_is_refused_even_with_force() {
     let dir = tempfile::tempdir().unwrap();
-    let data = lqg_recording(dir.path(), 3);
+    let data = lqg_file(dir.path(), 3);
     let policy = lqg_policy(dir.path(), 1);
     let (data_before, policy_before) = (fs::read(&data).unwrap(), fs::read(&policy).unwrap());
     let d = path_str(&data);
@@ -449,12 +449,12 @@ fn figures_are_not_overwritten_without_force() {
     assert_fails(&kappa(&[]), 1, &["kappa.png", "--force"]);
     assert_eq!(fs::read(&png).unwrap(), b"precious");
     let out = kappa(&["--force"]);
-    assert!(out.status.success(), "{}", stderr(&out));
+    assert_ok(&out);
     assert_ne!(fs::read(&png).unwrap(), b"precious");
 
     let results = dir.path().join("r.jsonl");
     let out = small_sweep(dir.path(), &results, "1").output().unwrap();
-    assert!(out.status.success(), "{}", stderr(&out));
+    assert_ok(&out);
     let figs = dir.path().join("figs");
     let plot = |extra: &[&str]| {
         let mut args = vec![
@@ -468,7 +468,7 @@ fn figures_are_not_overwritten_without_force() {
         run(&args)
     };
     let out = plot(&[]);
-    assert!(out.status.success(), "{}", stderr(&out));
+    assert_ok(&out);
     let figure = fs::read_dir(&figs).unwrap().next().unwrap().unwrap().path();
     fs::write(&figure, b"precious").unwrap();
     assert_fails(&plot(&[]), 1, &["--force"]);
@@ -482,7 +482,7 @@ fn figures_are_not_overwritten_without_force() {
     assert_eq!(fs::read(&target).unwrap(), b"elsewhere");
     fs::remove_file(&figure).unwrap();
     let out = plot(&["--force"]);
-    assert!(out.status.success(), "{}", stderr(&out));
+    assert_ok(&out);
 }
 
 #[test]
@@ -490,7 +490,7 @@ fn a_full_disk_while_a_sweep_appends_leaves_the_results_file_whole() {
     let dir = tempfile::tempdir().unwrap();
     let results = dir.path().join("r.jsonl");
     let out = small_sweep(dir.path(), &results, "1").output().unwrap();
-    assert!(out.status.success(), "{}", stderr(&out));
+    assert_ok(&out);
     // Pad the file with rows of other seeds until it is larger than anything else the
     // next sweep writes; a file-size limit just above it then stands in for a full disk
     // that strikes in the middle of the next row.
@@ -543,7 +543,7 @@ fn a_full_disk_while_a_sweep_appends_leaves_the_results_file_whole() {
         "-o",
         path_str(&figs),
     ]);
-    assert!(out.status.success(), "{}", stderr(&out));
+    assert_ok(&out);
 }
 
 #[test]
@@ -594,7 +594,7 @@ fn eval_uses_every_noise_flag_given_over_the_policys_noise() {
         ];
         args.extend(extra);
         let out = run(&args);
-        assert!(out.status.success(), "{}", stderr(&out));
+        assert_ok(&out);
         serde_json::from_slice(&out.stdout).unwrap()
     };
     let r = eval(&[]);
@@ -627,7 +627,7 @@ fn eval_uses_every_noise_flag_given_over_the_policys_noise() {
         "--noise-horizon",
         "3",
     ]);
-    assert!(out.status.success(), "{}", stderr(&out));
+    assert_ok(&out);
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(
         text.contains("horizon 3")
@@ -657,7 +657,7 @@ fn eval_reads_its_test_recordings_before_any_episode() {
 #[test]
 fn config_from_uses_a_stored_model_path_only_when_it_is_the_recordings() {
     let dir = tempfile::tempdir().unwrap();
-    let data = lqg_recording(dir.path(), 4);
+    let data = lqg_file(dir.path(), 4);
     let policy = lqg_policy(dir.path(), 1);
     // A stored model path that is no model: lqg never reads one, and the new policy does
     // not carry it on.
@@ -675,7 +675,7 @@ fn config_from_uses_a_stored_model_path_only_when_it_is_the_recordings() {
         "-o",
         path_str(&again),
     ]);
-    assert!(out.status.success(), "{}", stderr(&out));
+    assert_ok(&out);
     let (_, meta) = causil::policy::file::load(&again).unwrap();
     assert!(meta.config["model"].is_null(), "{}", meta.config);
 
@@ -691,7 +691,7 @@ fn config_from_uses_a_stored_model_path_only_when_it_is_the_recordings() {
         "-o",
         path_str(&hc),
     ]);
-    assert!(out.status.success(), "{}", stderr(&out));
+    assert_ok(&out);
     let hc_policy = dir.path().join("hc.policy");
     let out = run(&[
         "train",
@@ -706,7 +706,7 @@ fn config_from_uses_a_stored_model_path_only_when_it_is_the_recordings() {
         "--hidden",
         "8",
     ]);
-    assert!(out.status.success(), "{}", stderr(&out));
+    assert_ok(&out);
     let (net, mut meta) = causil::policy::file::load(&hc_policy).unwrap();
     let decoy = dir.path().join("decoy.xml");
     fs::write(&decoy, "<mujoco/>").unwrap();
@@ -722,7 +722,7 @@ fn config_from_uses_a_stored_model_path_only_when_it_is_the_recordings() {
         path_str(&again),
         "--force",
     ]);
-    assert!(out.status.success(), "{}", stderr(&out));
+    assert_ok(&out);
     let (_, meta) = causil::policy::file::load(&again).unwrap();
     assert!(meta.config["model"].is_null(), "{}", meta.config);
 }
@@ -808,7 +808,7 @@ fn a_resumed_expert_run_checks_its_checkpoint_against_the_run_directory() {
         run(&args)
     };
     let out = expert("300", false);
-    assert!(out.status.success(), "{}", stderr(&out));
+    assert_ok(&out);
     let checkpoint = run_dir.join("checkpoint.safetensors");
     let log = run_dir.join("log.jsonl");
     let good = fs::read(&checkpoint).unwrap();

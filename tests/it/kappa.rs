@@ -1,7 +1,7 @@
 //! The LQG ill-posedness bound: the Monte Carlo route against the exact stationary value,
 //! its growth with the confounding horizon H, the horizon parser and the command.
 
-use std::process::Command;
+use crate::common::{assert_ok, run};
 
 use causil::analysis::kappa::{kappa, kappa_stationary, parse_horizons, KappaConfig};
 use causil::Error;
@@ -200,18 +200,11 @@ fn bad_horizon_lists_say_what_is_wrong() {
     }
 }
 
-fn causil(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_causil"))
-        .args(args)
-        .output()
-        .unwrap()
-}
-
 #[test]
 fn the_command_prints_json_and_draws_the_plot() {
     let dir = tempfile::tempdir().unwrap();
     let png = dir.path().join("kappa.png");
-    let out = causil(&[
+    let out = run(&[
         "kappa",
         "--horizons",
         "1,3",
@@ -223,11 +216,7 @@ fn the_command_prints_json_and_draws_the_plot() {
         "--plot",
         png.to_str().unwrap(),
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_ok(&out);
     let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(report["config"]["rollouts"], 40);
     let rows = report["rows"].as_array().unwrap();
@@ -243,7 +232,7 @@ fn the_command_prints_json_and_draws_the_plot() {
     assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n");
 
     // The table: a header and one line per horizon, with the stationary value.
-    let out = causil(&[
+    let out = run(&[
         "kappa",
         "--horizons",
         "2",
@@ -265,20 +254,20 @@ fn the_command_prints_json_and_draws_the_plot() {
 
 #[test]
 fn the_command_rejects_bad_input_before_any_work() {
-    let out = causil(&["kappa", "--horizons", "3..1"]);
+    let out = run(&["kappa", "--horizons", "3..1"]);
     assert_eq!(out.status.code(), Some(2), "clap's usage error");
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("ends before it starts"), "{stderr}");
 
     let dir = tempfile::tempdir().unwrap();
     let jpg = dir.path().join("kappa.jpg");
-    let out = causil(&["kappa", "--plot", jpg.to_str().unwrap()]);
+    let out = run(&["kappa", "--plot", jpg.to_str().unwrap()]);
     assert_eq!(out.status.code(), Some(1));
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains(".png or .svg"), "{stderr}");
     assert!(out.stdout.is_empty(), "no table before the error");
 
-    let out = causil(&["kappa", "--horizons", "150..160"]);
+    let out = run(&["kappa", "--horizons", "150..160"]);
     assert_eq!(out.status.code(), Some(1));
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("need steps > burn-in + H"), "{stderr}");

@@ -8,7 +8,8 @@ use causil::env::EnvName;
 use causil::learn::train::{train, TrainConfig};
 use causil::learn::{Algo, FitConfig, FitContext};
 
-fn lqg_recording(dir: &std::path::Path, episodes: usize) -> Recording {
+/// An LQG recording at sigma 1, H 1, shared draws, seed 0.
+fn sigma1_recording(dir: &std::path::Path, episodes: usize) -> Recording {
     let noise = NoiseConfig::new(1.0, 1, NoiseDims::Shared);
     common::lqg_recording(dir, episodes, noise, 0)
 }
@@ -40,7 +41,7 @@ fn error(recording: &Recording, config: &TrainConfig) -> String {
 #[test]
 fn an_empty_recording_is_refused() {
     let dir = tempfile::tempdir().unwrap();
-    let mut data = lqg_recording(dir.path(), 3);
+    let mut data = sigma1_recording(dir.path(), 3);
     data.episodes.clear();
     for algo in [Algo::Bc, Algo::Doubil, Algo::Residuil] {
         let e = error(&data, &config(algo));
@@ -51,7 +52,7 @@ fn an_empty_recording_is_refused() {
 #[test]
 fn a_single_episode_cannot_be_split_for_validation() {
     let dir = tempfile::tempdir().unwrap();
-    let data = lqg_recording(dir.path(), 1);
+    let data = sigma1_recording(dir.path(), 1);
     let e = error(&data, &config(Algo::Bc));
     assert!(e.contains("record at least 2"), "{e}");
 }
@@ -59,7 +60,7 @@ fn a_single_episode_cannot_be_split_for_validation() {
 #[test]
 fn an_instrument_lag_longer_than_the_episodes_is_refused() {
     let dir = tempfile::tempdir().unwrap();
-    let data = lqg_recording(dir.path(), 3);
+    let data = sigma1_recording(dir.path(), 3);
     let mut c = config(Algo::Residuil);
     c.horizon = Some(200);
     let e = error(&data, &c);
@@ -71,7 +72,7 @@ fn an_instrument_lag_longer_than_the_episodes_is_refused() {
 #[test]
 fn doubil_needs_the_simulator_states() {
     let dir = tempfile::tempdir().unwrap();
-    let mut data = lqg_recording(dir.path(), 3);
+    let mut data = sigma1_recording(dir.path(), 3);
     for step in data.episodes.iter_mut().flat_map(|e| e.steps.iter_mut()) {
         step.state = None;
     }
@@ -82,7 +83,7 @@ fn doubil_needs_the_simulator_states() {
 #[test]
 fn doubil_refuses_a_recording_of_another_model() {
     let dir = tempfile::tempdir().unwrap();
-    let mut data = lqg_recording(dir.path(), 3);
+    let mut data = sigma1_recording(dir.path(), 3);
     data.info.model_hash = "0123456789abcdef".into();
     let e = error(&data, &config(Algo::Doubil));
     assert!(e.contains("0123456789abcdef"), "{e}");
@@ -99,7 +100,7 @@ fn doubil_refuses_a_recording_of_another_model() {
 #[test]
 fn a_policy_for_another_env_is_refused() {
     let dir = tempfile::tempdir().unwrap();
-    let data = lqg_recording(dir.path(), 3);
+    let data = sigma1_recording(dir.path(), 3);
     let outcome = train(&data, "test", &config(Algo::Bc), &mut FitContext::quiet()).unwrap();
     let path = dir.path().join("lqg.policy");
     causil::policy::file::save(&path, &outcome.policy, &outcome.meta).unwrap();
