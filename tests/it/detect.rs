@@ -88,7 +88,7 @@ fn stays_quiet_without_confounding() {
 }
 
 /// Measures the false alarm rate stated in the note:
-/// `cargo test --release --test detect -- --ignored --nocapture`.
+/// `cargo test --release --test it -- --ignored --nocapture measure_false_alarms`.
 #[test]
 #[ignore]
 fn measure_false_alarms() {

@@ -95,7 +95,7 @@ fn default_iv_learners_remove_most_of_bcs_bias() {
 }
 
 /// Re-derives the figures above:
-/// `cargo test --release --test iv_half_cheetah -- --ignored --nocapture`.
+/// `cargo test --release --test it -- --ignored --nocapture measure_shares`.
 #[test]
 #[ignore]
 fn measure_shares() {

@@ -272,7 +272,7 @@ fn the_defaults_remove_most_of_bcs_error_on_lqg() {
 }
 
 /// Re-derives the figures above:
-/// `cargo test --release -- --ignored --nocapture measure_default_errors`.
+/// `cargo test --release --test it -- --ignored --nocapture measure_default_errors`.
 #[test]
 #[ignore]
 fn measure_default_errors() {
@@ -330,7 +330,7 @@ fn resimulated_states_are_independent_of_the_recorded_noise() {
 }
 
 /// Re-derives the tolerances stated above:
-/// `cargo test --release --test learners -- --ignored --nocapture`.
+/// `cargo test --release --test it -- --ignored --nocapture measure_tolerances`.
 #[test]
 #[ignore]
 fn measure_tolerances() {
