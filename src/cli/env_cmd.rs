@@ -74,6 +74,9 @@ pub enum BenchCommand {
     Sim(SimBenchArgs),
     /// Recording throughput (2x256 MLP policy, noise, MCAP) against the bare env loop.
     Record(RecordBenchArgs),
+    /// Evaluation throughput: episodes batched over the cores against one at a time and
+    /// the bare env loop, with a check that both give bit-identical episodes.
+    Eval(EvalBenchArgs),
     /// Learner steps per second and resimulation throughput on 50 half-cheetah
     /// demonstrations, against the paper's PyTorch timings and the bare env loop.
     Train(TrainBenchArgs),
@@ -86,6 +89,19 @@ pub struct RecordBenchArgs {
     env: Vec<EnvName>,
     /// Episodes per measurement round.
     #[arg(long, default_value_t = 4, value_parser = super::at_least_one())]
+    episodes: usize,
+    /// Print JSON instead of text.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+pub struct EvalBenchArgs {
+    /// Robots to measure.
+    #[arg(long, value_enum, num_args = 1.., default_values_t = [EnvName::HalfCheetah, EnvName::Ant])]
+    env: Vec<EnvName>,
+    /// Episodes per measurement round (at most 64 run in lockstep).
+    #[arg(long, default_value_t = 16, value_parser = super::at_least_one())]
     episodes: usize,
     /// Print JSON instead of text.
     #[arg(long)]
@@ -376,6 +392,30 @@ pub fn bench(cmd: BenchCommand) -> anyhow::Result<()> {
                         r.env_steps_per_s,
                         r.ratio,
                         r.bytes_per_1000_steps / 1e3
+                    );
+                }
+                results.push(r);
+            }
+            if args.json {
+                print_json(&results)?;
+            }
+            Ok(())
+        }
+        BenchCommand::Eval(args) => {
+            let mut results = Vec::new();
+            for env in args.env {
+                let r = crate::analysis::bench::eval(env, args.episodes)?;
+                if !args.json {
+                    outln!(
+                        "{:<13} eval {:>8.0} steps/s ({} threads)   one at a time {:>8.0}   bare env loop {:>8.0}   speedup {:.2}   ratio to bare {:.2}   episodes identical: {}",
+                        r.env.as_str(),
+                        r.eval_steps_per_s,
+                        r.threads,
+                        r.serial_steps_per_s,
+                        r.bare_steps_per_s,
+                        r.speedup,
+                        r.ratio,
+                        r.identical
                     );
                 }
                 results.push(r);

@@ -29,7 +29,11 @@ pub struct EvalConfig {
 }
 
 /// Runs `config.episodes` episodes of `policy` in forks of `env`; episode i uses
-/// `episode_seeds(seed, i)`, so results do not depend on how episodes are batched.
+/// `episode_seeds(seed, i)`. Up to 8 episodes in lockstep, each is bit-identical to the
+/// same episode run alone; with more, the policy's batched matrix product rounds
+/// differently from a single observation's, so an episode's actions differ in the last
+/// bits and its return (a chaotic rollout) by more: the number of episodes is part of an
+/// evaluation's setup (`causil bench eval` reports whether the two agree).
 pub fn evaluate(
     env: &dyn Env,
     policy: &dyn Policy,

@@ -194,6 +194,38 @@ fn the_quick_demo_compares_every_learner_in_two_acts() {
     assert!(report["total_s"].as_f64().unwrap() > 0.0);
 }
 
+/// `bench eval` runs the same episodes batched over the cores and one at a time; up to 8
+/// in lockstep (the policy's per-observation path) they are the same episodes exactly.
+#[test]
+fn the_evaluation_benchmark_runs_the_same_episodes_both_ways() {
+    let out = causil()
+        .args([
+            "bench",
+            "eval",
+            "--env",
+            "lander",
+            "--episodes",
+            "4",
+            "--json",
+        ])
+        .output()
+        .unwrap();
+    assert_ok(&out);
+    let r: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(r[0]["env"], "lander", "{r}");
+    assert_eq!(r[0]["identical"], true, "{r}");
+    let rate = |k: &str| r[0][k].as_f64().unwrap();
+    assert!(
+        rate("eval_steps_per_s") > 0.0 && rate("bare_steps_per_s") > 0.0,
+        "{r}"
+    );
+    assert!(
+        (rate("speedup") - rate("eval_steps_per_s") / rate("serial_steps_per_s")).abs()
+            < 1e-9 * rate("speedup"),
+        "{r}"
+    );
+}
+
 /// `bench train --peer` runs the paper's PyTorch loops (Debian's python3-torch, the same
 /// libtorch) on the same data in the same run: both sides of every ratio are measured
 /// there, and the ratio is their quotient.
