@@ -357,74 +357,77 @@ pub fn run(cmd: EnvCommand) -> anyhow::Result<()> {
     }
 }
 
+/// Runs `measure` on each env in turn: a `line` each as it comes, or all as one JSON array.
+fn per_env<T: serde::Serialize>(
+    envs: Vec<EnvName>,
+    json: bool,
+    measure: impl Fn(EnvName) -> crate::Result<T>,
+    line: impl Fn(&T) -> String,
+) -> anyhow::Result<()> {
+    let mut results = Vec::new();
+    for env in envs {
+        let r = measure(env)?;
+        if !json {
+            outln!("{}", line(&r));
+        }
+        results.push(r);
+    }
+    if json {
+        print_json(&results)?;
+    }
+    Ok(())
+}
+
 pub fn bench(cmd: BenchCommand) -> anyhow::Result<()> {
     match cmd {
-        BenchCommand::Sim(args) => {
-            let mut results = Vec::new();
-            for env in args.env {
-                let r = crate::analysis::bench::sim(env, args.steps)?;
-                if !args.json {
-                    outln!(
-                        "{:<13} env {:>9.0} steps/s   bare mj_step loop {:>9.0} steps/s ({:>8.0} mj_step/s)   ratio {:.3}",
-                        r.env.as_str(),
-                        r.env_steps_per_s,
-                        r.bare_steps_per_s,
-                        r.mj_steps_per_s,
-                        r.ratio
-                    );
-                }
-                results.push(r);
-            }
-            if args.json {
-                print_json(&results)?;
-            }
-            Ok(())
-        }
-        BenchCommand::Record(args) => {
-            let mut results = Vec::new();
-            for env in args.env {
-                let r = crate::analysis::bench::record(env, args.episodes)?;
-                if !args.json {
-                    outln!(
-                        "{:<13} record {:>8.0} steps/s   bare env loop {:>8.0} steps/s   ratio {:.3}   {:.0} kB per 1000 steps",
-                        r.env.as_str(),
-                        r.record_steps_per_s,
-                        r.env_steps_per_s,
-                        r.ratio,
-                        r.bytes_per_1000_steps / 1e3
-                    );
-                }
-                results.push(r);
-            }
-            if args.json {
-                print_json(&results)?;
-            }
-            Ok(())
-        }
-        BenchCommand::Eval(args) => {
-            let mut results = Vec::new();
-            for env in args.env {
-                let r = crate::analysis::bench::eval(env, args.episodes)?;
-                if !args.json {
-                    outln!(
-                        "{:<13} eval {:>8.0} steps/s ({} threads)   one at a time {:>8.0}   bare env loop {:>8.0}   speedup {:.2}   ratio to bare {:.2}   episodes identical: {}",
-                        r.env.as_str(),
-                        r.eval_steps_per_s,
-                        r.threads,
-                        r.serial_steps_per_s,
-                        r.bare_steps_per_s,
-                        r.speedup,
-                        r.ratio,
-                        r.identical
-                    );
-                }
-                results.push(r);
-            }
-            if args.json {
-                print_json(&results)?;
-            }
-            Ok(())
-        }
+        BenchCommand::Sim(args) => per_env(
+            args.env,
+            args.json,
+            |env| crate::analysis::bench::sim(env, args.steps),
+            |r| {
+                format!(
+                    "{:<13} env {:>9.0} steps/s   bare mj_step loop {:>9.0} steps/s ({:>8.0} mj_step/s)   ratio {:.3}",
+                    r.env.as_str(),
+                    r.env_steps_per_s,
+                    r.bare_steps_per_s,
+                    r.mj_steps_per_s,
+                    r.ratio
+                )
+            },
+        ),
+        BenchCommand::Record(args) => per_env(
+            args.env,
+            args.json,
+            |env| crate::analysis::bench::record(env, args.episodes),
+            |r| {
+                format!(
+                    "{:<13} record {:>8.0} steps/s   bare env loop {:>8.0} steps/s   ratio {:.3}   {:.0} kB per 1000 steps",
+                    r.env.as_str(),
+                    r.record_steps_per_s,
+                    r.env_steps_per_s,
+                    r.ratio,
+                    r.bytes_per_1000_steps / 1e3
+                )
+            },
+        ),
+        BenchCommand::Eval(args) => per_env(
+            args.env,
+            args.json,
+            |env| crate::analysis::bench::eval(env, args.episodes),
+            |r| {
+                format!(
+                    "{:<13} eval {:>8.0} steps/s ({} threads)   one at a time {:>8.0}   bare env loop {:>8.0}   speedup {:.2}   ratio to bare {:.2}   episodes identical: {}",
+                    r.env.as_str(),
+                    r.eval_steps_per_s,
+                    r.threads,
+                    r.serial_steps_per_s,
+                    r.bare_steps_per_s,
+                    r.speedup,
+                    r.ratio,
+                    r.identical
+                )
+            },
+        ),
         BenchCommand::Train(args) => {
             let peer = args.peer.then(|| crate::analysis::bench::Peer {
                 python: args.peer_python.clone(),
