@@ -13,6 +13,13 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 use crate::error::{Error, Result};
 
+/// SHA-256 of some bytes, as 16 hex digits (64 bits; names a model or a file).
+pub fn short_hash(bytes: &[u8]) -> String {
+    use sha2::Digest;
+    let digest = sha2::Sha256::digest(bytes);
+    digest[..8].iter().map(|b| format!("{b:02x}")).collect()
+}
+
 /// Checks that `path` may be written: it does not exist, or it is a regular file and
 /// `force` is set. A directory, device, FIFO or socket is never replaced.
 pub fn check_output(path: &Path, force: bool) -> Result<()> {

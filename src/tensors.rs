@@ -107,9 +107,12 @@ impl<'a> TensorsOut<'a> {
         safetensors::serialize(tensors, Some(self.metadata.clone())).map_err(|e| e.to_string())
     }
 
-    /// Writes the file to `path` atomically ([`write_atomic`]).
-    pub fn write(&self, path: &Path) -> Result<()> {
-        write_atomic(path, &self.to_bytes().map_err(|p| Error::file(path, p))?)
+    /// Writes the file to `path` atomically ([`write_atomic`]); the
+    /// [`short_hash`](crate::files::short_hash) of the bytes written.
+    pub fn write(&self, path: &Path) -> Result<String> {
+        let bytes = self.to_bytes().map_err(|p| Error::file(path, p))?;
+        write_atomic(path, &bytes)?;
+        Ok(crate::files::short_hash(&bytes))
     }
 }
 

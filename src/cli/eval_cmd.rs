@@ -230,7 +230,7 @@ fn record_policy(
             env.spec(),
             noise,
             name,
-            crate::env::short_hash(&bytes),
+            crate::files::short_hash(&bytes),
             args.seed,
         )
     };

@@ -11,7 +11,7 @@ use super::interrupt_flag;
 use super::output::{outln, print_json, progress};
 use super::LearnerArgs;
 use crate::data::Recording;
-use crate::env::short_hash;
+use crate::files::short_hash;
 use crate::learn::train::train;
 use crate::learn::{Algo, FitContext, FitReport, Stop};
 
@@ -89,7 +89,6 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     }
     crate::nn::nets::init_torch(args.threads)?;
     let recording = Recording::open(&args.data)?;
-    let bytes = std::fs::read(&args.data).map_err(|e| crate::Error::io(&args.data, e))?;
     let config = match (&args.config_from, args.algo) {
         (Some(path), _) => {
             let mut config = stored_config(path)?;
@@ -110,7 +109,6 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         &args.output,
         args.json,
         &recording,
-        &bytes,
         &config,
         &mut log,
         &log_path,
@@ -185,7 +183,6 @@ fn train_and_save(
     output: &std::path::Path,
     json: bool,
     recording: &Recording,
-    bytes: &[u8],
     config: &crate::learn::train::TrainConfig,
     log: &mut BufWriter<File>,
     log_path: &std::path::Path,
@@ -204,7 +201,7 @@ fn train_and_save(
         },
         interrupted: interrupt_flag(),
     };
-    let outcome = match train(recording, &short_hash(bytes), config, &mut ctx) {
+    let outcome = match train(recording, &recording.hash, config, &mut ctx) {
         Err(crate::Error::Interrupted) => {
             bar.finish_and_clear();
             eprintln!(

@@ -33,6 +33,8 @@ use crate::error::{Error, Result};
 pub struct Recording {
     /// The file it was read from.
     pub path: PathBuf,
+    /// The file's [`short_hash`](crate::files::short_hash), of the bytes that were parsed.
+    pub hash: String,
     /// The configuration it was recorded with.
     pub info: RecordingInfo,
     /// The episodes, in order (at least one).
@@ -56,6 +58,7 @@ impl Recording {
         let (info, episodes) = parsed.map_err(|problem| Error::file(path, problem))?;
         Ok(Recording {
             path: path.to_path_buf(),
+            hash: crate::files::short_hash(&bytes),
             info,
             episodes,
         })
@@ -65,6 +68,7 @@ impl Recording {
     pub fn subset(&self, indices: impl IntoIterator<Item = usize>) -> Recording {
         Recording {
             path: self.path.clone(),
+            hash: self.hash.clone(),
             info: self.info.clone(),
             episodes: indices
                 .into_iter()

@@ -10,8 +10,9 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
-use super::{short_hash, Env, EnvName, EnvSpec, Reward, Step};
+use super::{Env, EnvName, EnvSpec, Reward, Step};
 use crate::error::Result;
+use crate::files::short_hash;
 use crate::sim::SimState;
 
 /// The LQG system's constants.

@@ -264,10 +264,3 @@ pub struct Geom {
     /// Rotation matrix, row-major.
     pub rotation: [f64; 9],
 }
-
-/// SHA-256 of some bytes, as 16 hex digits (64 bits; names a model or a file).
-pub fn short_hash(bytes: &[u8]) -> String {
-    use sha2::Digest;
-    let digest = sha2::Sha256::digest(bytes);
-    digest[..8].iter().map(|b| format!("{b:02x}")).collect()
-}

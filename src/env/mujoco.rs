@@ -10,8 +10,9 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 
-use super::{short_hash, Env, EnvName, EnvSpec, Reward, Step};
+use super::{Env, EnvName, EnvSpec, Reward, Step};
 use crate::error::{Error, Result};
+use crate::files::short_hash;
 use crate::sim::{Data, Model, SimState};
 
 /// Episode length in env steps.

@@ -14,7 +14,7 @@ use crate::data::eval::bias_removed;
 use crate::data::record::RecordConfig;
 use crate::data::RecordingInfo;
 use crate::env::noise::{NoiseConfig, NoiseDims};
-use crate::env::{short_hash, EnvName, Reward};
+use crate::env::{EnvName, Reward};
 use crate::error::Result;
 use crate::experiments::sweep::{record_expert, record_to, score, TestSets};
 use crate::learn::train::{train, TrainConfig};
@@ -248,8 +248,6 @@ fn run_act(
         )?,
     };
     let record_s = t.elapsed().as_secs_f64();
-    let data_hash =
-        short_hash(&std::fs::read(&train_path).map_err(|e| crate::Error::io(&train_path, e))?);
 
     // (name, policy, its hash, training seconds)
     let mut learned: Vec<(String, Box<dyn Policy>, String, f64)> = Vec::new();
@@ -269,10 +267,9 @@ fn run_act(
             tsls: Default::default(),
             model: None,
         };
-        let outcome = train(&data, &data_hash, &train_config, ctx)?;
+        let outcome = train(&data, &data.hash, &train_config, ctx)?;
         let path = dir.join(format!("{}.policy", algo.as_str()));
-        crate::policy::file::save(&path, &outcome.policy, &outcome.meta)?;
-        let hash = short_hash(&std::fs::read(&path).map_err(|e| crate::Error::io(&path, e))?);
+        let hash = crate::policy::file::save(&path, &outcome.policy, &outcome.meta)?;
         learned.push((
             algo.as_str().to_string(),
             Box::new(outcome.policy),

@@ -6,8 +6,9 @@ use std::path::{Path, PathBuf};
 
 use super::baselines::LqgExpert;
 use crate::env::lqg::LqgConfig;
-use crate::env::{short_hash, EnvName, EnvSpec};
+use crate::env::{EnvName, EnvSpec};
 use crate::error::{Error, Result};
+use crate::files::short_hash;
 use crate::policy::Policy;
 
 /// An expert ready to act, with what a recording says about it.

@@ -142,8 +142,9 @@ pub fn check_env(meta: &PolicyMeta, spec: &EnvSpec) -> Result<()> {
 
 /// Writes a policy and its metadata to `path`, atomically: into a temporary file next to
 /// it, flushed to disk, then renamed over `path`, so `path` is never half written.
-/// Checks first that the metadata describes the policy.
-pub fn save(path: &Path, policy: &NetPolicy, meta: &PolicyMeta) -> Result<()> {
+/// Checks first that the metadata describes the policy. Returns the written file's
+/// [`short_hash`](crate::files::short_hash).
+pub fn save(path: &Path, policy: &NetPolicy, meta: &PolicyMeta) -> Result<String> {
     check_meta_fits(meta, policy).map_err(|p| Error::file(path, p))?;
     let layers = policy.layers();
     tensors(policy, &layers, meta).write(path)

@@ -466,7 +466,7 @@ fn record_takes_a_shipped_expert_by_name() {
     let shipped = causil::policy::experts::SHIPPED
         .iter()
         .find(|s| s.name == "ant-tcn2");
-    let hash = causil::env::short_hash(shipped.unwrap().bytes);
+    let hash = causil::files::short_hash(shipped.unwrap().bytes);
     assert_eq!(recording.info.expert_hash, hash);
     let training = recording.info.expert_training.unwrap();
     assert!(training.starts_with("sac under TCN sigma 2"), "{training}");

@@ -264,6 +264,10 @@ fn the_same_seed_records_the_same_bytes() {
     let c = fs::read(record_lqg(&dir.path().join("c.mcap"), 3, 22)).unwrap();
     assert!(a == b, "two recordings with seed 21 differ");
     assert!(a != c, "seeds 21 and 22 recorded the same file");
+    // A recording read back carries the hash of the bytes it was parsed from.
+    let opened = Recording::open(dir.path().join("c.mcap")).unwrap();
+    assert_eq!(opened.hash, causil::files::short_hash(&c));
+    assert_ne!(opened.hash, causil::files::short_hash(&a));
 }
 
 /// The expert of the LQG system, which raises `flag` when asked for its `at`-th action.

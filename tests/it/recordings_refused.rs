@@ -203,10 +203,12 @@ fn foreign_and_inconsistent_recordings_are_refused_clearly() {
     // The copy itself reads back: the edits below are what breaks it.
     let copy = dir.path().join("copy.mcap");
     rewrite(&good, &copy, &Edit::default());
+    let copied = Recording::open(&copy).unwrap();
     assert_eq!(
-        Recording::open(&copy).unwrap(),
+        copied,
         Recording {
             path: copy.clone(),
+            hash: copied.hash.clone(),
             ..Recording::open(&good).unwrap()
         }
     );

@@ -173,8 +173,8 @@ struct Pipeline<'a> {
     setup: Setup,
     /// (sigma, its test sets).
     tests: Option<(String, TestSets)>,
-    /// ((sigma, seed), the largest training set, the hash of its file).
-    train: Option<((String, u64), Recording, String)>,
+    /// ((sigma, seed), the largest training set).
+    train: Option<((String, u64), Recording)>,
 }
 
 impl Pipeline<'_> {
@@ -277,7 +277,7 @@ impl Pipeline<'_> {
     /// Makes sure the largest training set of (`sigma`, `seed`) is loaded.
     fn load_train(&mut self, sigma: f64, seed: u64, hooks: &Hooks<'_>) -> Result<()> {
         let id = (sigma_text(sigma), seed);
-        if self.train.as_ref().is_some_and(|(s, _, _)| *s == id) {
+        if self.train.as_ref().is_some_and(|(s, _)| *s == id) {
             return Ok(());
         }
         self.train = None; // free the last one first
@@ -288,8 +288,7 @@ impl Pipeline<'_> {
         };
         let path = self.cache_path(&format!("train-seed{seed}"), &record.noise, record.seed);
         let recording = self.recording(&path, &record, hooks)?;
-        let bytes = fs::read(&path).map_err(|e| Error::io(&path, e))?;
-        self.train = Some((id, recording, short_hash(&bytes)));
+        self.train = Some((id, recording));
         Ok(())
     }
 
@@ -357,9 +356,9 @@ impl Pipeline<'_> {
         seed: u64,
         hooks: &Hooks<'_>,
     ) -> Result<(FitSummary, crate::policy::network::NetPolicy, f64)> {
-        let (_, recording, file_hash) = self.train.as_ref().expect("loaded by the caller");
+        let (_, recording) = self.train.as_ref().expect("loaded by the caller");
         let data = recording.subset(0..size.min(recording.episodes.len()));
-        let data_hash = short_hash(format!("{file_hash} first {size}").as_bytes());
+        let data_hash = short_hash(format!("{} first {size}", recording.hash).as_bytes());
         let config = self.config.learners.train_config(algo, seed);
         let stem = key.file_stem(&data_hash);
         let log_path = self.config.work_dir.join(format!("cells/{stem}.log.jsonl"));
@@ -376,8 +375,7 @@ impl Pipeline<'_> {
         }
         let policy_name = format!("cells/{stem}.policy");
         let policy_path = self.config.work_dir.join(&policy_name);
-        crate::policy::file::save(&policy_path, &outcome.policy, &outcome.meta)?;
-        let bytes = fs::read(&policy_path).map_err(|e| Error::io(&policy_path, e))?;
+        let policy_hash = crate::policy::file::save(&policy_path, &outcome.policy, &outcome.meta)?;
         let summary = FitSummary {
             config,
             stages: outcome.stages,
@@ -385,7 +383,7 @@ impl Pipeline<'_> {
             fresh_states: outcome.fresh_states,
             data_hash,
             policy: policy_name,
-            policy_hash: short_hash(&bytes),
+            policy_hash,
         };
         Ok((summary, outcome.policy, outcome.wall_s))
     }

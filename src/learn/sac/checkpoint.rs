@@ -109,7 +109,7 @@ impl Sac {
         let path = run_dir.join(CHECKPOINT);
         let json = serde_json::to_string(&state).map_err(|e| Error::file(&path, e.to_string()))?;
         out.meta(META_KEY, json);
-        out.write(&path)
+        out.write(&path).map(drop)
     }
 
     /// Whether `run_dir` holds a checkpoint (of this build or an older one).
