@@ -43,8 +43,13 @@ pub struct EvalArgs {
     #[command(flatten)]
     tcn: NoiseArgs,
     /// Recordings whose states measure the action error against the expert's clean actions.
+    /// Record them with a --seed of their own: one that shares episodes with the policy's
+    /// training data (the same seed) is warned about, or with --strict-test refused.
     #[arg(long)]
     test: Vec<PathBuf>,
+    /// Refuse a --test recording that shares episodes with the policy's training data.
+    #[arg(long)]
+    strict_test: bool,
     /// Seed of the evaluation episodes.
     #[arg(long, default_value_t = 12345)]
     seed: u64,
@@ -64,6 +69,10 @@ pub struct EvalArgs {
 struct ActionError {
     file: String,
     steps: usize,
+    /// How many of its episodes the policy was trained or validated on (absent where the
+    /// policy file does not say which episodes it was trained on).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    shared_with_training: Option<usize>,
     /// Of the raw outputs.
     mse: f64,
     /// Of the outputs clamped to the action box.
@@ -111,9 +120,29 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         .map(|file| {
             let recording = Recording::open(file)?;
             recording.check_env(env.spec())?;
-            Ok((file, recording))
+            let shared = meta.data_episodes.map(|e| recording.shared_with(&e));
+            Ok((file, recording, shared))
         })
         .collect::<crate::Result<Vec<_>>>()?;
+    for (file, recording, shared) in &tests {
+        let (Some(shared), Some(trained)) = (*shared, meta.data_episodes) else {
+            continue;
+        };
+        if shared > 0 {
+            let problem = format!(
+                "{}: {shared} of its {} episodes are episodes the policy was trained or \
+                 validated on (recorded with seed {}, as its training data): record the test \
+                 set with another --seed",
+                file.display(),
+                recording.episodes.len(),
+                trained.seed
+            );
+            if args.strict_test {
+                anyhow::bail!("{problem}");
+            }
+            eprintln!("warning: {problem}");
+        }
+    }
     // Each noise flag given over the noise of the policy's own training data (if its file
     // says; the defaults otherwise).
     let (tcn, flags, noise_from) = match meta.noise {
@@ -162,11 +191,12 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         record_policy(path, args.force, env.as_ref(), &policy, &name, tcn, &args)?;
     }
     let mut errors = Vec::new();
-    for (file, recording) in &tests {
+    for (file, recording, shared) in &tests {
         let error = action_error(&policy, recording, env.spec())?;
         errors.push(ActionError {
             file: file.display().to_string(),
             steps: recording.steps(),
+            shared_with_training: *shared,
             mse: error.raw,
             mse_clamped: error.clamped,
         });

@@ -25,8 +25,10 @@ use super::messages::{
     STATE_TOPIC, STEP_TOPIC, TOPICS,
 };
 use super::{Episode, RecordingInfo, FORMAT_VERSION};
+use crate::data::rollout::episode_seeds;
 use crate::env::EnvSpec;
 use crate::error::{Error, Result};
+use crate::policy::file::RecordedEpisodes;
 
 /// A recording read back and validated: complete, consistent episodes only.
 #[derive(Debug, Clone, PartialEq)]
@@ -75,6 +77,30 @@ impl Recording {
                 .map(|i| self.episodes[i].clone())
                 .collect(),
         }
+    }
+
+    /// Its episodes as those of one `record` run, if they are: episode k at index k with the
+    /// seeds `episode_seeds(info.seed, k)` (not a file written by other means).
+    pub fn recorded_episodes(&self) -> Option<RecordedEpisodes> {
+        let of_the_run = self.episodes.iter().enumerate().all(|(k, e)| {
+            e.index == k && (e.env_seed, e.noise_seed) == episode_seeds(self.info.seed, k as u64)
+        });
+        of_the_run.then_some(RecordedEpisodes {
+            seed: self.info.seed,
+            count: self.episodes.len(),
+        })
+    }
+
+    /// How many of its episodes are among `episodes` (the same reset and noise seeds: the
+    /// same initial state and noise draws).
+    pub fn shared_with(&self, episodes: &RecordedEpisodes) -> usize {
+        let theirs: std::collections::HashSet<(u64, u64)> = (0..episodes.count as u64)
+            .map(|k| episode_seeds(episodes.seed, k))
+            .collect();
+        self.episodes
+            .iter()
+            .filter(|e| theirs.contains(&(e.env_seed, e.noise_seed)))
+            .count()
     }
 
     /// Checks that this recording was made on `spec`'s environment (name, model hash and

@@ -242,6 +242,7 @@ pub fn train(
         serde_json::to_value(&stored).map_err(|e| Error::Invalid(e.to_string()))?,
     );
     meta.data_hash = Some(data_hash.to_string());
+    meta.data_episodes = recording.recorded_episodes();
     // The model the demonstrations came from, whichever model DoubIL resimulated with
     // (recorded_env has checked that the two agree).
     meta.model_hash = Some(recording.info.model_hash.clone());

@@ -56,6 +56,10 @@ pub struct PolicyMeta {
     pub algo: String,
     /// Hash of the training data, when it came from a recording.
     pub data_hash: Option<String>,
+    /// The training data's episodes, where they are those of one `record` run (so that
+    /// `eval --test` can tell a test set that shares them); absent in older files.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub data_episodes: Option<RecordedEpisodes>,
     /// Hash of the model the policy was trained on ([`EnvSpec::model_hash`]; absent in
     /// files written before it was stored). Evaluating on another model is refused.
     #[serde(default)]
@@ -91,6 +95,7 @@ impl PolicyMeta {
             activation: relu(),
             algo: algo.to_string(),
             data_hash: None,
+            data_episodes: None,
             model_hash: Some(spec.model_hash.clone()),
             interrupted: None,
             selection: None,
@@ -138,6 +143,16 @@ pub fn check_env(meta: &PolicyMeta, spec: &EnvSpec) -> Result<()> {
         )));
     }
     Ok(())
+}
+
+/// The episodes `0..count` of a `record` run with `seed`: episode k was recorded with the
+/// seeds `rollout::episode_seeds(seed, k)`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RecordedEpisodes {
+    /// The run's seed.
+    pub seed: u64,
+    /// How many episodes, from the first.
+    pub count: usize,
 }
 
 /// Writes a policy and its metadata to `path`, atomically: into a temporary file next to

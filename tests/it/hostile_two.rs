@@ -655,6 +655,64 @@ fn eval_reads_its_test_recordings_before_any_episode() {
 }
 
 #[test]
+fn eval_warns_about_a_test_set_that_shares_the_training_episodes_and_strict_refuses_it() {
+    let dir = tempfile::tempdir().unwrap();
+    // Trained on the 4 episodes of a run with record's default seed, 0.
+    let policy = lqg_policy(dir.path(), 1);
+    let test = |seed: &str| {
+        let path = dir.path().join(format!("test-{seed}.mcap"));
+        let out = run(&[
+            "record",
+            "--env",
+            "lqg",
+            "--episodes",
+            "6",
+            "--seed",
+            seed,
+            "-o",
+            path_str(&path),
+        ]);
+        assert_ok(&out);
+        path
+    };
+    let (leaky, own) = (test("0"), test("1"));
+    let eval = |file: &Path, strict: bool| {
+        let mut args = vec![
+            "eval",
+            "--policy",
+            path_str(&policy),
+            "--episodes",
+            "1",
+            "--test",
+            path_str(file),
+            "--json",
+        ];
+        if strict {
+            args.push("--strict-test");
+        }
+        run(&args)
+    };
+    let out = eval(&leaky, false);
+    assert_ok(&out);
+    let warning = stderr(&out);
+    assert!(
+        warning.contains("4 of its 6 episodes") && warning.contains("another --seed"),
+        "{warning}"
+    );
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(report["action_error"][0]["shared_with_training"], 4);
+    assert_fails(&eval(&leaky, true), 1, &["4 of its 6 episodes"]);
+    // A test set of its own seed passes, strict or not, without a word.
+    for strict in [false, true] {
+        let out = eval(&own, strict);
+        assert_ok(&out);
+        assert!(!stderr(&out).contains("warning"), "{}", stderr(&out));
+        let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        assert_eq!(report["action_error"][0]["shared_with_training"], 0);
+    }
+}
+
+#[test]
 fn config_from_uses_a_stored_model_path_only_when_it_is_the_recordings() {
     let dir = tempfile::tempdir().unwrap();
     let data = lqg_file(dir.path(), 4);
