@@ -95,8 +95,12 @@ struct RunArgs {
     #[arg(long, default_value = "0/1")]
     shard: Shard,
     /// Run at most this many cells, then stop (e.g. to fit a job's time limit).
-    #[arg(long)]
+    #[arg(long, value_parser = super::count(1, u64::MAX), conflicts_with = "plan")]
     max_cells: Option<usize>,
+    /// Only say how many of the shard's cells the results file holds and how many remain
+    /// (with --json, as JSON), and stop: nothing is recorded, trained or written.
+    #[arg(long)]
+    plan: bool,
     /// The expert: a shipped expert's name (a file of models/experts/ without `.policy`:
     /// half-cheetah, ant, ant-tcn2, lander) or a policy file [default: the env's shipped
     /// expert; the optimal controller for lqg]
@@ -203,7 +207,7 @@ fn run_cells(args: RunArgs) -> anyhow::Result<()> {
         expert: args.expert,
         work_dir: args.work_dir.unwrap_or(base.work_dir),
         shard: args.shard,
-        max_cells: args.max_cells,
+        max_cells: if args.plan { Some(0) } else { args.max_cells },
         ..base
     };
     config.validate()?;
@@ -211,6 +215,8 @@ fn run_cells(args: RunArgs) -> anyhow::Result<()> {
     let say = |line: String| bar.println(line);
     let current = RefCell::new(String::new());
     let event = |e: Event<'_>| match e {
+        // A plan alone is reported at the end.
+        Event::Plan(_) if args.plan => {}
         Event::Plan(plan) => {
             bar.set_length(plan.to_run as u64);
             say(format!(
@@ -268,6 +274,16 @@ fn run_cells(args: RunArgs) -> anyhow::Result<()> {
     bar.finish_and_clear();
     if args.json {
         print_json(&report)?;
+    } else if args.plan {
+        outln!(
+            "{} of the {} cells of shard {}/{} are in {}; {} remain",
+            report.plan.finished,
+            report.plan.in_shard,
+            config.shard.index,
+            config.shard.count,
+            results.display(),
+            report.remaining
+        );
     } else {
         outln!(
             "ran {} cells in {:.0} s ({} finished before, {} remain in this shard); results in {}",

@@ -21,5 +21,6 @@ mod optim;
 mod policy_file;
 mod recordings_refused;
 mod sac;
+mod slurm;
 mod sweep;
 mod train_inputs;

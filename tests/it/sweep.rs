@@ -220,6 +220,11 @@ fn a_sweep_stopped_by_a_cell_limit_resumes_to_the_same_cells() {
     let r = reference();
     let dir = scratch("cell-limit");
     let mut config = tiny(dir.path());
+    // A limit of 0 only plans: no results file, no work directory.
+    config.max_cells = Some(0);
+    let (plan, started) = run(&config);
+    assert_eq!((plan.ran, plan.remaining, started), (0, CELLS, 0));
+    assert!(!config.results.exists() && !config.work_dir.join("cells").exists());
     config.max_cells = Some(5);
     let (first, _) = run(&config);
     assert_eq!((first.ran, first.remaining), (5, CELLS - 5));

@@ -129,7 +129,8 @@ pub struct SweepConfig {
     pub work_dir: PathBuf,
     /// The slice of the cells to run.
     pub shard: Shard,
-    /// Run at most this many cells, then stop (`None`: all).
+    /// Run at most this many cells, then stop (`None`: all; 0: only report the plan,
+    /// touching no file).
     pub max_cells: Option<usize>,
 }
 
@@ -209,9 +210,6 @@ impl SweepConfig {
                 "shard {}/{} is not one of 0..{}",
                 self.shard.index, self.shard.count, self.shard.count
             ));
-        }
-        if self.max_cells == Some(0) {
-            return bad("max-cells must be at least 1".into());
         }
         // Per sigma, the expert's cell and one per seed, size and learner.
         let grid = self

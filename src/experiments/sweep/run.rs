@@ -65,14 +65,18 @@ pub struct SweepReport {
 }
 
 /// Runs the cells of `config.shard` that the results file lacks, appending a row after
-/// each. Stops early after `max_cells` cells or when a flag of `hooks` says so (the report
-/// says which). Refuses a results file whose rows for these cells were made with another
+/// each. Stops early after `max_cells` cells (0: after the plan, having written nothing) or
+/// when a flag of `hooks` says so (the report says which). Refuses a results file whose rows for these cells were made with another
 /// setup.
 pub fn run(config: &SweepConfig, hooks: &Hooks<'_>) -> Result<SweepReport> {
     let start = Instant::now();
     config.validate()?;
-    // Held to the end: a second sweep on this results file would run the same cells.
-    let _lock = lock_results(&config.results)?;
+    // Held to the end: a second sweep on this results file would run the same cells. A
+    // plan only reads it.
+    let plan_only = config.max_cells == Some(0);
+    let _lock = (!plan_only)
+        .then(|| lock_results(&config.results))
+        .transpose()?;
     let env = config.env.make(None)?;
     let expert = crate::policy::experts::load(env.spec(), config.expert.as_deref())?;
     let setup = Setup {
@@ -116,6 +120,15 @@ pub fn run(config: &SweepConfig, hooks: &Hooks<'_>) -> Result<SweepReport> {
         to_run: config.max_cells.map_or(todo.len(), |m| m.min(todo.len())),
     };
     (hooks.event)(Event::Plan(&plan));
+    if plan_only {
+        return Ok(SweepReport {
+            plan,
+            ran: 0,
+            remaining: todo.len(),
+            interrupted: false,
+            wall_s: start.elapsed().as_secs_f64(),
+        });
+    }
     if let Some(torn) = &torn {
         (hooks.event)(Event::Note(&format!(
             "dropping the incomplete line {} of {} (a sweep killed while writing it)",
