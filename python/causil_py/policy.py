@@ -58,6 +58,12 @@ class Policy:
         self.act_offset = act_offset
         self.act_scale = act_scale
 
+    def __repr__(self) -> str:
+        """What it is and its shape, not the weights."""
+        widths = [self.obs_dim] + [w.shape[0] for w, _ in self.layers]
+        return (f"Policy(env={self.meta.get('env')!r}, algo={self.meta.get('algo')!r}, "
+                f"layers={' -> '.join(map(str, widths))}, output={self.output!r})")
+
     @property
     def obs_dim(self) -> int:
         """The observation length (the first layer's input width)."""

@@ -91,6 +91,14 @@ class Episode:
         """The number of steps T."""
         return len(self.obs)
 
+    def __repr__(self) -> str:
+        """Counts and shapes, not the numbers (a notebook shows this)."""
+        ending = "terminated" if self.terminated.any() else (
+            "truncated" if self.truncated.any() else "open")
+        return (f"Episode(index={self.index}, steps={len(self)}, "
+                f"obs={self.obs.shape}, actions={self.actions.shape}, "
+                f"return={self.ret:.4g}, {ending})")
+
     @property
     def ret(self) -> float:
         """The episode's return, as its ``/episode`` message states it."""
@@ -115,6 +123,15 @@ class Recording:
     def steps(self) -> int:
         """The number of steps over all episodes."""
         return sum(len(e) for e in self.episodes)
+
+    def __repr__(self) -> str:
+        """Counts and the recording's setting, not the numbers (a notebook shows this)."""
+        info = self.info
+        noise = info.get("noise", {})
+        return (f"Recording({self.path!r}, env={info.get('env')!r}, "
+                f"episodes={len(self.episodes)}, steps={self.steps}, "
+                f"obs_dim={info.get('obs_dim')}, act_dim={info.get('act_dim')}, "
+                f"sigma={noise.get('sigma')}, seed={info.get('seed')})")
 
 
 def load_recording(path) -> Recording:

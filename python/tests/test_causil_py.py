@@ -175,6 +175,21 @@ class _Checks:
             self.assertEqual(s["ctrl"].shape[1], act_dim)
             self.assertEqual(s["qvel"].shape, s["qacc_warmstart"].shape)
 
+    def test_reprs_are_short_and_say_what_is_held(self):
+        text = repr(self.rec)
+        self.assertLess(len(text), 300, text)
+        for part in (f"episodes={len(self.rec.episodes)}", f"steps={self.rec.steps}",
+                     f"env={self.env!r}"):
+            self.assertIn(part, text)
+        e = self.rec.episodes[0]
+        text = repr(e)
+        self.assertLess(len(text), 200, text)
+        self.assertIn(f"steps={len(e)}", text)
+        self.assertIn(str(e.obs.shape), text)
+        text = repr(load_policy(self.policy_path))
+        self.assertLess(len(text), 200, text)
+        self.assertIn("algo='bc'", text)
+
     def test_obs_with_final(self):
         if not self.has_final:
             self.skipTest("the recordings causil writes have no final_obs yet")
