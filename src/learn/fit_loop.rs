@@ -117,7 +117,9 @@ pub struct FitReport {
 pub struct FitContext<'a> {
     /// JSON-lines training log (one object per validation).
     pub log: Option<&'a mut dyn Write>,
-    /// Called after every validation with (stage, step, total steps, validation).
+    /// Called with (stage, step, the stage's total steps, validation) at the stage's start
+    /// (step 0, the untrained network), after every validation and after every budget of a
+    /// ladder.
     pub progress: &'a dyn Fn(&str, usize, usize, &Validation),
     /// Set by a Ctrl-C handler; the fit stops at the next step and keeps its best weights.
     pub interrupted: &'a AtomicBool,
@@ -209,6 +211,8 @@ pub(crate) fn fit(
     // The untrained network is no candidate: the first validation replaces it (on a few
     // noisy episodes it can score better than any trained one, and would be returned).
     let mut best = (validate(learner).0, 0usize, learner.policy().export());
+    // Each stage's progress starts at its own step 0 and budget.
+    (ctx.progress)(stage, 0, config.steps, &best.0);
     let mut best_bc = f64::INFINITY;
     let mut since_best = 0;
     // The training loss summed since the last validation, and over how many steps.
@@ -256,6 +260,7 @@ pub(crate) fn fit(
                     candidate_epochs: Some(ladder.epochs(steps)),
                     elapsed_s: start.elapsed().as_secs_f64(),
                 })?;
+                (ctx.progress)(stage, steps, config.steps, &val);
                 let finite = val.objective.is_finite() && val.bc_mse.is_finite();
                 if finite {
                     ladder.record(steps, val, rows, tail);
@@ -371,8 +376,7 @@ mod tests {
         }
     }
 
-    #[test]
-    fn the_logged_training_loss_is_the_mean_over_each_interval_the_last_shorter_one_too() {
+    fn constant(loss: f64) -> (tch::nn::VarStore, Constant) {
         let vs = tch::nn::VarStore::new(tch::Device::Cpu);
         let pi = Mlp::new(&vs.root(), 1, 1, &NetConfig::default()).unwrap();
         let normalizer = Normalizer {
@@ -380,7 +384,44 @@ mod tests {
             std: vec![1.0],
         };
         let val = Rows::new(&[0.0; 4], &[0.0; 4], &[0.0; 4], 4, &normalizer);
-        let mut learner = Constant { pi, val, loss: 2.0 };
+        (vs, Constant { pi, val, loss })
+    }
+
+    #[test]
+    fn progress_names_the_stages_own_budget_from_step_0_to_where_its_ladder_stopped() {
+        let (_vs, mut learner) = constant(1.0);
+        // 100 rows in batches of 10: budgets of 10, 20, 40, ... steps; a flat objective
+        // keeps the first and settles after the fifth (160 steps), long before the first
+        // validation of the interval (1000).
+        let config = FitConfig {
+            steps: 5000,
+            batch: 10,
+            val_every: 1000,
+            ..FitConfig::default()
+        };
+        let calls = std::cell::RefCell::new(Vec::new());
+        let progress = |stage: &str, step: usize, total: usize, _: &Validation| {
+            calls.borrow_mut().push((stage.to_string(), step, total));
+        };
+        let report = {
+            let never = AtomicBool::new(false);
+            let mut ctx = FitContext {
+                log: None,
+                progress: &progress,
+                interrupted: &never,
+            };
+            fit(&mut learner, 100, &config, Select::Path, "stage", &mut ctx).unwrap()
+        };
+        let calls = calls.borrow().clone();
+        assert_eq!(calls[0], ("stage".to_string(), 0, 5000));
+        assert!(calls.iter().all(|(s, _, t)| s == "stage" && *t == 5000));
+        assert_eq!(calls.last().unwrap().1, report.steps, "{calls:?}");
+        assert!(report.steps < 1000, "{}", report.steps);
+    }
+
+    #[test]
+    fn the_logged_training_loss_is_the_mean_over_each_interval_the_last_shorter_one_too() {
+        let (_vs, mut learner) = constant(2.0);
         let config = FitConfig {
             steps: 25,
             batch: 4,
