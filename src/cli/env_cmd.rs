@@ -85,7 +85,7 @@ pub enum BenchCommand {
 #[derive(Args)]
 pub struct RecordBenchArgs {
     /// Robots to measure.
-    #[arg(long, value_enum, num_args = 1.., default_values_t = [EnvName::HalfCheetah, EnvName::Ant])]
+    #[arg(long, value_enum, num_args = 1.., value_delimiter = ',', default_values_t = [EnvName::HalfCheetah, EnvName::Ant])]
     env: Vec<EnvName>,
     /// Episodes per measurement round.
     #[arg(long, default_value_t = 4, value_parser = super::at_least_one())]
@@ -98,7 +98,7 @@ pub struct RecordBenchArgs {
 #[derive(Args)]
 pub struct EvalBenchArgs {
     /// Robots to measure.
-    #[arg(long, value_enum, num_args = 1.., default_values_t = [EnvName::HalfCheetah, EnvName::Ant])]
+    #[arg(long, value_enum, num_args = 1.., value_delimiter = ',', default_values_t = [EnvName::HalfCheetah, EnvName::Ant])]
     env: Vec<EnvName>,
     /// Episodes per measurement round (at most 64 run in lockstep).
     #[arg(long, default_value_t = 16, value_parser = super::at_least_one())]
@@ -134,7 +134,7 @@ pub struct TrainBenchArgs {
 #[derive(Args)]
 pub struct SimBenchArgs {
     /// Robots to measure.
-    #[arg(long, value_enum, num_args = 1.., default_values_t = [EnvName::HalfCheetah, EnvName::Ant, EnvName::Lander])]
+    #[arg(long, value_enum, num_args = 1.., value_delimiter = ',', default_values_t = [EnvName::HalfCheetah, EnvName::Ant, EnvName::Lander])]
     env: Vec<EnvName>,
     /// Env steps per measurement round.
     #[arg(long, default_value_t = 5000)]

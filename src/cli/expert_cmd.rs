@@ -39,7 +39,7 @@ pub struct ProfileArgs {
     #[arg(long, num_args = 1..)]
     expert: Vec<PathBuf>,
     /// Noise scales to run at (0: noiseless).
-    #[arg(long, value_delimiter = ',', default_value = "0,0.5,1,2,3")]
+    #[arg(long, num_args = 1.., value_delimiter = ',', default_value = "0,0.5,1,2,3")]
     sigmas: Vec<f64>,
     /// Episodes per expert and noise scale.
     #[arg(long, default_value_t = 100, value_parser = super::at_least_one())]

@@ -17,9 +17,9 @@ use crate::analysis::plot::{ImageFormat, LinePlot, Series};
 /// (discrete Lyapunov equation).
 #[derive(Args)]
 pub struct KappaArgs {
-    /// Horizons H: an inclusive range `1..10`, a list `1,2,5`, or both `1..3,8`.
-    #[arg(long, alias = "horizon", default_value = "1..10", value_parser = horizons)]
-    horizons: Horizons,
+    /// Horizons H: an inclusive range `1..10`, a list `1 2 5` (or `1,2,5`), or both `1..3 8`.
+    #[arg(long, alias = "horizon", num_args = 1.., value_delimiter = ',', default_value = "1..10", value_parser = horizons)]
+    horizons: Vec<String>,
     /// Rollouts per horizon (at most 1000000).
     #[arg(long, default_value_t = KappaConfig::default().rollouts, value_parser = super::count(1, 1_000_000))]
     rollouts: usize,
@@ -46,13 +46,11 @@ pub struct KappaArgs {
     force: bool,
 }
 
-/// The parsed `--horizons` list (a newtype, so clap takes it as one value).
-#[derive(Clone)]
-struct Horizons(Vec<usize>);
-
-fn horizons(text: &str) -> Result<Horizons, String> {
+/// One item of `--horizons` (a number or a range), checked as it is parsed; the items
+/// are parsed together, for horizons listed twice, by [`run`].
+fn horizons(text: &str) -> Result<String, String> {
     parse_horizons(text)
-        .map(Horizons)
+        .map(|_| text.to_string())
         .map_err(|e| e.to_string())
 }
 
@@ -84,7 +82,7 @@ pub fn run(args: KappaArgs) -> anyhow::Result<()> {
         ImageFormat::from_path(path)?;
         crate::files::check_output(path, args.force)?;
     }
-    let horizons = &args.horizons.0;
+    let horizons = &parse_horizons(&args.horizons.join(","))?;
     let rows = kappa(&config, horizons)?
         .into_iter()
         .map(|row| {

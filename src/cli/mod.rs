@@ -393,6 +393,58 @@ mod tests {
         sac: crate::learn::sac::SacConfig,
     }
 
+    /// Every flag of every command that takes several values takes them both ways,
+    /// `--sizes 10 20` and `--sizes 10,20`, except lists of files (a file name may hold a
+    /// comma) and fixed-length pairs.
+    #[test]
+    fn every_list_flag_takes_its_values_spaced_or_comma_separated() {
+        use clap::CommandFactory;
+        fn walk(command: &clap::Command, path: String, bad: &mut Vec<String>) {
+            for arg in command.get_arguments() {
+                let many = arg.get_num_args().is_some_and(|n| n.max_values() > 1);
+                let listed = arg.get_value_delimiter() == Some(',');
+                let files = matches!(
+                    arg.get_value_hint(),
+                    clap::ValueHint::FilePath | clap::ValueHint::AnyPath
+                ) || arg.is_positional();
+                if (many || listed) && !files && !(many && listed) {
+                    bad.push(format!("{path} --{}", arg.get_id()));
+                }
+            }
+            for sub in command.get_subcommands() {
+                walk(sub, format!("{path} {}", sub.get_name()), bad);
+            }
+        }
+        let mut bad = Vec::new();
+        walk(&super::Cli::command(), "causil".into(), &mut bad);
+        assert!(bad.is_empty(), "list flags of one spelling only: {bad:?}");
+        // Both spellings parse to the same list, and a range where a list of horizons is
+        // asked for.
+        let parsed = |args: &[&str], id: &str| -> Vec<usize> {
+            let mut all = vec!["causil", "sweep", "--env", "lqg", "--results", "r.jsonl"];
+            all.extend(args);
+            let matches = super::Cli::command().try_get_matches_from(all).unwrap();
+            let (_, sweep) = matches.subcommand().unwrap();
+            sweep.get_many::<usize>(id).unwrap().copied().collect()
+        };
+        assert_eq!(parsed(&["--sizes", "10", "20"], "sizes"), [10, 20]);
+        assert_eq!(parsed(&["--sizes", "10,20"], "sizes"), [10, 20]);
+        assert_eq!(parsed(&["--hidden", "8", "4"], "hidden"), [8, 4]);
+        assert_eq!(parsed(&["--hidden", "8,4"], "hidden"), [8, 4]);
+        let horizons = |items: &[&str]| -> Vec<String> {
+            let mut all = vec!["causil", "kappa", "--horizons"];
+            all.extend(items);
+            let matches = super::Cli::command().try_get_matches_from(all).unwrap();
+            let (_, kappa) = matches.subcommand().unwrap();
+            kappa
+                .get_many::<String>("horizons")
+                .unwrap()
+                .cloned()
+                .collect()
+        };
+        assert_eq!(horizons(&["1..3", "8"]), horizons(&["1..3,8"]));
+    }
+
     /// `Default` is taken from the clap attributes (what `train` and `sweep` parse): it
     /// must build for every config, and give the settings the docs state.
     #[test]

@@ -61,17 +61,17 @@ struct RunArgs {
     #[arg(long, value_enum, required = true)]
     env: Option<EnvName>,
     /// Training set sizes in episodes [default: 10 20 30 40 50].
-    #[arg(long, num_args = 1..)]
+    #[arg(long, num_args = 1.., value_delimiter = ',')]
     sizes: Vec<usize>,
     /// Number of dataset seeds (0, 1, ...) [default: 4].
     #[arg(long)]
     seeds: Option<usize>,
     /// The learners to train in each cell [default: bc doubil residuil 2sls oracle; the
     /// unconfounded reference is opt-in].
-    #[arg(long, value_enum, num_args = 1..)]
+    #[arg(long, value_enum, num_args = 1.., value_delimiter = ',')]
     algos: Vec<crate::learn::Algo>,
     /// Noise scales sigma [default: 3 for half-cheetah, 2 for ant, 0.5 for lander, 1 for lqg].
-    #[arg(long, num_args = 1..)]
+    #[arg(long, num_args = 1.., value_delimiter = ',')]
     sigma: Vec<f64>,
     #[command(flatten)]
     noise: super::NoiseShapeArgs,

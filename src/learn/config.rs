@@ -33,7 +33,7 @@ pub struct FitConfig {
     #[arg(long, default_value_t = 0.0)]
     pub clip_grad: f64,
     /// Hidden layer widths of the policy (empty with --linear).
-    #[arg(long, value_delimiter = ',', default_value = "256,256")]
+    #[arg(long, num_args = 1.., value_delimiter = ',', default_value = "256,256")]
     pub hidden: Vec<usize>,
     /// A linear policy (no hidden layers), for exact comparisons on the LQG system.
     #[arg(long)]

@@ -82,7 +82,7 @@ pub struct SacConfig {
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Hidden layer widths of the actor and of each critic.
-    #[arg(long, value_delimiter = ',', default_value = "256,256")]
+    #[arg(long, num_args = 1.., value_delimiter = ',', default_value = "256,256")]
     pub hidden: Vec<usize>,
     /// Adam learning rate of the actor, the critics and the temperature.
     #[arg(long, default_value_t = 3e-4)]
