@@ -19,22 +19,35 @@ use crate::sim::Data;
 /// Rounds per measurement (interleaved, the median is kept).
 const ROUNDS: usize = 5;
 
-/// Items per second of `a` and of `b`: each the median of `ROUNDS` measurements, taken
-/// alternately so that drifts in machine load hit both alike. Each closure returns the
-/// items it processed and the time they took.
+/// A measured piece of work: it returns the items it processed and the time they took.
+type Round<'a> = &'a mut dyn FnMut() -> Result<(usize, Duration)>;
+
+/// Items per second of each round: each the median of `ROUNDS` measurements, taken in
+/// turn so that drifts in machine load hit all alike.
+fn interleaved_all(rounds: &mut [Round<'_>]) -> Result<Vec<f64>> {
+    let rate = |(items, elapsed): (usize, Duration)| items as f64 / elapsed.as_secs_f64();
+    let mut rates = vec![Vec::new(); rounds.len()];
+    for _ in 0..ROUNDS {
+        for (round, rates) in rounds.iter_mut().zip(&mut rates) {
+            rates.push(rate(round()?));
+        }
+    }
+    Ok(rates
+        .into_iter()
+        .map(|mut r| {
+            r.sort_by(f64::total_cmp);
+            r[ROUNDS / 2]
+        })
+        .collect())
+}
+
+/// Items per second of `a` and of `b` ([`interleaved_all`] of the two).
 pub fn interleaved(
     mut a: impl FnMut() -> Result<(usize, Duration)>,
     mut b: impl FnMut() -> Result<(usize, Duration)>,
 ) -> Result<(f64, f64)> {
-    let rate = |(items, elapsed): (usize, Duration)| items as f64 / elapsed.as_secs_f64();
-    let (mut ra, mut rb) = (Vec::new(), Vec::new());
-    for _ in 0..ROUNDS {
-        ra.push(rate(a()?));
-        rb.push(rate(b()?));
-    }
-    ra.sort_by(f64::total_cmp);
-    rb.sort_by(f64::total_cmp);
-    Ok((ra[ROUNDS / 2], rb[ROUNDS / 2]))
+    let rates = interleaved_all(&mut [&mut a, &mut b])?;
+    Ok((rates[0], rates[1]))
 }
 
 /// Env throughput against the bare physics loop on the same model.
@@ -210,13 +223,11 @@ pub fn eval(name: EnvName, episodes: usize) -> Result<EvalBench> {
             .collect::<Result<Vec<_>>>()?;
         Ok((steps(&serial), start.elapsed()))
     };
-    let (eval_steps_per_s, serial_steps_per_s) = interleaved(&mut eval_round, &mut serial_round)?;
     let mut bare = env.fork()?;
     let actions = action_table(spec.max_steps, spec.act_dim);
-    let (bare_steps_per_s, _) = interleaved(
-        || bare_env_loop(bare.as_mut(), episodes, &actions),
-        &mut serial_round,
-    )?;
+    let mut bare_round = || bare_env_loop(bare.as_mut(), episodes, &actions);
+    let rates = interleaved_all(&mut [&mut eval_round, &mut serial_round, &mut bare_round])?;
+    let (eval_steps_per_s, serial_steps_per_s, bare_steps_per_s) = (rates[0], rates[1], rates[2]);
     let identical = batched.len() == serial.len()
         && batched
             .iter()
