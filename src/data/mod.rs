@@ -8,6 +8,7 @@
 
 mod dataset;
 pub mod eval;
+mod mcap_parse;
 mod messages;
 mod reader;
 pub mod record;
