@@ -103,7 +103,7 @@ struct TcnReport {
 }
 
 pub fn run(args: EvalArgs) -> anyhow::Result<()> {
-    let (policy, meta) = crate::policy::file::load(&args.policy)?;
+    let (policy, meta, policy_hash) = crate::policy::file::load_hashed(&args.policy)?;
     let env = meta.env.make(args.model.as_deref())?;
     crate::policy::file::check_env(&meta, env.spec())?;
     if let Some(path) = &args.record_to {
@@ -188,7 +188,15 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         NoiseMode::None => None,
     };
     if let Some(path) = &args.record_to {
-        record_policy(path, args.force, env.as_ref(), &policy, &name, tcn, &args)?;
+        record_policy(
+            path,
+            args.force,
+            env.as_ref(),
+            &policy,
+            &policy_hash,
+            tcn,
+            &args,
+        )?;
     }
     let mut errors = Vec::new();
     for (file, recording, shared) in &tests {
@@ -242,25 +250,25 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Records `args.episodes` episodes of the policy under `noise` into `path`, with the
-/// scene topic.
+/// Records `args.episodes` episodes of the policy (the file `args.policy`, whose hash is
+/// `policy_hash`) under `noise` into `path`, with the scene topic.
 fn record_policy(
     path: &std::path::Path,
     force: bool,
     env: &dyn crate::env::Env,
     policy: &crate::policy::network::NetPolicy,
-    name: &str,
+    policy_hash: &str,
     noise: NoiseConfig,
     args: &EvalArgs,
 ) -> anyhow::Result<()> {
-    let bytes = std::fs::read(&args.policy).map_err(|e| crate::Error::io(&args.policy, e))?;
+    let name = args.policy.display().to_string();
     let info = crate::data::RecordingInfo {
         scene: true,
         ..crate::data::RecordingInfo::new(
             env.spec(),
             noise,
             name,
-            crate::files::short_hash(&bytes),
+            policy_hash.to_string(),
             args.seed,
         )
     };

@@ -228,10 +228,14 @@ fn tensors<'a>(policy: &NetPolicy, layers: &'a [Layer], meta: &PolicyMeta) -> Te
 /// contiguous and do not overlap, and that every number is finite. Every problem is an
 /// [`Error::File`] naming the file.
 pub fn load(path: &Path) -> Result<(NetPolicy, PolicyMeta)> {
-    from_bytes(
-        path,
-        &crate::files::read_input(path, MAX_FILE_LEN, "a policy file")?,
-    )
+    load_hashed(path).map(|(policy, meta, _)| (policy, meta))
+}
+
+/// [`load`], with the file's [`short_hash`](crate::files::short_hash) of the bytes read.
+pub fn load_hashed(path: &Path) -> Result<(NetPolicy, PolicyMeta, String)> {
+    let bytes = crate::files::read_input(path, MAX_FILE_LEN, "a policy file")?;
+    let (policy, meta) = from_bytes(path, &bytes)?;
+    Ok((policy, meta, crate::files::short_hash(&bytes)))
 }
 
 /// Parses a policy file's bytes, checked as [`load`] checks them; errors name `path`.

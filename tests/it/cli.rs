@@ -405,6 +405,11 @@ fn eval_json_names_its_noise_and_every_episode() {
     assert_eq!(recording.info.noise.sigma, 2.0);
     assert_eq!(recording.episodes.len(), 3);
     assert_eq!(recording.info.expert, policy.display().to_string());
+    let policy_bytes = std::fs::read(&policy).unwrap();
+    assert_eq!(
+        recording.info.expert_hash,
+        causil::files::short_hash(&policy_bytes)
+    );
 }
 
 /// A binary moved away from the source tree (as `cargo install` leaves it) still has its
