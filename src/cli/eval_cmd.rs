@@ -120,29 +120,26 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         .map(|file| {
             let recording = Recording::open(file)?;
             recording.check_env(env.spec())?;
-            let shared = meta.data_episodes.map(|e| recording.shared_with(&e));
-            Ok((file, recording, shared))
-        })
-        .collect::<crate::Result<Vec<_>>>()?;
-    for (file, recording, shared) in &tests {
-        let (Some(shared), Some(trained)) = (*shared, meta.data_episodes) else {
-            continue;
-        };
-        if shared > 0 {
-            let problem = format!(
-                "{}: {shared} of its {} episodes are episodes the policy was trained or \
-                 validated on (recorded with seed {}, as its training data): record the test \
-                 set with another --seed",
-                file.display(),
-                recording.episodes.len(),
-                trained.seed
-            );
-            if args.strict_test {
-                anyhow::bail!("{problem}");
+            // Episodes the policy was trained on, where its file says which.
+            let shared = meta
+                .data_episodes
+                .map(|trained| (recording.shared_with(&trained), trained.seed));
+            if let Some((n, seed)) = shared.filter(|&(n, _)| n > 0) {
+                let problem = format!(
+                    "{}: {n} of its {} episodes are episodes the policy was trained or \
+                     validated on (recorded with seed {seed}, as its training data): record \
+                     the test set with another --seed",
+                    file.display(),
+                    recording.episodes.len(),
+                );
+                if args.strict_test {
+                    anyhow::bail!("{problem}");
+                }
+                eprintln!("warning: {problem}");
             }
-            eprintln!("warning: {problem}");
-        }
-    }
+            Ok((file, recording, shared.map(|(n, _)| n)))
+        })
+        .collect::<anyhow::Result<Vec<_>>>()?;
     // Each noise flag given over the noise of the policy's own training data (if its file
     // says; the defaults otherwise).
     let (tcn, flags, noise_from) = match meta.noise {
