@@ -38,6 +38,7 @@ class Policy:
         output: "identity" or "tanh", the last layer's activation.
         act_offset, act_scale: (act_dim,) float64, or None when the file has no action
             scale.
+        path: the file it was read from (None for a policy built by hand).
     """
 
     def __init__(
@@ -49,6 +50,7 @@ class Policy:
         output: str,
         act_offset: Optional[np.ndarray] = None,
         act_scale: Optional[np.ndarray] = None,
+        path: Optional[str] = None,
     ):
         self.meta = meta
         self.layers = layers
@@ -57,6 +59,7 @@ class Policy:
         self.output = output
         self.act_offset = act_offset
         self.act_scale = act_scale
+        self.path = path
 
     def __repr__(self) -> str:
         """What it is and its shape, not the weights."""
@@ -203,4 +206,4 @@ def load_policy(path) -> Policy:
         raise problem("act_offset and act_scale come together; the file has one")
     if tensors:
         raise problem(f"unexpected tensor {sorted(tensors)[0]}")
-    return Policy(meta, layers, obs_mean, obs_std, output, act_offset, act_scale)
+    return Policy(meta, layers, obs_mean, obs_std, output, act_offset, act_scale, path)

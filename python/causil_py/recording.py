@@ -124,6 +124,21 @@ class Recording:
         """The number of steps over all episodes."""
         return sum(len(e) for e in self.episodes)
 
+    @property
+    def observation_space(self):
+        """The observations' ``gymnasium.spaces.Box`` (needs gymnasium)."""
+        from .export import observation_space
+
+        return observation_space(self)
+
+    @property
+    def action_space(self):
+        """The actions' ``gymnasium.spaces.Box``, the recording's action box (needs
+        gymnasium)."""
+        from .export import action_space
+
+        return action_space(self)
+
     def __repr__(self) -> str:
         """Counts and the recording's setting, not the numbers (a notebook shows this)."""
         info = self.info
@@ -411,8 +426,11 @@ def _check_state_sizes(first: Episode, episode: Episode):
 def to_transitions(recording: Recording, expert_actions: bool = False) -> dict:
     """The recording as flat transitions, one row per step over all episodes.
 
-    This is the layout of the ``imitation`` library's ``Transitions`` (and of Minari's
-    flattened datasets): ``imitation.data.types.Transitions(**t, infos=...)`` takes it.
+    This is the layout of the ``imitation`` library's ``Transitions``:
+    ``imitation.data.types.Transitions(**t, infos=...)`` takes it. ``dones`` marks each
+    episode's end, whether it terminated or was truncated at the step limit (the layout
+    has one flag): where the difference matters (bootstrapping a value), use
+    :func:`causil_py.to_trajectories` (``terminal``) or :func:`causil_py.to_minari`.
 
     Args:
         recording: from :func:`load_recording`.

@@ -86,7 +86,7 @@ pub fn run(args: DetectArgs) -> anyhow::Result<()> {
         report.p_value,
         report.agreement
     );
-    let names = recording.info.env.make(None)?.spec().obs_names.clone();
+    let names = &recording.info.obs_names;
     for r in &report.regions {
         outln!(
             "  largest where obs[{}] ({}) in [{:.3}, {:.3}]: {:.2}x the mean gap",

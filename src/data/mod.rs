@@ -68,6 +68,17 @@ pub struct RecordingInfo {
     /// What each action number drives.
     #[serde(default)]
     pub act_names: Vec<String>,
+    /// The action box's lower bounds (act_dim; empty in older files, and where the box is
+    /// unbounded).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub act_low: Vec<f64>,
+    /// The action box's upper bounds (act_dim; empty where `act_low` is).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub act_high: Vec<f64>,
+    /// Where a recording made outside causil came from, e.g. "gymnasium HalfCheetah-v5
+    /// (mujoco 3.2.7), recorded by causil_py"; absent in causil's own recordings.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub source: Option<String>,
     /// The causil version that wrote the file.
     pub tool_version: String,
 }
@@ -97,6 +108,9 @@ impl RecordingInfo {
             scene: false,
             obs_names: spec.obs_names.clone(),
             act_names: spec.act_names.clone(),
+            act_low: spec.act_low.clone(),
+            act_high: spec.act_high.clone(),
+            source: None,
             tool_version: env!("CARGO_PKG_VERSION").to_string(),
         }
     }
@@ -123,7 +137,22 @@ impl RecordingInfo {
                 self.dt
             ));
         }
-        let (obs_dim, act_dim) = self.env.dims();
+        let boxed = self.act_low.len() == self.act_dim && self.act_high.len() == self.act_dim;
+        let ordered = self
+            .act_low
+            .iter()
+            .zip(&self.act_high)
+            .all(|(lo, hi)| lo <= hi);
+        if !(self.act_low.is_empty() && self.act_high.is_empty() || boxed && ordered) {
+            return Err(format!(
+                "the recording info's action box (act_low {:?}, act_high {:?}) is not {} \
+                 ordered pairs of bounds",
+                self.act_low, self.act_high, self.act_dim
+            ));
+        }
+        let Some((obs_dim, act_dim)) = self.env.dims() else {
+            return self.noise.validate().map_err(|e| e.to_string());
+        };
         if (self.obs_dim, self.act_dim) != (obs_dim, act_dim) {
             return Err(format!(
                 "the recording info has obs_dim {} and act_dim {}, but the {} has {obs_dim} and \

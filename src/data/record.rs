@@ -180,6 +180,9 @@ pub struct Summary {
     pub env: EnvName,
     /// Its model hash.
     pub model_hash: String,
+    /// Where a recording made outside causil came from.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub source: Option<String>,
     /// The expert that acted.
     pub expert: String,
     /// Hash of the expert's file.
@@ -216,6 +219,7 @@ pub fn summary(recording: &Recording) -> Summary {
     Summary {
         env: info.env,
         model_hash: info.model_hash.clone(),
+        source: info.source.clone(),
         expert: info.expert.clone(),
         expert_hash: info.expert_hash.clone(),
         expert_training: info.expert_training.clone(),
@@ -239,6 +243,9 @@ impl fmt::Display for Summary {
         let r = &self.ret;
         let m = &self.reward_means;
         writeln!(f, "env       {} (model {})", self.env, self.model_hash)?;
+        if let Some(source) = &self.source {
+            writeln!(f, "source    {source}")?;
+        }
         writeln!(f, "expert    {} ({})", self.expert, self.expert_hash)?;
         if let Some(training) = &self.expert_training {
             writeln!(f, "          trained: {training}")?;

@@ -38,6 +38,11 @@ pub enum EnvName {
     /// The sliding brick of the paper's appendix B.3 (obs 2, act 1), with a known optimal
     /// linear controller.
     Lqg,
+    /// An environment causil does not simulate: a recording made outside causil (from
+    /// Python, by `causil_py`), whose info's `source` names it. The offline learners train
+    /// on it; nothing that steps or resimulates the environment runs.
+    #[value(skip)]
+    External,
 }
 
 impl EnvName {
@@ -48,6 +53,7 @@ impl EnvName {
             EnvName::Ant => "ant",
             EnvName::Lander => "lander",
             EnvName::Lqg => "lqg",
+            EnvName::External => "external",
         }
     }
 
@@ -58,32 +64,36 @@ impl EnvName {
             EnvName::Ant,
             EnvName::Lander,
             EnvName::Lqg,
+            EnvName::External,
         ]
         .into_iter()
         .find(|e| e.as_str() == name)
     }
 
     /// The default confounding noise scale sigma: the paper's 3 for half-cheetah, 2 for
-    /// the ant and 0.5 for the lander; 1 (the paper's standard normal) for the LQG system.
+    /// the ant and 0.5 for the lander; 1 (the paper's standard normal) for the LQG system
+    /// and for an environment outside causil.
     pub fn default_sigma(self) -> f64 {
         match self {
             EnvName::HalfCheetah => 3.0,
             EnvName::Ant => 2.0,
             EnvName::Lander => 0.5,
-            EnvName::Lqg => 1.0,
+            EnvName::Lqg | EnvName::External => 1.0,
         }
     }
 
     /// The observation and action lengths of this environment (a user's model of the robot
-    /// has its layout, so these too).
-    pub fn dims(self) -> (usize, usize) {
+    /// has its layout, so these too); None for an environment outside causil, whose
+    /// recording states them.
+    pub fn dims(self) -> Option<(usize, usize)> {
         use mujoco::Robot;
-        match self {
+        Some(match self {
             EnvName::HalfCheetah => (HalfCheetah::OBS_DIM, HalfCheetah::ACTUATED.len()),
             EnvName::Ant => (Ant::OBS_DIM, Ant::ACTUATED.len()),
             EnvName::Lander => (Lander::OBS_DIM, Lander::ACTUATED.len()),
             EnvName::Lqg => (2, 1),
-        }
+            EnvName::External => return None,
+        })
     }
 
     /// Builds the environment, from the shipped model or from a user's MJCF file with the
@@ -101,6 +111,15 @@ impl EnvName {
                     )));
                 }
                 Box::new(lqg::Lqg::new(lqg::LqgConfig::default()))
+            }
+            EnvName::External => {
+                return Err(crate::Error::Invalid(
+                    "the environment is outside causil (a recording made from Python): causil \
+                     cannot step or resimulate it; the offline learners (bc, residuil, 2sls, \
+                     oracle, unconfounded) train on its recording, and causil_py's policy \
+                     loader runs the policy in the environment itself"
+                        .into(),
+                ))
             }
         })
     }

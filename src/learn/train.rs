@@ -11,7 +11,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::data::{Dataset, Recording};
-use crate::env::Env;
+use crate::env::{Env, EnvName};
 use crate::error::{Error, Result};
 use crate::learn::doubil::{self, Anchors, DoubilConfig, DoubilData};
 use crate::learn::residuil::{self, ResiduilConfig};
@@ -111,6 +111,23 @@ pub fn recorded_env(
     recording: &Recording,
     model: Option<&std::path::Path>,
 ) -> Result<Box<dyn Env>> {
+    if recording.info.env == EnvName::External {
+        return Err(Error::file(
+            &recording.path,
+            format!(
+                "recorded outside causil ({}), without MuJoCo states of a model causil \
+                 loads: DoubIL resimulates recorded states in causil's simulator, so it cannot \
+                 train on this file; bc, residuil and 2sls need no simulator (a MuJoCo robot \
+                 causil knows is recorded from Python as that env, with its model file, and \
+                 then DoubIL trains on it with --model)",
+                recording
+                    .info
+                    .source
+                    .as_deref()
+                    .unwrap_or("source not stated")
+            ),
+        ));
+    }
     let env = recording.info.env.make(model)?;
     recording.check_env(env.spec())?;
     Ok(env)
@@ -227,25 +244,21 @@ pub fn train(
         return Err(Error::Interrupted);
     }
     let policy = NetPolicy::from_mlp(&pi, normalizer, None)?;
-    let spec = recording
-        .info
-        .env
-        .make(config.model.as_deref())?
-        .spec()
-        .clone();
     let mut stored = config.clone();
     stored.horizon = Some(horizon);
-    let mut meta = PolicyMeta::new(
-        &spec,
+    let info = &recording.info;
+    // The environment and model the demonstrations came from, whichever model DoubIL
+    // resimulated with (recorded_env has checked that the two agree).
+    let mut meta = PolicyMeta::of(
+        info.env,
+        &info.model_hash,
+        (info.obs_dim, info.act_dim),
         pi.config(),
         config.algo.as_str(),
         serde_json::to_value(&stored).map_err(|e| Error::Invalid(e.to_string()))?,
     );
     meta.data_hash = Some(data_hash.to_string());
     meta.data_episodes = recording.recorded_episodes();
-    // The model the demonstrations came from, whichever model DoubIL resimulated with
-    // (recorded_env has checked that the two agree).
-    meta.model_hash = Some(recording.info.model_hash.clone());
     meta.noise = Some(recording.info.noise);
     meta.selection = last
         .path

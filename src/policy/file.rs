@@ -86,17 +86,31 @@ impl PolicyMeta {
     /// Metadata for a policy on `spec`'s environment, written by this build, with no data
     /// hash.
     pub fn new(spec: &EnvSpec, net: NetConfig, algo: &str, config: serde_json::Value) -> Self {
+        let shape = (spec.obs_dim, spec.act_dim);
+        Self::of(spec.name, &spec.model_hash, shape, net, algo, config)
+    }
+
+    /// Metadata for a policy mapping `obs_dim -> act_dim` on `env`'s model `model_hash`
+    /// (an environment outside causil included), written by this build, with no data hash.
+    pub fn of(
+        env: EnvName,
+        model_hash: &str,
+        (obs_dim, act_dim): (usize, usize),
+        net: NetConfig,
+        algo: &str,
+        config: serde_json::Value,
+    ) -> Self {
         PolicyMeta {
             format_version: FORMAT_VERSION,
-            env: spec.name,
-            obs_dim: spec.obs_dim,
-            act_dim: spec.act_dim,
+            env,
+            obs_dim,
+            act_dim,
             net,
             activation: relu(),
             algo: algo.to_string(),
             data_hash: None,
             data_episodes: None,
-            model_hash: Some(spec.model_hash.clone()),
+            model_hash: Some(model_hash.to_string()),
             interrupted: None,
             selection: None,
             noise: None,

@@ -246,6 +246,28 @@ fn foreign_and_inconsistent_recordings_are_refused_clearly() {
             &["obs_dim 2 and act_dim 1, but the half-cheetah has 17 and 6"],
         ),
         (
+            "action box of another length",
+            Edit {
+                info: Some(|v| {
+                    v["act_low"] = serde_json::json!([-1.0, -1.0]);
+                    v["act_high"] = serde_json::json!([1.0, 1.0]);
+                }),
+                ..Edit::default()
+            },
+            &["action box", "is not 1 ordered pairs of bounds"],
+        ),
+        (
+            "action box upside down",
+            Edit {
+                info: Some(|v| {
+                    v["act_low"] = serde_json::json!([1.0]);
+                    v["act_high"] = serde_json::json!([-1.0]);
+                }),
+                ..Edit::default()
+            },
+            &["is not 1 ordered pairs of bounds"],
+        ),
+        (
             "future format",
             Edit {
                 info: Some(|v| v["format_version"] = 2.into()),

@@ -44,7 +44,7 @@ pub fn sim(name: EnvName, steps: usize) -> Result<SimBench> {
         EnvName::HalfCheetah => HalfCheetah::XML,
         EnvName::Ant => Ant::XML,
         EnvName::Lander => Lander::XML,
-        EnvName::Lqg => {
+        EnvName::Lqg | EnvName::External => {
             return Err(crate::Error::Invalid(
                 "the sim benchmark is for the MuJoCo robots".into(),
             ))
