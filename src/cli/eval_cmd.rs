@@ -53,8 +53,9 @@ pub struct EvalArgs {
     /// Seed of the evaluation episodes.
     #[arg(long, default_value_t = 12345)]
     seed: u64,
-    /// Also record the policy's episodes under TCN (as `record` records an expert's, with
-    /// the `/scene` topic) to this MCAP file, to watch it in Foxglove beside another's.
+    /// Also record the episodes evaluated (as `record` records an expert's, with the
+    /// `/scene` topic) to this MCAP file, to watch them in Foxglove beside another's: those
+    /// without noise with `--noise none`, those under TCN otherwise.
     #[arg(long)]
     record_to: Option<PathBuf>,
     /// Overwrite the --record-to file if it exists.
@@ -185,13 +186,17 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         NoiseMode::None => None,
     };
     if let Some(path) = &args.record_to {
+        let evaluated = match args.noise {
+            NoiseMode::None => NoiseConfig::none(),
+            NoiseMode::Tcn | NoiseMode::Both => tcn,
+        };
         record_policy(
             path,
             args.force,
             env.as_ref(),
             &policy,
             &policy_hash,
-            tcn,
+            evaluated,
             &args,
         )?;
     }

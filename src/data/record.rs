@@ -151,14 +151,15 @@ impl Stats {
     }
 }
 
-/// The `foxglove.SceneUpdate` of every step of `episode`, from its recorded states
-/// restored into `env`; the episode's first step is at log time `start` seconds.
+/// The scene of every step of `episode` (its `foxglove.SceneUpdate` and
+/// `foxglove.FrameTransforms`), from its recorded states restored into `env`; the
+/// episode's first step is at log time `start` seconds.
 fn scenes(
     env: &mut dyn Env,
     episode: &Episode,
     start: f64,
     dt: f64,
-) -> Result<Vec<serde_json::Value>> {
+) -> Result<Vec<crate::data::scene::Scene>> {
     episode
         .steps
         .iter()
@@ -168,7 +169,11 @@ fn scenes(
             })?;
             env.restore(state)?;
             let time = start + step.t as f64 * dt;
-            Ok(crate::data::scene::scene_update(time, &env.geoms()))
+            Ok(crate::data::scene::scene(
+                time,
+                &env.geoms(),
+                env.root_pose(),
+            ))
         })
         .collect()
 }

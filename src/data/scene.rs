@@ -1,18 +1,26 @@
-//! The `/scene` topic: each recorded step as a `foxglove.SceneUpdate` (the published
-//! Foxglove schema, JSON encoding), so a recording plays as the moving robot in Foxglove's
-//! 3D panel. One entity, `robot` in frame `world`, holding a primitive per geom: boxes as
+//! The `/scene` and `/tf` topics: each recorded step as a `foxglove.SceneUpdate` and a
+//! `foxglove.FrameTransforms` (the published Foxglove schemas, JSON encoding), so a
+//! recording plays as the moving robot in Foxglove's 3D panel, which can follow the robot's
+//! frame. One entity, `robot` in frame `world`, holding a primitive per geom: boxes as
 //! cubes, spheres and ellipsoids as spheres, cylinders as cylinders, capsules as a
-//! cylinder with a sphere at each end, the ground plane as a thin wide cube.
+//! cylinder with a sphere at each end, the ground plane as a thin wide cube; and the
+//! transform from `world` to `robot`, the root body's frame.
 
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
 use serde_json::{json, Value};
 
 use crate::env::Geom;
 
-/// The topic.
+/// The scene topic.
 pub const SCENE_TOPIC: &str = "/scene";
-/// The schema name Foxglove recognises.
+/// The scene's schema name, which Foxglove recognises.
 pub const SCENE_SCHEMA: &str = "foxglove.SceneUpdate";
+/// The transform topic.
+pub const TF_TOPIC: &str = "/tf";
+/// The transforms' schema name, which Foxglove recognises.
+pub const TF_SCHEMA: &str = "foxglove.FrameTransforms";
+/// The frame of the robot's root body, which a 3D panel follows.
+pub const ROBOT_FRAME: &str = "robot";
 
 /// MuJoCo's geom types (`mjtGeom`).
 mod kind {
@@ -24,11 +32,64 @@ mod kind {
     pub const BOX: i32 = 6;
 }
 
-/// Half-size of the drawn ground where the model's plane is infinite (size 0), metres.
-const GROUND_HALF: f64 = 50.0;
+/// The least half-size of the drawn ground, metres: the experts run up to 350 m in an
+/// episode, beyond the models' planes (40 m), so the ground is drawn to cover the run.
+const GROUND_HALF: f64 = 500.0;
 
-/// The scene of one step at simulated time `time` (seconds since the recording began).
-pub fn scene_update(time: f64, geoms: &[Geom]) -> Value {
+/// Colours of the bodies whose geoms the model leaves at MuJoCo's default grey, by body
+/// (cycled): the torso and each limb apart.
+const BODY_COLORS: [[f32; 4]; 6] = [
+    [0.85, 0.55, 0.25, 1.0],
+    [0.30, 0.55, 0.85, 1.0],
+    [0.40, 0.75, 0.40, 1.0],
+    [0.80, 0.35, 0.45, 1.0],
+    [0.65, 0.50, 0.85, 1.0],
+    [0.85, 0.80, 0.35, 1.0],
+];
+/// The ground's colour where the model leaves it grey.
+const GROUND_COLOR: [f32; 4] = [0.30, 0.33, 0.36, 1.0];
+
+/// One step drawn: its `foxglove.SceneUpdate` and its `foxglove.FrameTransforms`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Scene {
+    /// The `/scene` message.
+    pub update: Value,
+    /// The `/tf` message.
+    pub transforms: Value,
+}
+
+/// The scene of one step at simulated time `time` (seconds since the recording began): its
+/// geoms and the root body's pose (position, quaternion w x y z).
+pub fn scene(time: f64, geoms: &[Geom], (position, [w, x, y, z]): ([f64; 3], [f64; 4])) -> Scene {
+    let transforms = json!({
+        "transforms": [{
+            "timestamp": timestamp(time),
+            "parent_frame_id": "world",
+            "child_frame_id": ROBOT_FRAME,
+            "translation": vector(position),
+            "rotation": {"x": x, "y": y, "z": z, "w": w},
+        }],
+    });
+    Scene {
+        update: scene_update(time, geoms),
+        transforms,
+    }
+}
+
+/// The colour a geom is drawn in: the model's, or its body's from [`BODY_COLORS`] (the
+/// ground's [`GROUND_COLOR`]) where the model sets none.
+fn geom_color(g: &Geom) -> [f32; 4] {
+    if g.shape.colored {
+        g.shape.rgba
+    } else if g.shape.kind == kind::PLANE || g.shape.body == 0 {
+        GROUND_COLOR
+    } else {
+        BODY_COLORS[(g.shape.body - 1) % BODY_COLORS.len()]
+    }
+}
+
+/// The `foxglove.SceneUpdate` of one step at simulated time `time`.
+fn scene_update(time: f64, geoms: &[Geom]) -> Value {
     let (mut cubes, mut spheres, mut cylinders) = (Vec::new(), Vec::new(), Vec::new());
     for g in geoms {
         let rotation = Rotation3::from_matrix_unchecked(Matrix3::from_row_slice(&g.rotation));
@@ -38,13 +99,13 @@ pub fn scene_update(time: f64, geoms: &[Geom]) -> Value {
             pose([p.x, p.y, p.z], &q)
         };
         let [a, b, c] = g.shape.size;
-        let color = color(g.shape.rgba);
+        let color = color(geom_color(g));
         match g.shape.kind {
             kind::BOX => cubes.push(json!({
                 "pose": at(0.0), "size": vector([2.0 * a, 2.0 * b, 2.0 * c]), "color": color,
             })),
             kind::PLANE => {
-                let half = |s: f64| if s > 0.0 { s } else { GROUND_HALF };
+                let half = |s: f64| s.max(GROUND_HALF);
                 cubes.push(json!({
                     "pose": at(-0.005),
                     "size": vector([2.0 * half(a), 2.0 * half(b), 0.01]),
@@ -110,6 +171,19 @@ pub fn scene_schema() -> Value {
             "entities": {"type": "array"},
         },
         "required": ["deletions", "entities"],
+    })
+}
+
+/// The JSON Schema stored with the `/tf` topic: the top of `foxglove.FrameTransforms`.
+pub fn tf_schema() -> Value {
+    json!({
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": TF_SCHEMA,
+        "description": "Transforms between frames (Foxglove's FrameTransforms): the robot's \
+                        root body in the world at the state before each step.",
+        "type": "object",
+        "properties": {"transforms": {"type": "array"}},
+        "required": ["transforms"],
     })
 }
 

@@ -13,7 +13,9 @@ use serde_json::Value;
 use super::messages::{
     schemas, EpisodeMessage, StateMessage, StepMessage, INFO_KEY, METADATA_NAME,
 };
-use super::scene::{scene_schema, SCENE_SCHEMA, SCENE_TOPIC};
+use super::scene::{
+    scene_schema, tf_schema, Scene, SCENE_SCHEMA, SCENE_TOPIC, TF_SCHEMA, TF_TOPIC,
+};
 use super::{Episode, RecordingInfo, StateSizes};
 use crate::error::{Error, Result};
 use crate::files::Pending;
@@ -64,8 +66,8 @@ pub struct Recorder {
     step: Topic,
     state: Topic,
     episode: Topic,
-    /// The `/scene` topic, when the info asks for it.
-    scene: Option<Topic>,
+    /// The `/scene` and `/tf` topics, when the info asks for a scene.
+    scene: Option<[Topic; 2]>,
     /// Episodes written.
     episodes: usize,
     /// Log time at which the next episode starts, ns.
@@ -145,8 +147,9 @@ impl Recorder {
         }
         [self.step.id, self.state.id, self.episode.id] = ids;
         if self.info.scene {
-            let id = self.add_topic(SCENE_TOPIC, SCENE_SCHEMA, &scene_schema())?;
-            self.scene = Some(Topic { id, sequence: 0 });
+            let scene = self.add_topic(SCENE_TOPIC, SCENE_SCHEMA, &scene_schema())?;
+            let tf = self.add_topic(TF_TOPIC, TF_SCHEMA, &tf_schema())?;
+            self.scene = Some([scene, tf].map(|id| Topic { id, sequence: 0 }));
         }
         Ok(())
     }
@@ -190,9 +193,9 @@ impl Recorder {
         self.write_episode_scene(episode, &[])
     }
 
-    /// [`Recorder::write_episode`] with the episode's `/scene` messages, one per step (a
-    /// `foxglove.SceneUpdate` each), required when the info asks for a scene.
-    pub fn write_episode_scene(&mut self, episode: &Episode, scenes: &[Value]) -> Result<()> {
+    /// [`Recorder::write_episode`] with the episode's `/scene` and `/tf` messages, one
+    /// [`Scene`] per step, required when the info asks for a scene.
+    pub fn write_episode_scene(&mut self, episode: &Episode, scenes: &[Scene]) -> Result<()> {
         let refuse = |problem: String| {
             Error::file(
                 &self.path,
@@ -238,8 +241,11 @@ impl Recorder {
             }
             let message = StepMessage::new(episode.index, step);
             self.step.write(mcap, path, time, &message)?;
-            if let (Some(topic), Some(scene)) = (self.scene.as_mut(), scenes.get(step.t)) {
-                topic.write(mcap, path, time, scene)?;
+            if let (Some([scene_topic, tf_topic]), Some(scene)) =
+                (self.scene.as_mut(), scenes.get(step.t))
+            {
+                scene_topic.write(mcap, path, time, &scene.update)?;
+                tf_topic.write(mcap, path, time, &scene.transforms)?;
             }
         }
         // The /episode record shares its last step's log time, so every message of episode

@@ -193,7 +193,13 @@ impl Env for Lqg {
     /// The brick: a 10 cm cube at x = position, over a strip of ice.
     fn geoms(&self) -> Vec<super::Geom> {
         let identity = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
-        let shape = |kind, size, rgba| crate::sim::GeomShape { kind, size, rgba };
+        let shape = |kind, size, rgba| crate::sim::GeomShape {
+            kind,
+            size,
+            rgba,
+            body: 0,
+            colored: true,
+        };
         vec![
             super::Geom {
                 shape: shape(6, [20.0, 0.5, 0.005], [0.8, 0.9, 1.0, 1.0]),
@@ -206,6 +212,11 @@ impl Env for Lqg {
                 rotation: identity,
             },
         ]
+    }
+
+    /// The brick's centre.
+    fn root_pose(&self) -> ([f64; 3], [f64; 4]) {
+        ([self.x[0], 0.0, 0.05], [1.0, 0.0, 0.0, 0.0])
     }
 
     fn fork(&self) -> Result<Box<dyn Env>> {

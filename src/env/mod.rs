@@ -271,6 +271,10 @@ pub trait Env: Send + Sync {
     /// The body parts of the current state in the world frame, to draw it (the `/scene`
     /// topic); valid after [`Env::reset`] or [`Env::restore`].
     fn geoms(&self) -> Vec<Geom>;
+    /// The pose of the robot's root body in the world frame, position and unit quaternion
+    /// (w, x, y, z): the frame a viewer follows (the `/tf` topic); valid when
+    /// [`Env::geoms`] is.
+    fn root_pose(&self) -> ([f64; 3], [f64; 4]);
 }
 
 /// A body part to draw: its shape and its pose in the world frame.

@@ -272,6 +272,13 @@ impl<R: Robot> Env for MjEnv<R> {
             .collect()
     }
 
+    /// Body 1, the robot's root (the layout check requires a body under the world).
+    fn root_pose(&self) -> ([f64; 3], [f64; 4]) {
+        self.data
+            .body_pose(1)
+            .unwrap_or(([0.0; 3], [1.0, 0.0, 0.0, 0.0]))
+    }
+
     fn fork(&self) -> Result<Box<dyn Env>> {
         let model = Arc::clone(self.data.model());
         let mut env = MjEnv::<R> {

@@ -38,8 +38,14 @@ pub struct GeomShape {
     pub kind: i32,
     /// The size parameters (radius, half-length, half-sizes: by type).
     pub size: [f64; 3],
-    /// Red, green, blue, alpha in [0, 1].
+    /// Red, green, blue, alpha in [0, 1]: the geom's, or its material's where the geom
+    /// sets none of its own (as MuJoCo draws it).
     pub rgba: [f32; 4],
+    /// The body the geom belongs to (0 is the world).
+    pub body: usize,
+    /// Whether the colour was set in the model (on the geom, its default class or its
+    /// material) rather than left at MuJoCo's default grey.
+    pub colored: bool,
 }
 
 /// Errors of the simulator layer.
@@ -260,25 +266,45 @@ impl Model {
     /// 4 ellipsoid, 5 cylinder, 6 box, ...), its three size parameters and its colour.
     pub fn geom_shapes(&self) -> Vec<GeomShape> {
         let (m, n) = (self.raw(), self.ngeom());
-        // SAFETY: MuJoCo allocates geom_type (ngeom), geom_size (ngeom x 3) and geom_rgba
-        // (ngeom x 4) with the model, which outlives these borrows.
-        let (kind, size, rgba) = unsafe {
+        let nmat = Self::count(m.nmat);
+        // SAFETY: MuJoCo allocates geom_type, geom_bodyid, geom_matid (ngeom each),
+        // geom_size (ngeom x 3), geom_rgba (ngeom x 4) and mat_rgba (nmat x 4) with the
+        // model, which outlives these borrows.
+        let (kind, body, matid, size, rgba, mat_rgba) = unsafe {
             (
                 std::slice::from_raw_parts(m.geom_type, n),
+                std::slice::from_raw_parts(m.geom_bodyid, n),
+                std::slice::from_raw_parts(m.geom_matid, n),
                 std::slice::from_raw_parts(m.geom_size, 3 * n),
                 std::slice::from_raw_parts(m.geom_rgba, 4 * n),
+                std::slice::from_raw_parts(m.mat_rgba, 4 * nmat),
             )
         };
+        // MuJoCo's default geom colour, which a material overrides.
+        const DEFAULT_RGBA: [f32; 4] = [0.5, 0.5, 0.5, 1.0];
         (0..n)
-            .map(|g| GeomShape {
-                kind: kind[g],
-                size: [size[3 * g], size[3 * g + 1], size[3 * g + 2]],
-                rgba: [
+            .map(|g| {
+                let own = [
                     rgba[4 * g],
                     rgba[4 * g + 1],
                     rgba[4 * g + 2],
                     rgba[4 * g + 3],
-                ],
+                ];
+                let material = usize::try_from(matid[g])
+                    .ok()
+                    .filter(|&k| k < nmat)
+                    .map(|k| [0, 1, 2, 3].map(|i| mat_rgba[4 * k + i]));
+                let (rgba, colored) = match material {
+                    Some(color) if own == DEFAULT_RGBA => (color, true),
+                    _ => (own, own != DEFAULT_RGBA),
+                };
+                GeomShape {
+                    kind: kind[g],
+                    size: [size[3 * g], size[3 * g + 1], size[3 * g + 2]],
+                    rgba,
+                    body: usize::try_from(body[g]).unwrap_or(0),
+                    colored,
+                }
             })
             .collect()
     }
@@ -510,6 +536,26 @@ impl Data {
                 ([pos[3 * g], pos[3 * g + 1], pos[3 * g + 2]], m)
             })
             .collect()
+    }
+
+    /// The pose of body `body` in the world frame: position and unit quaternion
+    /// (w, x, y, z), valid after a forward pass; None for a body the model lacks.
+    pub fn body_pose(&self, body: usize) -> Option<([f64; 3], [f64; 4])> {
+        if body >= self.model.nbody() {
+            return None;
+        }
+        // SAFETY: xpos holds nbody x 3 numbers and xquat nbody x 4 for the data's
+        // lifetime, and body < nbody.
+        let (pos, quat) = unsafe {
+            (
+                std::slice::from_raw_parts(self.raw().xpos.add(3 * body), 3),
+                std::slice::from_raw_parts(self.raw().xquat.add(4 * body), 4),
+            )
+        };
+        Some((
+            [pos[0], pos[1], pos[2]],
+            [quat[0], quat[1], quat[2], quat[3]],
+        ))
     }
 
     /// External contact forces on each body (nbody x 6), valid after

@@ -410,6 +410,26 @@ fn eval_json_names_its_noise_and_every_episode() {
         recording.info.expert_hash,
         causil::files::short_hash(&policy_bytes)
     );
+    // The recorded episodes are the evaluated ones: under TCN here, without noise with
+    // --noise none (each episode's return to the bit).
+    let returns = |results: &serde_json::Value| -> Vec<f64> {
+        results["per_episode"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|e| e["return"].as_f64().unwrap())
+            .collect()
+    };
+    let recorded = |path: &std::path::Path| -> Vec<f64> {
+        let recording = causil::data::Recording::open(path).unwrap();
+        recording.episodes.iter().map(|e| e.summary.ret()).collect()
+    };
+    assert_eq!(recorded(&watched), returns(&r["tcn"]["results"]));
+    let clean = dir.path().join("clean.mcap");
+    let r = eval(&["--noise", "none", "--record-to", clean.to_str().unwrap()]);
+    assert_eq!(recorded(&clean), returns(&r["noiseless"]));
+    let info = causil::data::Recording::open(&clean).unwrap().info;
+    assert_eq!(info.noise, causil::env::noise::NoiseConfig::none());
 }
 
 /// A binary moved away from the source tree (as `cargo install` leaves it) still has its

@@ -562,16 +562,20 @@ fn the_scene_topic_draws_the_recorded_states() {
     assert!(recording.info.scene);
     let steps = &recording.episodes[0].steps;
     let bytes = fs::read(&path).unwrap();
-    let scenes: Vec<(String, serde_json::Value)> = mcap::MessageStream::new(&bytes)
-        .unwrap()
-        .map(|m| m.unwrap())
-        .filter(|m| m.channel.topic == "/scene")
-        .map(|m| {
-            let schema = m.channel.schema.as_ref().unwrap().name.clone();
-            (schema, serde_json::from_slice(&m.data).unwrap())
-        })
-        .collect();
+    let topic = |name: &str| -> Vec<(String, serde_json::Value)> {
+        mcap::MessageStream::new(&bytes)
+            .unwrap()
+            .map(|m| m.unwrap())
+            .filter(|m| m.channel.topic == name)
+            .map(|m| {
+                let schema = m.channel.schema.as_ref().unwrap().name.clone();
+                (schema, serde_json::from_slice(&m.data).unwrap())
+            })
+            .collect()
+    };
+    let scenes = topic("/scene");
     assert_eq!(scenes.len(), steps.len());
+    check_transforms(&topic("/tf"), steps, &scenes);
     let mut env = EnvName::HalfCheetah.make(None).unwrap();
     let capsules = 8; // torso, head, and three segments per leg
     for (i, (step, (schema, scene))) in steps.iter().zip(&scenes).enumerate() {
@@ -658,6 +662,117 @@ fn the_scene_topic_draws_the_recorded_states() {
             }
         }
     }
+}
+
+/// The `/tf` topic of a half-cheetah recording: one `foxglove.FrameTransforms` per step,
+/// world to `robot` at the root body's pose, which moves with the root's x slide (qpos[0]);
+/// the geoms are coloured by body (the model sets no colours), and the drawn floor covers
+/// the whole run.
+fn check_transforms(
+    tfs: &[(String, serde_json::Value)],
+    steps: &[causil::data::rollout::StepRecord],
+    scenes: &[(String, serde_json::Value)],
+) {
+    assert_eq!(tfs.len(), steps.len());
+    let mut env = EnvName::HalfCheetah.make(None).unwrap();
+    let x0 = tfs[0].1["transforms"][0]["translation"]["x"]
+        .as_f64()
+        .unwrap();
+    let qpos0 = steps[0].state.as_ref().unwrap().qpos[0];
+    let mut farthest: f64 = 0.0;
+    for (i, ((schema, tf), step)) in tfs.iter().zip(steps).enumerate() {
+        assert_eq!(schema, "foxglove.FrameTransforms");
+        let t = &tf["transforms"][0];
+        has_keys(
+            t,
+            &[
+                "timestamp",
+                "parent_frame_id",
+                "child_frame_id",
+                "translation",
+                "rotation",
+            ],
+            "FrameTransform",
+        );
+        assert_eq!(
+            (t["parent_frame_id"].as_str(), t["child_frame_id"].as_str()),
+            (Some("world"), Some("robot"))
+        );
+        let state = step.state.as_ref().unwrap();
+        let x = t["translation"]["x"].as_f64().unwrap();
+        assert!((x - x0 - (state.qpos[0] - qpos0)).abs() < 1e-9, "step {i}");
+        farthest = farthest.max(x.abs());
+        if i % 97 == 0 {
+            env.restore(state).unwrap();
+            let (p, [w, qx, qy, qz]) = env.root_pose();
+            let r = &t["rotation"];
+            let got = [&r["w"], &r["x"], &r["y"], &r["z"]].map(|v| v.as_f64().unwrap());
+            assert_eq!(got, [w, qx, qy, qz]);
+            assert_eq!(t["translation"]["z"].as_f64().unwrap(), p[2]);
+        }
+    }
+    let entity = &scenes[0].1["entities"][0];
+    let color = |p: &serde_json::Value| p["color"].to_string();
+    let limbs: std::collections::BTreeSet<String> = entity["cylinders"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(color)
+        .collect();
+    assert!(limbs.len() >= 4, "limbs in {} colours", limbs.len());
+    let floor = &entity["cubes"][0];
+    assert!(!limbs.contains(&color(floor)));
+    let half = floor["size"]["x"].as_f64().unwrap() / 2.0;
+    assert!(
+        half > farthest,
+        "the floor's half-size {half} against a run to {farthest}"
+    );
+}
+
+/// The Foxglove layout in the repository follows the frame the `/tf` topic publishes and
+/// plots fields the `/step` messages have.
+#[test]
+fn the_foxglove_layout_names_what_a_scene_recording_holds() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let text = fs::read_to_string(root.join("foxglove/layout.json")).unwrap();
+    let layout: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let config = layout["configById"].as_object().unwrap();
+    let three_d = config
+        .iter()
+        .find(|(id, _)| id.starts_with("3D!"))
+        .unwrap()
+        .1;
+    assert_eq!(three_d["followTf"], causil::data::scene::ROBOT_FRAME);
+    let topics: Vec<&String> = three_d["topics"].as_object().unwrap().keys().collect();
+    assert_eq!(topics, ["/scene", "/tf"]);
+    let dir = tempfile::tempdir().unwrap();
+    let recording = record_lqg(&dir.path().join("r.mcap"), 1, 3);
+    let bytes = fs::read(&recording).unwrap();
+    let step: serde_json::Value = mcap::MessageStream::new(&bytes)
+        .unwrap()
+        .map(|m| m.unwrap())
+        .find(|m| m.channel.topic == "/step")
+        .map(|m| serde_json::from_slice(&m.data).unwrap())
+        .unwrap();
+    let mut plotted = 0;
+    for (_, panel) in config.iter().filter(|(id, _)| id.starts_with("Plot!")) {
+        for path in panel["paths"].as_array().unwrap() {
+            let value = path["value"].as_str().unwrap();
+            let field = value.strip_prefix("/step.").expect("a /step field");
+            let mut v = &step;
+            for part in field.split('.') {
+                v = match part.split_once('[') {
+                    Some((name, index)) => {
+                        &v[name][index.trim_end_matches(']').parse::<usize>().unwrap()]
+                    }
+                    None => &v[part],
+                };
+            }
+            assert!(v.is_number(), "{value} is not a number of a /step message");
+            plotted += 1;
+        }
+    }
+    assert!(plotted >= 6, "{plotted} plotted fields");
 }
 
 /// Seeds are written as decimal text (they use all 64 bits; JavaScript readers round

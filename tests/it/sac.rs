@@ -105,6 +105,9 @@ impl Env for PointMass {
     fn geoms(&self) -> Vec<causil::env::Geom> {
         Vec::new()
     }
+    fn root_pose(&self) -> ([f64; 3], [f64; 4]) {
+        ([self.x, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0])
+    }
 }
 
 /// Small networks and a short warm-up: enough for the point mass.
