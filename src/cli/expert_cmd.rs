@@ -1,7 +1,6 @@
 //! `causil expert train|bench`: soft actor-critic experts for the robots.
 
 use std::path::PathBuf;
-use std::time::Instant;
 
 use clap::{Args, Subcommand};
 use serde::Serialize;
@@ -9,11 +8,7 @@ use serde::Serialize;
 use super::interrupt_flag;
 use super::output::{outln, print_json, progress};
 use crate::env::EnvName;
-use crate::learn::sac::{self, Finish, Sac, SacConfig, Timings};
-
-/// The Stable-Baselines3 SAC reference: env + update steps per second on half-cheetah from
-/// Python on a 2-core machine like ours (one torch thread).
-const SB3_STEPS_PER_S: f64 = 84.0;
+use crate::learn::sac::{self, Finish, SacConfig, Timings};
 
 /// The `expert` subcommands.
 #[derive(Subcommand)]
@@ -145,38 +140,6 @@ struct TrainReport {
     best_eval_step: Option<usize>,
     wall_s: f64,
     timings: Timings,
-}
-
-/// Per env step, in milliseconds.
-#[derive(Serialize)]
-struct SplitMs {
-    env: f64,
-    act: f64,
-    sample: f64,
-    alpha: f64,
-    critic: f64,
-    actor: f64,
-    polyak: f64,
-    other: f64,
-}
-
-#[derive(Serialize)]
-struct BenchReport {
-    env: EnvName,
-    steps: usize,
-    /// Env steps (each with one gradient step) per second, wall clock.
-    env_steps_per_s: f64,
-    /// Gradient steps per second of update time.
-    grad_steps_per_s: f64,
-    /// Env steps per second of this process's CPU time (robust to a shared machine).
-    env_steps_per_cpu_s: f64,
-    /// env_steps_per_s over the SB3 reference.
-    ratio_vs_sb3: f64,
-    /// env_steps_per_cpu_s over the SB3 reference.
-    cpu_ratio_vs_sb3: f64,
-    sb3_steps_per_s: f64,
-    split_ms: SplitMs,
-    acting_us: crate::analysis::bench::ActingTimes,
 }
 
 /// Runs an `expert` subcommand.
@@ -341,72 +304,17 @@ fn profile(args: ProfileArgs) -> anyhow::Result<()> {
 }
 
 fn bench(args: BenchArgs) -> anyhow::Result<()> {
+    use crate::analysis::bench::SB3_STEPS_PER_S;
     check_robot(args.env)?;
     crate::nn::nets::init_torch(args.threads)?;
-    let config = SacConfig {
-        warmup: args.warmup,
-        steps: args.warmup + args.steps,
-        ..SacConfig::default()
-    };
-    config.validate()?;
-    let mut learner = Sac::new(args.env.make(None)?, config)?;
     let bar = progress((args.warmup + args.steps) as u64, "bench sac");
-    while learner.steps() < args.warmup {
-        learner.step()?;
-    }
-    let before = learner.timings();
-    let cpu_before = cpu_seconds()?;
-    let start = Instant::now();
-    for i in 0..args.steps {
-        if interrupt_flag().load(std::sync::atomic::Ordering::SeqCst) {
-            return Err(crate::Error::Interrupted.into());
-        }
-        learner.step()?;
-        if i % 100 == 0 {
-            bar.set_position(learner.steps() as u64);
-        }
-    }
-    let wall = start.elapsed().as_secs_f64();
-    let env_steps_per_cpu_s = args.steps as f64 / (cpu_seconds()? - cpu_before);
+    let report = crate::analysis::bench::sac(
+        args.env,
+        (args.warmup, args.steps, args.act_calls),
+        interrupt_flag(),
+        &|step| bar.set_position(step as u64),
+    )?;
     bar.finish_and_clear();
-    let after = learner.timings();
-    let acting = crate::analysis::bench::sac_acting(&mut learner, args.act_calls)?;
-    let per = |a: f64, b: f64| 1e3 * (a - b) / args.steps as f64;
-    let split = SplitMs {
-        env: per(after.env_s, before.env_s),
-        act: per(after.act_s, before.act_s),
-        sample: per(after.sample_s, before.sample_s),
-        alpha: per(after.alpha_s, before.alpha_s),
-        critic: per(after.critic_s, before.critic_s),
-        actor: per(after.actor_s, before.actor_s),
-        polyak: per(after.polyak_s, before.polyak_s),
-        other: 0.0,
-    };
-    let accounted = split.env
-        + split.act
-        + split.sample
-        + split.alpha
-        + split.critic
-        + split.actor
-        + split.polyak;
-    let split = SplitMs {
-        other: 1e3 * wall / args.steps as f64 - accounted,
-        ..split
-    };
-    let update_s = after.update_s() - before.update_s();
-    let env_steps_per_s = args.steps as f64 / wall;
-    let report = BenchReport {
-        env: args.env,
-        steps: args.steps,
-        env_steps_per_s,
-        grad_steps_per_s: args.steps as f64 / update_s,
-        env_steps_per_cpu_s,
-        ratio_vs_sb3: env_steps_per_s / SB3_STEPS_PER_S,
-        cpu_ratio_vs_sb3: env_steps_per_cpu_s / SB3_STEPS_PER_S,
-        sb3_steps_per_s: SB3_STEPS_PER_S,
-        split_ms: split,
-        acting_us: acting,
-    };
     if args.json {
         return print_json(&report);
     }
@@ -429,24 +337,4 @@ fn bench(args: BenchArgs) -> anyhow::Result<()> {
         a.torch_no_grad, a.net_policy, a.net_policy_with_export
     );
     Ok(())
-}
-
-/// User plus system CPU seconds of this process so far, from `/proc/self/stat` (clock
-/// ticks of 1/100 s, Linux's USER_HZ).
-fn cpu_seconds() -> anyhow::Result<f64> {
-    let stat = std::fs::read_to_string("/proc/self/stat")?;
-    // Fields after the parenthesised command name, starting at field 3 (state); utime and
-    // stime are fields 14 and 15.
-    let rest = stat
-        .rsplit_once(')')
-        .map(|(_, r)| r)
-        .ok_or_else(|| anyhow::anyhow!("unexpected /proc/self/stat: {stat}"))?;
-    let fields: Vec<&str> = rest.split_whitespace().collect();
-    let ticks = |i: usize| -> anyhow::Result<f64> {
-        Ok(fields
-            .get(i)
-            .ok_or_else(|| anyhow::anyhow!("/proc/self/stat has no field {}", i + 3))?
-            .parse::<f64>()?)
-    };
-    Ok((ticks(11)? + ticks(12)?) / 100.0)
 }

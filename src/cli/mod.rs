@@ -1,6 +1,7 @@
 //! The command line: clap parses, each command builds its validated config before any
 //! work, and `main` prints the error chain and returns an exit code.
 
+mod bench_cmd;
 mod demo_cmd;
 mod detect_cmd;
 mod env_cmd;
@@ -63,7 +64,7 @@ enum Command {
     Plot(sweep_cmd::PlotArgs),
     /// Throughput benchmarks, each against a baseline measured in the same run.
     #[command(subcommand)]
-    Bench(env_cmd::BenchCommand),
+    Bench(bench_cmd::BenchCommand),
 }
 
 /// The learners' settings, shared by the commands that train.
@@ -337,7 +338,7 @@ pub fn main() -> ExitCode {
         Command::Kappa(args) => kappa_cmd::run(args),
         Command::Demo(args) => demo_cmd::run_demo(args),
         Command::Detect(args) => detect_cmd::run(*args),
-        Command::Bench(cmd) => env_cmd::bench(cmd),
+        Command::Bench(cmd) => bench_cmd::bench(cmd),
         Command::Expert(cmd) => expert_cmd::run(cmd),
         Command::Sweep(args) => sweep_cmd::run_sweep(*args),
         Command::Plot(args) => sweep_cmd::run_plot(args),

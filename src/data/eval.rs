@@ -29,11 +29,10 @@ pub struct EvalConfig {
 }
 
 /// Runs `config.episodes` episodes of `policy` in forks of `env`; episode i uses
-/// `episode_seeds(seed, i)`. Up to 8 episodes in lockstep, each is bit-identical to the
-/// same episode run alone; with more, the policy's batched matrix product rounds
-/// differently from a single observation's, so an episode's actions differ in the last
-/// bits and its return (a chaotic rollout) by more: the number of episodes is part of an
-/// evaluation's setup (`causil bench eval` reports whether the two agree).
+/// `episode_seeds(seed, i)`. Each episode is bit-identical to the same episode run alone
+/// (the policy computes an observation's action with the same bits in any batch), so the
+/// number of episodes evaluated together changes none of them (`causil bench eval` checks
+/// that the two agree).
 pub fn evaluate(
     env: &dyn Env,
     policy: &dyn Policy,

@@ -168,8 +168,8 @@ impl Policy for NetPolicy {
     }
 
     /// `obs` is `n x obs_dim` row-major, which is `obs_dim x n` column-major: one
-    /// observation per column, so every layer is one matrix product (`out x in` times
-    /// `in x n`; column by column for batches of up to 8), and the
+    /// observation per column, so every layer is one product (`out x in` times `in x n`,
+    /// by [`affine`]: each observation's action the same bits as alone), and the
     /// `act_dim x n` result is the `n x act_dim` row-major answer.
     ///
     /// # Panics
@@ -196,16 +196,7 @@ impl Policy for NetPolicy {
         let last = self.layers.len() - 1;
         for (i, layer) in self.layers.iter().enumerate() {
             let mut h = DMatrix::zeros(layer.bias.len(), n);
-            if n <= SMALL_BATCH {
-                for (mut y, x) in h.column_iter_mut().zip(x.column_iter()) {
-                    affine(&layer.weight, &layer.bias, x.as_slice(), y.as_mut_slice());
-                }
-            } else {
-                // h = b (broadcast over columns), then h += W x.
-                h.column_iter_mut()
-                    .for_each(|mut col| col.copy_from(&layer.bias));
-                h.gemm(1.0, &layer.weight, &x, 1.0);
-            }
+            affine(&layer.weight, &layer.bias, x.as_slice(), h.as_mut_slice());
             if i < last {
                 // Not `max(v, 0)`, which turns NaN into 0: a non-finite activation must
                 // reach the output, where callers treat it as an error.
@@ -236,32 +227,37 @@ impl Policy for NetPolicy {
     }
 }
 
-/// Up to this many observations, each goes through [`affine`]; more go through one matrix
-/// product (matrixmultiply's packed, runtime-dispatched SIMD kernels, which pay off once
-/// the cost of packing the weights is shared by enough columns).
-const SMALL_BATCH: usize = 8;
-
-/// `y = W x + b` for one column: `w` is `W` column-major (`out x in`, one column per input),
-/// `x` has `in` numbers, `b` and `y` have `out`. Four columns of `W` per pass over `y`, so
-/// the loop over `y` vectorises and `y` is loaded and stored a quarter as often as with
-/// one axpy per column.
+/// `Y = W X + b` (b added to every column): `w` is `W` column-major (`out x in`, one column
+/// per input), `x` holds `n` columns of `in` numbers and `y` `n` columns of `out`, both
+/// column-major. Each output column is computed by the same operations in the same order
+/// whatever `n` is (four columns of `W` per pass over it, in the order of the inputs), so
+/// an observation's action has the same bits alone or in a batch, and evaluating episodes
+/// in lockstep equals evaluating them one by one. The loop over the four columns' block
+/// runs over every observation before the next block, so a block of `W` is read from
+/// memory once per batch, and the loop over `out` vectorises.
 fn affine(w: &DMatrix<f32>, b: &DVector<f32>, x: &[f32], y: &mut [f32]) {
-    let out = y.len();
-    y.copy_from_slice(b.as_slice());
+    let (out, inputs) = (w.nrows(), w.ncols());
+    for column in y.chunks_exact_mut(out) {
+        column.copy_from_slice(b.as_slice());
+    }
     let w = w.as_slice();
-    let split = 4 * out * (x.len() / 4);
-    // Blocks of four columns, contiguous in `w`.
-    for (block, x4) in w[..split].chunks_exact(4 * out).zip(x.chunks_exact(4)) {
+    let split = 4 * out * (inputs / 4);
+    for (k, block) in w[..split].chunks_exact(4 * out).enumerate() {
         let (c01, c23) = block.split_at(2 * out);
         let ((c0, c1), (c2, c3)) = (c01.split_at(out), c23.split_at(out));
-        let (x0, x1, x2, x3) = (x4[0], x4[1], x4[2], x4[3]);
-        for ((((y, a), b), c), d) in y.iter_mut().zip(c0).zip(c1).zip(c2).zip(c3) {
-            *y += x0 * a + x1 * b + x2 * c + x3 * d;
+        for (y, x) in y.chunks_exact_mut(out).zip(x.chunks_exact(inputs)) {
+            let (x0, x1, x2, x3) = (x[4 * k], x[4 * k + 1], x[4 * k + 2], x[4 * k + 3]);
+            for ((((y, a), b), c), d) in y.iter_mut().zip(c0).zip(c1).zip(c2).zip(c3) {
+                *y += x0 * a + x1 * b + x2 * c + x3 * d;
+            }
         }
     }
-    for (col, &xj) in w[split..].chunks_exact(out).zip(&x[x.len() / 4 * 4..]) {
-        for (y, a) in y.iter_mut().zip(col) {
-            *y += xj * a;
+    for (j, col) in (inputs / 4 * 4..).zip(w[split..].chunks_exact(out)) {
+        for (y, x) in y.chunks_exact_mut(out).zip(x.chunks_exact(inputs)) {
+            let xj = x[j];
+            for (y, a) in y.iter_mut().zip(col) {
+                *y += xj * a;
+            }
         }
     }
 }

@@ -167,8 +167,8 @@ fn the_quick_demo_compares_every_learner_in_two_acts() {
                 assert!(v.is_finite(), "{}: {field} = {v}", row["name"]);
             }
         }
-        // The expert matches itself (up to the rounding of batched against single inference).
-        assert!(rows[0]["action_error_noisy"].as_f64().unwrap() < 1e-9);
+        // The expert matches itself exactly (batched inference has single inference's bits).
+        assert_eq!(rows[0]["action_error_noisy"].as_f64(), Some(0.0));
         // The share of BC's bias removed: none for the expert, 0 for BC, 1 for the oracle.
         assert!(rows[0]["bias_removed"].is_null());
         assert_eq!(rows[1]["bias_removed"].as_f64(), Some(0.0));
@@ -194,8 +194,9 @@ fn the_quick_demo_compares_every_learner_in_two_acts() {
     assert!(report["total_s"].as_f64().unwrap() > 0.0);
 }
 
-/// `bench eval` runs the same episodes batched over the cores and one at a time; up to 8
-/// in lockstep (the policy's per-observation path) they are the same episodes exactly.
+/// `bench eval` runs the same episodes batched over the cores and one at a time: they are
+/// the same episodes exactly (an observation's action has the same bits in any batch), here
+/// with 12 episodes in lockstep.
 #[test]
 fn the_evaluation_benchmark_runs_the_same_episodes_both_ways() {
     let out = causil()
@@ -205,7 +206,7 @@ fn the_evaluation_benchmark_runs_the_same_episodes_both_ways() {
             "--env",
             "lander",
             "--episodes",
-            "4",
+            "12",
             "--json",
         ])
         .output()

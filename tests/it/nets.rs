@@ -148,15 +148,24 @@ fn net_policy_matches_the_torch_forward_pass() {
                 "case {seed}, entry {k}: NetPolicy {got}, torch {want}"
             );
         }
-        // One observation at a time takes the matrix-vector path: same answers.
+        // One observation at a time gives the batch's answers to the bit, and so does any
+        // other batch holding it (here the first 9 observations, then 7 from the 20th).
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
         for i in 0..n {
             let single = policy.act(&obs[i * obs_dim..(i + 1) * obs_dim]);
-            for (got, want) in single.iter().zip(&expected[i * act_dim..(i + 1) * act_dim]) {
-                assert!(
-                    (got - want).abs() <= 1e-5 * want.abs().max(1.0),
-                    "case {seed}, observation {i}: {got} vs {want}"
-                );
-            }
+            assert_eq!(
+                bits(&single),
+                bits(&batch[i * act_dim..(i + 1) * act_dim]),
+                "case {seed}, observation {i}"
+            );
+        }
+        for (start, len) in [(0, 9), (20, 7)] {
+            let part = policy.act_batch(&obs[start * obs_dim..(start + len) * obs_dim], len);
+            assert_eq!(
+                bits(&part),
+                bits(&batch[start * act_dim..(start + len) * act_dim]),
+                "case {seed}, {len} observations from {start}"
+            );
         }
     }
 }

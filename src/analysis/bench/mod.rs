@@ -20,12 +20,14 @@ mod acting;
 mod env_steps;
 mod evaluation;
 mod recording;
+mod sac;
 mod training;
 
 pub use acting::{sac_acting, ActingTimes};
 pub use env_steps::{sim, SimBench};
 pub use evaluation::{eval, EvalBench};
 pub use recording::{record, RecordBench};
+pub use sac::{sac, SacBench, SplitMs, SB3_STEPS_PER_S};
 pub use training::{train, Peer, PeerTimes, TrainBench};
 
 /// Rounds per measurement (interleaved, the median is kept).

@@ -1,0 +1,138 @@
+//! SAC's throughput: env and gradient steps per second and where a step's time goes.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use super::*;
+
+/// The Stable-Baselines3 SAC reference: env + update steps per second on half-cheetah from
+/// Python on a 2-core machine like ours (one torch thread), measured once.
+pub const SB3_STEPS_PER_S: f64 = 84.0;
+
+/// Per env step, in milliseconds.
+#[derive(Debug, Clone, Serialize)]
+pub struct SplitMs {
+    /// Stepping the environment.
+    pub env: f64,
+    /// The actor's forward pass to act.
+    pub act: f64,
+    /// Sampling the replay buffer.
+    pub sample: f64,
+    /// The temperature's update.
+    pub alpha: f64,
+    /// The critics' update.
+    pub critic: f64,
+    /// The actor's update.
+    pub actor: f64,
+    /// The target networks' Polyak averaging.
+    pub polyak: f64,
+    /// The rest of the wall time.
+    pub other: f64,
+}
+
+/// What `causil expert bench` reports.
+#[derive(Debug, Clone, Serialize)]
+pub struct SacBench {
+    /// The robot.
+    pub env: EnvName,
+    /// Timed env steps.
+    pub steps: usize,
+    /// Env steps (each with one gradient step) per second, wall clock.
+    pub env_steps_per_s: f64,
+    /// Gradient steps per second of update time.
+    pub grad_steps_per_s: f64,
+    /// Env steps per second of this process's CPU time (robust to a shared machine).
+    pub env_steps_per_cpu_s: f64,
+    /// env_steps_per_s over the SB3 reference.
+    pub ratio_vs_sb3: f64,
+    /// env_steps_per_cpu_s over the SB3 reference.
+    pub cpu_ratio_vs_sb3: f64,
+    /// The SB3 reference, env + update steps per second.
+    pub sb3_steps_per_s: f64,
+    /// Where a step's time goes.
+    pub split_ms: SplitMs,
+    /// One observation's action by the ways SAC can act.
+    pub acting_us: ActingTimes,
+}
+
+/// Runs SAC with the default settings on `env`: `warmup` random steps (not timed), then
+/// `steps` timed env steps with one gradient step each, then `act_calls` calls of each
+/// acting method. `progress` hears the step count every 100 steps; `interrupted` stops it.
+pub fn sac(
+    env: EnvName,
+    (warmup, steps, act_calls): (usize, usize, usize),
+    interrupted: &AtomicBool,
+    progress: &dyn Fn(usize),
+) -> Result<SacBench> {
+    let config = crate::learn::sac::SacConfig {
+        warmup,
+        steps: warmup + steps,
+        ..Default::default()
+    };
+    config.validate()?;
+    let mut learner = Sac::new(env.make(None)?, config)?;
+    while learner.steps() < warmup {
+        learner.step()?;
+    }
+    let before = learner.timings();
+    let cpu_before = cpu_seconds()?;
+    let start = Instant::now();
+    for i in 0..steps {
+        if interrupted.load(Ordering::SeqCst) {
+            return Err(crate::Error::Interrupted);
+        }
+        learner.step()?;
+        if i % 100 == 0 {
+            progress(learner.steps());
+        }
+    }
+    let wall = start.elapsed().as_secs_f64();
+    let env_steps_per_cpu_s = steps as f64 / (cpu_seconds()? - cpu_before);
+    let after = learner.timings();
+    let acting_us = sac_acting(&mut learner, act_calls)?;
+    let per = |a: f64, b: f64| 1e3 * (a - b) / steps as f64;
+    let mut split_ms = SplitMs {
+        env: per(after.env_s, before.env_s),
+        act: per(after.act_s, before.act_s),
+        sample: per(after.sample_s, before.sample_s),
+        alpha: per(after.alpha_s, before.alpha_s),
+        critic: per(after.critic_s, before.critic_s),
+        actor: per(after.actor_s, before.actor_s),
+        polyak: per(after.polyak_s, before.polyak_s),
+        other: 0.0,
+    };
+    let s = &split_ms;
+    let accounted = s.env + s.act + s.sample + s.alpha + s.critic + s.actor + s.polyak;
+    split_ms.other = 1e3 * wall / steps as f64 - accounted;
+    let env_steps_per_s = steps as f64 / wall;
+    Ok(SacBench {
+        env,
+        steps,
+        env_steps_per_s,
+        grad_steps_per_s: steps as f64 / (after.update_s() - before.update_s()),
+        env_steps_per_cpu_s,
+        ratio_vs_sb3: env_steps_per_s / SB3_STEPS_PER_S,
+        cpu_ratio_vs_sb3: env_steps_per_cpu_s / SB3_STEPS_PER_S,
+        sb3_steps_per_s: SB3_STEPS_PER_S,
+        split_ms,
+        acting_us,
+    })
+}
+
+/// User plus system CPU seconds of this process so far, from `/proc/self/stat` (clock
+/// ticks of 1/100 s, Linux's USER_HZ).
+fn cpu_seconds() -> Result<f64> {
+    let path = Path::new("/proc/self/stat");
+    let stat = std::fs::read_to_string(path).map_err(|e| crate::Error::io(path, e))?;
+    let unexpected = || crate::Error::file(path, format!("unexpected contents: {stat}"));
+    // Fields after the parenthesised command name, starting at field 3 (state); utime and
+    // stime are fields 14 and 15.
+    let (_, rest) = stat.rsplit_once(')').ok_or_else(unexpected)?;
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    let ticks = |i: usize| -> Result<f64> {
+        fields
+            .get(i)
+            .and_then(|f| f.parse::<f64>().ok())
+            .ok_or_else(unexpected)
+    };
+    Ok((ticks(11)? + ticks(12)?) / 100.0)
+}

@@ -1,0 +1,205 @@
+//! `causil bench sim|record|eval|train`: throughput benchmarks, each against a baseline
+//! measured in the same run.
+
+use std::path::PathBuf;
+
+use clap::{Args, Subcommand};
+
+use super::output::{outln, print_json};
+use crate::env::EnvName;
+
+#[derive(Subcommand)]
+pub enum BenchCommand {
+    /// Env steps per second against the bare mj_step loop on the same model.
+    Sim(SimBenchArgs),
+    /// Recording throughput (2x256 MLP policy, noise, MCAP) against the bare env loop.
+    Record(RecordBenchArgs),
+    /// Evaluation throughput: episodes batched over the cores against one at a time and
+    /// the bare env loop, with a check that both give bit-identical episodes.
+    Eval(EvalBenchArgs),
+    /// Learner steps per second and resimulation throughput on 50 half-cheetah
+    /// demonstrations, against the paper's PyTorch timings and the bare env loop.
+    Train(TrainBenchArgs),
+}
+
+#[derive(Args)]
+pub struct RecordBenchArgs {
+    /// Robots to measure.
+    #[arg(long, value_enum, num_args = 1.., value_delimiter = ',', default_values_t = [EnvName::HalfCheetah, EnvName::Ant])]
+    env: Vec<EnvName>,
+    /// Episodes per measurement round.
+    #[arg(long, default_value_t = 4, value_parser = super::at_least_one())]
+    episodes: usize,
+    /// Print JSON instead of text.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+pub struct EvalBenchArgs {
+    /// Robots to measure.
+    #[arg(long, value_enum, num_args = 1.., value_delimiter = ',', default_values_t = [EnvName::HalfCheetah, EnvName::Ant])]
+    env: Vec<EnvName>,
+    /// Episodes per measurement round (at most 64 run in lockstep).
+    #[arg(long, default_value_t = 16, value_parser = super::at_least_one())]
+    episodes: usize,
+    /// Print JSON instead of text.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+pub struct TrainBenchArgs {
+    /// Demonstrations.
+    #[arg(long, default_value_t = 50, value_parser = super::at_least_one())]
+    episodes: usize,
+    /// Gradient steps per learner (long enough to see subnormal slow-downs: 20000).
+    #[arg(long, default_value_t = 20_000)]
+    steps: usize,
+    /// Also run the paper's PyTorch loops (`--peer-script`) on the same data in this run
+    /// and compare against them (else against constants measured once).
+    #[arg(long)]
+    peer: bool,
+    /// The peer's interpreter: Debian's python3, whose python3-torch is causil's libtorch.
+    #[arg(long, default_value = "/usr/bin/python3")]
+    peer_python: PathBuf,
+    /// The peer's script [default: the project's bench/peer_train.py, built in].
+    #[arg(long)]
+    peer_script: Option<PathBuf>,
+    /// Print JSON instead of text.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+pub struct SimBenchArgs {
+    /// Robots to measure.
+    #[arg(long, value_enum, num_args = 1.., value_delimiter = ',', default_values_t = [EnvName::HalfCheetah, EnvName::Ant, EnvName::Lander])]
+    env: Vec<EnvName>,
+    /// Env steps per measurement round.
+    #[arg(long, default_value_t = 5000)]
+    steps: usize,
+    /// Print JSON instead of text.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Runs `measure` on each env in turn: a `line` each as it comes, or all as one JSON array.
+fn per_env<T: serde::Serialize>(
+    envs: Vec<EnvName>,
+    json: bool,
+    measure: impl Fn(EnvName) -> crate::Result<T>,
+    line: impl Fn(&T) -> String,
+) -> anyhow::Result<()> {
+    let mut results = Vec::new();
+    for env in envs {
+        let r = measure(env)?;
+        if !json {
+            outln!("{}", line(&r));
+        }
+        results.push(r);
+    }
+    if json {
+        print_json(&results)?;
+    }
+    Ok(())
+}
+
+pub fn bench(cmd: BenchCommand) -> anyhow::Result<()> {
+    match cmd {
+        BenchCommand::Sim(args) => per_env(
+            args.env,
+            args.json,
+            |env| crate::analysis::bench::sim(env, args.steps),
+            |r| {
+                format!(
+                    "{:<13} env {:>9.0} steps/s   bare mj_step loop {:>9.0} steps/s ({:>8.0} mj_step/s)   ratio {:.3}",
+                    r.env.as_str(),
+                    r.env_steps_per_s,
+                    r.bare_steps_per_s,
+                    r.mj_steps_per_s,
+                    r.ratio
+                )
+            },
+        ),
+        BenchCommand::Record(args) => per_env(
+            args.env,
+            args.json,
+            |env| crate::analysis::bench::record(env, args.episodes),
+            |r| {
+                format!(
+                    "{:<13} record {:>8.0} steps/s   bare env loop {:>8.0} steps/s   ratio {:.3}   {:.0} kB per 1000 steps",
+                    r.env.as_str(),
+                    r.record_steps_per_s,
+                    r.env_steps_per_s,
+                    r.ratio,
+                    r.bytes_per_1000_steps / 1e3
+                )
+            },
+        ),
+        BenchCommand::Eval(args) => per_env(
+            args.env,
+            args.json,
+            |env| crate::analysis::bench::eval(env, args.episodes),
+            |r| {
+                format!(
+                    "{:<13} eval {:>8.0} steps/s ({} threads)   one at a time {:>8.0}   bare env loop {:>8.0}   speedup {:.2}   ratio to bare {:.2}   episodes identical: {}",
+                    r.env.as_str(),
+                    r.eval_steps_per_s,
+                    r.threads,
+                    r.serial_steps_per_s,
+                    r.bare_steps_per_s,
+                    r.speedup,
+                    r.ratio,
+                    r.identical
+                )
+            },
+        ),
+        BenchCommand::Train(args) => {
+            let peer = args.peer.then(|| crate::analysis::bench::Peer {
+                python: args.peer_python.clone(),
+                script: args.peer_script.clone(),
+            });
+            let r = crate::analysis::bench::train(args.episodes, args.steps, peer.as_ref())?;
+            if args.json {
+                return print_json(&r);
+            }
+            outln!(
+                "half-cheetah, {} demonstrations of {}, {} steps per learner",
+                r.episodes,
+                r.expert,
+                r.steps
+            );
+            outln!(
+                "  bc               {:.3} ms/step ({:.2}x the paper's loop)",
+                r.bc_ms,
+                r.speedup_bc
+            );
+            outln!("  doubil stage 1   {:.3} ms/step", r.doubil_stage1_ms);
+            outln!(
+                "  doubil stage 2   {:.3} ms/step ({:.2}x the paper's loop); with --variance 0.5, which it has not: {:.3} ms/step ({:.2}x)",
+                r.doubil_stage2_ms, r.speedup_doubil_stage2, r.doubil_stage2_penalty_ms, r.speedup_doubil_stage2_penalty
+            );
+            outln!(
+                "  residuil         {:.3} ms/step ({:.2}x the paper's loop)",
+                r.residuil_ms,
+                r.speedup_residuil
+            );
+            match &r.peer {
+                Some(p) => outln!(
+                    "  the paper's loops, measured in this run (torch {}): bc {:.3}, residuil {:.3}, doubil stage 2 {:.3} ms/step",
+                    p.torch, p.bc_ms, p.residuil_ms, p.doubil_stage2_ms
+                ),
+                None => outln!("  the paper's loops: {} (--peer runs them here)", r.baseline),
+            }
+            outln!(
+                "  resimulation     {:.0} fresh states/s on all cores ({:.1} s); one core {:.0}/s vs bare env loop {:.0}/s: ratio {:.3}",
+                r.resim_states_per_s, r.resim_s, r.resim_states_per_s_one_core, r.env_steps_per_s_one_core, r.resim_ratio
+            );
+            for (stage, s) in &r.stage_s {
+                outln!("  wall {stage:<18} {s:.1} s");
+            }
+            Ok(())
+        }
+    }
+}
