@@ -60,7 +60,8 @@ enum Command {
     /// The paper's experiment grid: BC vs DoubIL vs ResiduIL over data sizes, seeds and
     /// noise scales; resumable, shardable (`sweep merge` joins shards).
     Sweep(Box<sweep_cmd::SweepArgs>),
-    /// Figures and a summary table from a sweep's results file.
+    /// Figures and a summary table from a sweep's results file, or training curves from
+    /// a training log (--log).
     Plot(sweep_cmd::PlotArgs),
     /// Throughput benchmarks, each against a baseline measured in the same run.
     #[command(subcommand)]

@@ -124,9 +124,14 @@ struct RunArgs {
 /// sigmas. Prints the summary table at the largest size.
 #[derive(Args)]
 pub struct PlotArgs {
-    /// The results file.
-    #[arg(long)]
-    results: PathBuf,
+    /// The results file of a sweep.
+    #[arg(long, required_unless_present = "log", conflicts_with = "log")]
+    results: Option<PathBuf>,
+    /// Instead, a training log (a learner's `<policy>.log.jsonl`, or SAC's `log.jsonl` in
+    /// its run directory): one figure per logged number against the step, a line per
+    /// stage.
+    #[arg(long, conflicts_with = "config")]
+    log: Option<PathBuf>,
     /// Directory for the figures.
     #[arg(short, long = "output", alias = "out")]
     output: PathBuf,
@@ -303,13 +308,27 @@ fn run_cells(args: RunArgs) -> anyhow::Result<()> {
 
 /// Runs `causil plot`.
 pub fn run_plot(args: PlotArgs) -> anyhow::Result<()> {
-    let rows = sweep::read_results(&args.results)?;
+    let files = |written: &[PathBuf]| -> Vec<String> {
+        written.iter().map(|p| p.display().to_string()).collect()
+    };
+    if let Some(log) = &args.log {
+        let written = crate::analysis::curves::plot_log(log, &args.output, args.force)?;
+        if args.json {
+            return print_json(&serde_json::json!({ "files": files(&written) }));
+        }
+        outln!("wrote {} files to {}", written.len(), args.output.display());
+        return Ok(());
+    }
+    let results = args
+        .results
+        .as_ref()
+        .expect("clap requires --results or --log");
+    let rows = sweep::read_results(results)?;
     let points = sweep::summarize(&rows, args.config.as_deref())?;
     let written = sweep::plot(&points, &args.output, args.force)
-        .with_context(|| format!("plotting {}", args.results.display()))?;
+        .with_context(|| format!("plotting {}", results.display()))?;
     if args.json {
-        let files: Vec<String> = written.iter().map(|p| p.display().to_string()).collect();
-        return print_json(&serde_json::json!({ "points": points, "files": files }));
+        return print_json(&serde_json::json!({ "points": points, "files": files(&written) }));
     }
     outln!("{}", sweep::table(&points).trim_end());
     outln!("wrote {} files to {}", written.len(), args.output.display());

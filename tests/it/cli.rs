@@ -562,3 +562,61 @@ fn noise_weights_shape_the_recorded_noise() {
         "{text}"
     );
 }
+
+/// `plot --log` draws a training log's curves: one PNG and one SVG per logged number, a
+/// line per stage; a file that is not a log is refused naming it.
+#[test]
+fn plot_log_draws_a_training_logs_curves() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("d.mcap");
+    let out = causil()
+        .args(["record", "--env", "lqg", "--episodes", "4", "-o"])
+        .arg(&data)
+        .output()
+        .unwrap();
+    assert_ok(&out);
+    let policy = dir.path().join("p.policy");
+    let out = causil()
+        .args(["train", "--algo", "doubil", "--steps", "200", "--data"])
+        .arg(&data)
+        .arg("-o")
+        .arg(&policy)
+        .output()
+        .unwrap();
+    assert_ok(&out);
+    let figures = dir.path().join("curves");
+    let out = causil()
+        .args(["plot", "--json", "--log"])
+        .arg(dir.path().join("p.policy.log.jsonl"))
+        .arg("-o")
+        .arg(&figures)
+        .output()
+        .unwrap();
+    assert_ok(&out);
+    let r: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let files: Vec<&str> = r["files"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| f.as_str().unwrap())
+        .collect();
+    for field in ["val_expert_mse", "val_objective", "train_loss"] {
+        for ext in ["png", "svg"] {
+            let path = figures.join(format!("p-policy-{field}.{ext}"));
+            assert!(files.contains(&path.to_str().unwrap()), "{files:?}");
+            assert!(std::fs::metadata(&path).unwrap().len() > 1000, "{path:?}");
+        }
+    }
+    let svg = std::fs::read_to_string(figures.join("p-policy-val_expert_mse.svg")).unwrap();
+    assert!(svg.contains("doubil-stage1") && svg.contains("doubil-stage2"));
+    let out = causil()
+        .args(["plot", "--log"])
+        .arg(&data)
+        .arg("-o")
+        .arg(&figures)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("d.mcap") && err.contains("not"), "{err}");
+}
