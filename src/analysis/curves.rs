@@ -11,6 +11,9 @@ use serde_json::Value;
 use crate::analysis::plot::{LinePlot, Series};
 use crate::error::{Error, Result};
 
+/// Points of one line, `(step, value, 0)`, by stage or kind.
+type Lines = BTreeMap<String, Vec<(f64, f64, f64)>>;
+
 /// Fields that are not curves: the x axis, counters and clocks.
 const NOT_CURVES: [&str; 5] = [
     "step",
@@ -26,7 +29,7 @@ const NOT_CURVES: [&str; 5] = [
 /// error naming its line number.
 pub fn curves(text: &str) -> std::result::Result<Vec<(String, Vec<Series>)>, String> {
     let mut order: Vec<String> = Vec::new();
-    let mut by_field: BTreeMap<String, BTreeMap<String, Vec<(f64, f64, f64)>>> = BTreeMap::new();
+    let mut by_field: BTreeMap<String, Lines> = BTreeMap::new();
     for (i, line) in text
         .lines()
         .enumerate()
