@@ -275,8 +275,12 @@ struct Stage2<'a> {
 
 /// The per-row mean over the samples `which` of outputs `out` (b x K x act_dim): b x act_dim.
 fn mean_over(out: &Tensor, which: &[i64]) -> Tensor {
-    out.index_select(1, &Tensor::of_slice(which))
-        .mean_dim(Some(&[1i64][..]), false, Kind::Float)
+    sample_mean(&out.index_select(1, &Tensor::of_slice(which)))
+}
+
+/// The per-row mean over every sample of `out` (b x K x act_dim): b x act_dim.
+fn sample_mean(out: &Tensor) -> Tensor {
+    out.mean_dim(Some(&[1i64][..]), false, Kind::Float)
 }
 
 /// Sums over action dimensions, averages over rows: `mean_rows sum_dims x` (b x act_dim).
@@ -295,28 +299,48 @@ impl Learner for Stage2<'_> {
         let fresh = self.train_fresh.index_select(0, idx);
         let act = self.train.act.index_select(0, idx);
         let (b, d) = (fresh.size()[0], fresh.size()[2]);
-        // One forward pass over the K fresh samples of every row and, with an anchor, the
-        // recorded observations after them.
-        let fresh_rows = fresh.reshape(&[b * k, d]);
-        let input = if self.config.anchor > 0.0 {
-            Tensor::cat(&[fresh_rows, self.train.obs.index_select(0, idx)], 0)
+        // The samples whose outputs need a gradient: the B half, or all K for the variance
+        // term. One forward pass over them and, with an anchor, the recorded observations.
+        let variance = self.config.variance > 0.0;
+        let pick = |which: &[i64]| {
+            fresh
+                .index_select(1, &Tensor::of_slice(which))
+                .reshape(&[b * which.len() as i64, d])
+        };
+        let (graded, g) = if variance {
+            (fresh.reshape(&[b * k, d]), k)
         } else {
-            fresh_rows
+            (pick(b_half), b_half.len() as i64)
+        };
+        let input = if self.config.anchor > 0.0 {
+            Tensor::cat(&[graded, self.train.obs.index_select(0, idx)], 0)
+        } else {
+            graded
         };
         let out = self.pi.forward(&input);
-        let samples = out.narrow(0, 0, b * k).view([b, k, -1]);
+        let samples = out.narrow(0, 0, b * g).view([b, g, -1]);
         // The double-sample loss: the A half's factor is held fixed, so the gradient is
         // 2 (E^_A[pi | z] - a) . grad E^_B[pi | z], unbiased for the projected error's.
-        let factor_a = (mean_over(&samples, a_half) - &act).detach();
-        let factor_b = mean_over(&samples, b_half) - &act;
-        let mut loss = row_mean(factor_a * factor_b);
-        if self.config.variance > 0.0 {
+        // Without the variance term the A half needs no gradient: its forward pass runs
+        // without one, and the backward pass covers the B half alone.
+        let (mean_a, mean_b) = if variance {
+            (
+                mean_over(&samples, a_half).detach(),
+                mean_over(&samples, b_half),
+            )
+        } else {
+            let a_out = tch::no_grad(|| self.pi.forward(&pick(a_half)));
+            let a_samples = a_out.view([b, a_half.len() as i64, -1]);
+            (sample_mean(&a_samples), sample_mean(&samples))
+        };
+        let mut loss = row_mean((mean_a - &act) * (mean_b - &act));
+        if variance {
             // Unbiased within-row sample variance over the K samples.
             let variance = row_mean(samples.var_dim(Some(&[1i64][..]), true, false));
             loss += self.config.variance * variance;
         }
         if self.config.anchor > 0.0 {
-            loss += self.config.anchor * mse(&out.narrow(0, b * k, b), &act);
+            loss += self.config.anchor * mse(&out.narrow(0, b * g, b), &act);
         }
         self.opt.backward_step(&loss);
         Ok(loss.double_value(&[]))
