@@ -107,7 +107,7 @@ pub fn plot_log(log: &Path, out_dir: &Path, force: bool) -> Result<Vec<PathBuf>>
         .map(|n| n.trim_end_matches(".jsonl").trim_end_matches(".log"))
         .unwrap_or("log")
         .replace('.', "-");
-    let figures: Vec<(LinePlot, String)> = curves
+    let figures: Vec<(String, LinePlot)> = curves
         .into_iter()
         .map(|(field, series)| {
             let plot = LinePlot {
@@ -117,23 +117,14 @@ pub fn plot_log(log: &Path, out_dir: &Path, force: bool) -> Result<Vec<PathBuf>>
                 series,
                 reference_lines: Vec::new(),
             };
-            (plot, format!("{name}-{}", field.replace('.', "-")))
+            (format!("{name}-{}", field.replace('.', "-")), plot)
         })
         .collect();
-    let paths: Vec<(&LinePlot, PathBuf)> = figures
-        .iter()
-        .flat_map(|(plot, stem)| {
-            ["png", "svg"].map(|e| (plot, out_dir.join(format!("{stem}.{e}"))))
-        })
-        .collect();
-    for (_, path) in &paths {
-        crate::files::check_output(path, force)?;
-    }
-    std::fs::create_dir_all(out_dir).map_err(|e| Error::io(out_dir, e))?;
-    for (plot, path) in &paths {
-        plot.render(path)?;
-    }
-    Ok(paths.into_iter().map(|(_, p)| p).collect())
+    crate::analysis::plot::render_figures(
+        figures.iter().map(|(stem, plot)| (stem.as_str(), plot)),
+        out_dir,
+        force,
+    )
 }
 
 #[cfg(test)]

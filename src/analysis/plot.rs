@@ -103,6 +103,30 @@ const REFERENCE_COLOURS: [RGBColor; 3] = [
     RGBColor(120, 80, 40),
 ];
 
+/// Draws each `(stem, plot)` into `out_dir` as `<stem>.png` and `<stem>.svg`; refuses to
+/// replace a file unless `force`, checking every name before drawing any. Returns the
+/// files written.
+pub fn render_figures<'a>(
+    figures: impl IntoIterator<Item = (&'a str, &'a LinePlot)>,
+    out_dir: &Path,
+    force: bool,
+) -> Result<Vec<std::path::PathBuf>> {
+    let paths: Vec<(&LinePlot, std::path::PathBuf)> = figures
+        .into_iter()
+        .flat_map(|(stem, plot)| {
+            ["png", "svg"].map(|extension| (plot, out_dir.join(format!("{stem}.{extension}"))))
+        })
+        .collect();
+    for (_, path) in &paths {
+        crate::files::check_output(path, force)?;
+    }
+    std::fs::create_dir_all(out_dir).map_err(|e| Error::io(out_dir, e))?;
+    for (plot, path) in &paths {
+        plot.render(path)?;
+    }
+    Ok(paths.into_iter().map(|(_, path)| path).collect())
+}
+
 impl LinePlot {
     /// Draws the plot to `path`: PNG for `.png`, SVG for `.svg` (case-insensitive).
     /// Errors on another extension, a non-finite value, a negative standard error, a plot

@@ -438,23 +438,11 @@ pub fn plot(points: &[Point], out_dir: &Path, force: bool) -> Result<Vec<PathBuf
     if figures.is_empty() {
         return Err(Error::Invalid("no learner results to plot".into()));
     }
-    let paths: Vec<(&Figure, PathBuf)> = figures
-        .iter()
-        .flat_map(|figure| {
-            ["png", "svg"]
-                .map(|extension| (figure, out_dir.join(format!("{}.{extension}", figure.stem))))
-        })
-        .collect();
-    for (_, path) in &paths {
-        crate::files::check_output(path, force)?;
-    }
-    fs::create_dir_all(out_dir).map_err(|e| Error::io(out_dir, e))?;
-    let mut written = Vec::new();
-    for (figure, path) in paths {
-        figure.plot.render(&path)?;
-        written.push(path);
-    }
-    Ok(written)
+    crate::analysis::plot::render_figures(
+        figures.iter().map(|f| (f.stem.as_str(), &f.plot)),
+        out_dir,
+        force,
+    )
 }
 
 /// The summary table: per env and sigma, the expert and each learner at the largest size,
