@@ -18,6 +18,6 @@ if [ ${#missing[@]} -gt 0 ]; then
   $sudo apt-get update -qq
   DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq --no-install-recommends "${missing[@]}"
 fi
-python3 -c "import mcap, safetensors, numpy, gymnasium, mujoco, minari, h5py" 2>/dev/null \
+python3 -c "import mcap, safetensors, numpy, gymnasium, mujoco, minari, h5py, tensorboard" 2>/dev/null \
   || python3 -m pip install -q mcap safetensors numpy "gymnasium[mujoco]==1.0.0" \
-       "mujoco==3.2.7" "minari[hdf5]==0.5.3"
+       "mujoco==3.2.7" "minari[hdf5]==0.5.3" "tensorboard==2.22.0"

@@ -19,13 +19,15 @@
 //! 8. [`experiments`]: the sweep over the paper's grid and the demo.
 //! 9. [`cli`]: the command line.
 //!
-//! [`error`], [`files`] (atomic writes, bounded inputs), [`tensors`] (safetensors files),
+//! [`error`], [`files`] (atomic writes, bounded inputs), [`logs`] (training logs' rows and
+//! their TensorBoard event files), [`tensors`] (safetensors files),
 //! [`seeds`] and [`defaults`] (settings' defaults from their clap attributes) serve every
 //! layer.
 
 pub mod defaults;
 pub mod error;
 pub mod files;
+pub mod logs;
 pub mod seeds;
 pub mod tensors;
 

@@ -6,26 +6,17 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use serde_json::Value;
-
 use crate::analysis::plot::{LinePlot, Series};
 use crate::error::{Error, Result};
+use crate::logs::parse_row;
 
 /// Points of one line, `(step, value, 0)`, by stage or kind.
 type Lines = BTreeMap<String, Vec<(f64, f64, f64)>>;
 
-/// Fields that are not curves: the x axis, counters and clocks.
-const NOT_CURVES: [&str; 5] = [
-    "step",
-    "episode",
-    "updates",
-    "elapsed_s",
-    "candidate_epochs",
-];
-
 /// The curves of a log's text: for each logged number (nested objects flattened with
-/// dots, e.g. `stats.critic_loss`), `(name, series by stage or kind)`, in the order the
-/// numbers first appear (a line's in the alphabetical order of their names). A line that is not a JSON object with a numeric `step` is an
+/// dots, e.g. `stats.critic_loss`; [`crate::logs::parse_row`] says which numbers are
+/// curves), `(name, series by stage or kind)`, in the order the numbers first appear (a
+/// line's in the alphabetical order of their names). A line that is not a log row is an
 /// error naming its line number.
 pub fn curves(text: &str) -> std::result::Result<Vec<(String, Vec<Series>)>, String> {
     let mut order: Vec<String> = Vec::new();
@@ -35,28 +26,16 @@ pub fn curves(text: &str) -> std::result::Result<Vec<(String, Vec<Series>)>, Str
         .enumerate()
         .filter(|(_, l)| !l.trim().is_empty())
     {
-        let row: Value =
-            serde_json::from_str(line).map_err(|e| format!("line {}: not JSON ({e})", i + 1))?;
-        let step = row
-            .get("step")
-            .and_then(Value::as_f64)
-            .ok_or_else(|| format!("line {}: no numeric \"step\": not a training log", i + 1))?;
-        let group = ["stage", "kind"]
-            .iter()
-            .find_map(|k| row.get(*k).and_then(Value::as_str))
-            .unwrap_or("log")
-            .to_string();
-        let mut numbers = Vec::new();
-        flatten("", &row, &mut numbers);
-        for (field, y) in numbers {
-            if NOT_CURVES.contains(&field.as_str()) || !y.is_finite() {
-                continue;
-            }
+        let row = parse_row(line).map_err(|problem| format!("line {}: {problem}", i + 1))?;
+        for (field, y) in row.values {
             if !by_field.contains_key(&field) {
                 order.push(field.clone());
             }
             let lines = by_field.entry(field).or_default();
-            lines.entry(group.clone()).or_default().push((step, y, 0.0));
+            lines
+                .entry(row.group.clone())
+                .or_default()
+                .push((row.step, y, 0.0));
         }
     }
     if order.is_empty() {
@@ -74,24 +53,6 @@ pub fn curves(text: &str) -> std::result::Result<Vec<(String, Vec<Series>)>, Str
             (field, series)
         })
         .collect())
-}
-
-/// The numeric leaves of `value`, named by their path (`a.b`).
-fn flatten(prefix: &str, value: &Value, out: &mut Vec<(String, f64)>) {
-    match value {
-        Value::Number(n) => out.extend(n.as_f64().map(|y| (prefix.to_string(), y))),
-        Value::Object(map) => {
-            for (k, v) in map {
-                let name = if prefix.is_empty() {
-                    k.clone()
-                } else {
-                    format!("{prefix}.{k}")
-                };
-                flatten(&name, v, out);
-            }
-        }
-        _ => {}
-    }
 }
 
 /// Draws the curves of the log `log` into `out_dir` as `<log name>-<field>.png` and

@@ -79,6 +79,11 @@ pub struct TrainArgs {
     /// Run directory: checkpoints, log.jsonl, best.policy (default runs/sac-<env>-seed<seed>).
     #[arg(long)]
     run_dir: Option<PathBuf>,
+    /// Also write the log's rows as TensorBoard scalars (`<kind>/<name>`) to a new event
+    /// file in this folder, as they come (a resumed run starts another file; TensorBoard
+    /// drops the first run's rows past the step it resumed from).
+    #[arg(long, value_name = "DIR")]
+    tensorboard: Option<PathBuf>,
     /// Threads for libtorch (1: run two trainings on two cores instead).
     #[arg(long, default_value_t = 1)]
     threads: usize,
@@ -186,15 +191,23 @@ fn train(args: TrainArgs) -> anyhow::Result<()> {
         .unwrap_or_else(|| sac::default_run_dir(args.env, args.sac.seed));
     let env = args.env.make(args.model.as_deref())?;
     let bar = progress(args.sac.steps as u64, &format!("sac {}", args.env));
-    let outcome = sac::train(env, config, &run_dir, args.resume, interrupt_flag(), &|p| {
-        bar.set_position(p.step as u64);
-        let ret = p.recent_return.map_or("-".into(), |r| format!("{r:.0}"));
-        let eval = p
-            .last_eval
-            .map_or("-".into(), |(r, s)| format!("{r:.0} @{}k", s / 1000));
-        let alpha = p.alpha.map_or("-".into(), |a| format!("{a:.3}"));
-        bar.set_message(format!("return {ret} eval {eval} alpha {alpha}"));
-    })?;
+    let outcome = sac::train(
+        env,
+        config,
+        &run_dir,
+        args.resume,
+        args.tensorboard.as_deref(),
+        interrupt_flag(),
+        &|p| {
+            bar.set_position(p.step as u64);
+            let ret = p.recent_return.map_or("-".into(), |r| format!("{r:.0}"));
+            let eval = p
+                .last_eval
+                .map_or("-".into(), |(r, s)| format!("{r:.0} @{}k", s / 1000));
+            let alpha = p.alpha.map_or("-".into(), |a| format!("{a:.3}"));
+            bar.set_message(format!("return {ret} eval {eval} alpha {alpha}"));
+        },
+    )?;
     bar.finish_and_clear();
     if outcome.finish == Finish::Interrupted {
         eprintln!(

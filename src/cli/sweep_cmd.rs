@@ -91,6 +91,10 @@ struct RunArgs {
     /// the results file].
     #[arg(long)]
     work_dir: Option<PathBuf>,
+    /// Also write each cell's training log as TensorBoard scalars, to a folder per cell
+    /// (named as its policy) in this folder (`tensorboard --logdir DIR`).
+    #[arg(long, value_name = "DIR")]
+    tensorboard: Option<PathBuf>,
     /// Run only the cells whose index modulo N is i.
     #[arg(long, default_value = "0/1")]
     shard: Shard,
@@ -211,6 +215,7 @@ fn run_cells(args: RunArgs) -> anyhow::Result<()> {
         test_episodes: args.test_episodes.unwrap_or(base.test_episodes),
         expert: args.expert,
         work_dir: args.work_dir.unwrap_or(base.work_dir),
+        tensorboard: args.tensorboard,
         shard: args.shard,
         max_cells: if args.plan { Some(0) } else { args.max_cells },
         ..base

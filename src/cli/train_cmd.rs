@@ -1,7 +1,7 @@
 //! `causil train`: a policy from recorded demonstrations.
 
 use std::fs::File;
-use std::io::BufWriter;
+use std::io::{BufWriter, Write};
 use std::path::PathBuf;
 
 use clap::Args;
@@ -14,6 +14,7 @@ use crate::data::Recording;
 use crate::files::short_hash;
 use crate::learn::train::train;
 use crate::learn::{Algo, FitContext, FitReport, Stop};
+use crate::logs::{EventFile, Tensorboard};
 
 /// Trains BC, DoubIL, ResiduIL, 2SLS or the oracle (the network fitted to the clean expert
 /// actions, a reference) on an MCAP recording and writes a policy file.
@@ -42,6 +43,10 @@ pub struct TrainArgs {
     /// JSON-lines training log (default: <output>.log.jsonl).
     #[arg(long)]
     log: Option<PathBuf>,
+    /// Also write the log's rows as TensorBoard scalars (`<stage>/<name>`) to a new event
+    /// file in this folder, as they come (`tensorboard --logdir DIR`).
+    #[arg(long, value_name = "DIR")]
+    tensorboard: Option<PathBuf>,
     /// A user MJCF for DoubIL's resimulation (must match the recording's model hash).
     #[arg(long)]
     model: Option<PathBuf>,
@@ -103,8 +108,15 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     };
     // Created only once the data and settings have passed their checks; removed again if
     // the run fails before writing a line.
-    let mut log =
-        BufWriter::new(File::create(&log_path).map_err(|e| crate::Error::io(&log_path, e))?);
+    let events = args
+        .tensorboard
+        .as_deref()
+        .map(EventFile::create)
+        .transpose()?;
+    let mut log = Tensorboard::new(
+        BufWriter::new(File::create(&log_path).map_err(|e| crate::Error::io(&log_path, e))?),
+        events,
+    );
     let result = train_and_save(
         &args.output,
         args.json,
@@ -113,7 +125,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         &mut log,
         &log_path,
     );
-    let flushed = std::io::Write::flush(&mut log).map_err(|e| crate::Error::io(&log_path, e));
+    let flushed = log.flush().map_err(|e| crate::Error::io(&log_path, e));
     drop(log);
     if result.is_err() && std::fs::metadata(&log_path).is_ok_and(|m| m.len() == 0) {
         let _ = std::fs::remove_file(&log_path);
@@ -184,7 +196,7 @@ fn train_and_save(
     json: bool,
     recording: &Recording,
     config: &crate::learn::train::TrainConfig,
-    log: &mut BufWriter<File>,
+    log: &mut dyn Write,
     log_path: &std::path::Path,
 ) -> anyhow::Result<()> {
     let bar = progress(config.fit.steps as u64, config.algo.as_str());

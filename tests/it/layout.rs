@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 /// The layers from the bottom up; a top-level module's rank is its index here.
 const LAYERS: [&[&str]; 10] = [
     &["sim"],
-    &["defaults", "error", "files", "seeds", "tensors"],
+    &["defaults", "error", "files", "logs", "seeds", "tensors"],
     &["env"],
     &["nn"],
     &["policy"],

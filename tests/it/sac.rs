@@ -319,11 +319,13 @@ fn train_logs_checkpoints_and_resumes() {
         eval_every: 500,
         ..small_config(1000, 3)
     };
+    let tb = dir.path().join("tb");
     let out = sac::train(
         Box::new(PointMass::new()),
         config.clone(),
         &run_dir,
         false,
+        Some(&tb),
         &never,
         &|_| {},
     )
@@ -339,12 +341,26 @@ fn train_logs_checkpoints_and_resumes() {
     assert_eq!(kinds.iter().filter(|k| *k == "\"episode\"").count(), 50);
     assert_eq!(kinds.iter().filter(|k| *k == "\"eval\"").count(), 2);
     assert!(kinds.iter().any(|k| k == "\"train\""));
+    // The event file holds its version record and one record per log line.
+    let event_files = |dir: &std::path::Path| -> Vec<std::path::PathBuf> {
+        let mut files: Vec<_> = std::fs::read_dir(dir)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .collect();
+        files.sort();
+        files
+    };
+    let [first] = &event_files(&tb)[..] else {
+        panic!("not one event file in {}", tb.display());
+    };
+    assert_eq!(tfrecords(first), 1 + log.lines().count());
     // Starting afresh over a checkpoint is refused.
     assert!(sac::train(
         Box::new(PointMass::new()),
         config.clone(),
         &run_dir,
         false,
+        None,
         &never,
         &|_| {}
     )
@@ -358,6 +374,7 @@ fn train_logs_checkpoints_and_resumes() {
         },
         &run_dir,
         true,
+        Some(&tb),
         &never,
         &|_| {},
     )
@@ -371,6 +388,11 @@ fn train_logs_checkpoints_and_resumes() {
         .map(|v| v["episode"].as_u64().unwrap())
         .collect();
     assert_eq!(episodes, (1..=75).collect::<Vec<u64>>());
+    // The resumed run wrote a second event file with the lines it added.
+    let files = event_files(&tb);
+    assert_eq!(files.len(), 2, "{files:?}");
+    let added = files.iter().map(|f| tfrecords(f)).sum::<usize>() - 2;
+    assert_eq!(added, log.lines().count());
     // An interrupted run checkpoints at once and says so.
     let stop = AtomicBool::new(true);
     let out = sac::train(
@@ -381,11 +403,26 @@ fn train_logs_checkpoints_and_resumes() {
         },
         &run_dir,
         true,
+        None,
         &stop,
         &|_| {},
     )
     .unwrap();
     assert_eq!((out.finish, out.steps), (Finish::Interrupted, 1500));
+}
+
+/// The number of TFRecords in an event file, each record's framing checked (its length
+/// and the data's extent; the checksums are the unit tests' and TensorBoard's).
+fn tfrecords(path: &std::path::Path) -> usize {
+    let bytes = std::fs::read(path).unwrap();
+    let (mut at, mut n) = (0, 0);
+    while at < bytes.len() {
+        let len = u64::from_le_bytes(bytes[at..at + 8].try_into().unwrap()) as usize;
+        at += 16 + len;
+        n += 1;
+    }
+    assert_eq!(at, bytes.len(), "{} ends inside a record", path.display());
+    n
 }
 
 /// Mean return of 10 noiseless episodes.
@@ -480,6 +517,7 @@ fn a_noisy_run_selects_on_its_return_without_the_noises_control_cost() {
         config,
         &run_dir,
         false,
+        None,
         &never,
         &|_| {},
     )

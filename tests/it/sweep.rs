@@ -226,6 +226,8 @@ fn a_sweep_stopped_by_a_cell_limit_resumes_to_the_same_cells() {
     assert_eq!((plan.ran, plan.remaining, started), (0, CELLS, 0));
     assert!(!config.results.exists() && !config.work_dir.join("cells").exists());
     config.max_cells = Some(5);
+    // With TensorBoard on (it changes no result): a folder of events per trained cell.
+    config.tensorboard = Some(dir.path().join("tb"));
     let (first, _) = run(&config);
     assert_eq!((first.ran, first.remaining), (5, CELLS - 5));
     assert_eq!(read_results(&config.results).unwrap().len(), 5);
@@ -236,6 +238,18 @@ fn a_sweep_stopped_by_a_cell_limit_resumes_to_the_same_cells() {
     assert_eq!(ids(&rows), ids(&r.rows));
     // Same seeds, same numbers: the resumed sweep is the uninterrupted one.
     assert_eq!(scores(&rows), scores(&r.rows));
+    let names = |dir: &Path, suffix: &str| -> BTreeSet<String> {
+        std::fs::read_dir(dir)
+            .unwrap()
+            .filter_map(|e| {
+                let name = e.unwrap().file_name().into_string().unwrap();
+                name.strip_suffix(suffix).map(str::to_string)
+            })
+            .collect()
+    };
+    let policies = names(&config.work_dir.join("cells"), ".policy");
+    assert!(!policies.is_empty());
+    assert_eq!(names(&dir.path().join("tb"), ""), policies);
 }
 
 /// Runs `config`, raising [`Hooks::abort`] (or, with `abort` false, [`Hooks::stop`])

@@ -127,6 +127,10 @@ pub struct SweepConfig {
     pub results: PathBuf,
     /// Where recordings, trained policies and training logs are kept.
     pub work_dir: PathBuf,
+    /// Where each cell's training log also goes as TensorBoard scalars, in a folder named
+    /// as the cell's policy (`None`: nowhere).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tensorboard: Option<PathBuf>,
     /// The slice of the cells to run.
     pub shard: Shard,
     /// Run at most this many cells, then stop (`None`: all; 0: only report the plan,
@@ -159,6 +163,7 @@ impl SweepConfig {
             test_episodes: 10,
             expert: None,
             work_dir: SweepConfig::default_work_dir(&results),
+            tensorboard: None,
             results,
             shard: Shard::ALL,
             max_cells: None,

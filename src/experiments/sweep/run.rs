@@ -1,6 +1,7 @@
 //! Running a sweep: the cells a results file lacks, one after the other.
 
 use super::*;
+use crate::logs::{EventFile, Tensorboard};
 
 /// What a sweep is about to do.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -375,7 +376,14 @@ impl Pipeline<'_> {
         let config = self.config.learners.train_config(algo, seed);
         let stem = key.file_stem(&data_hash);
         let log_path = self.config.work_dir.join(format!("cells/{stem}.log.jsonl"));
-        let mut log = BufWriter::new(File::create(&log_path).map_err(|e| Error::io(&log_path, e))?);
+        let events = match &self.config.tensorboard {
+            Some(dir) => Some(EventFile::create(&dir.join(&stem))?),
+            None => None,
+        };
+        let mut log = Tensorboard::new(
+            BufWriter::new(File::create(&log_path).map_err(|e| Error::io(&log_path, e))?),
+            events,
+        );
         let mut ctx = FitContext {
             log: Some(&mut log),
             progress: hooks.fit,

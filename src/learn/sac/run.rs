@@ -1,6 +1,7 @@
 //! The run loop around SAC: logging, evaluations, the best policy, checkpoints on a clock and on Ctrl-C, resuming.
 
 use super::*;
+use crate::logs::{EventFile, Tensorboard};
 
 /// What [`train`] reports as it goes, for a progress display.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -70,12 +71,14 @@ pub fn eval_seed(seed: u64) -> u64 {
 /// steps/s (`"train"`), and every evaluation (`"eval"`). With `resume`, continues the run
 /// of `run_dir` at its checkpoint's step with its stored configuration, except the step
 /// budget and target return, which `config`'s replace (to extend a run); without it,
-/// `run_dir` must hold no checkpoint.
+/// `run_dir` must hold no checkpoint. With `tensorboard`, the log's rows also go to a new
+/// event file in that folder.
 pub fn train(
     env: Box<dyn Env>,
     config: SacConfig,
     run_dir: &Path,
     resume: bool,
+    tensorboard: Option<&Path>,
     interrupted: &AtomicBool,
     progress: &dyn Fn(&Progress),
 ) -> Result<Outcome> {
@@ -112,7 +115,8 @@ pub fn train(
         fs::create_dir_all(run_dir).map_err(|e| Error::io(run_dir, e))?;
         (Sac::new(env, config)?, RunRecord::default())
     };
-    let mut log = open_log(&log_path, run.log_bytes)?;
+    let events = tensorboard.map(EventFile::create).transpose()?;
+    let mut log = Tensorboard::new(open_log(&log_path, run.log_bytes)?, events);
     if !resume {
         // At once, so that a run killed before its first interval can still be resumed.
         checkpoint(&sac, run_dir, &mut run, &mut log, &log_path)?;
@@ -226,7 +230,7 @@ pub fn train(
 /// control term: that term is charged on the executed actions, which the noise dominates
 /// (about -3.2 per step for the ant at sigma 2, against a healthy bonus of 1), so with it
 /// the longest-lived policies would score worst and be passed over.
-fn evaluate_and_log(sac: &Sac, log: &mut BufWriter<fs::File>, log_path: &Path) -> Result<f64> {
+fn evaluate_and_log(sac: &Sac, log: &mut Log, log_path: &Path) -> Result<f64> {
     let config = sac.config();
     let summary = |noise: NoiseConfig| -> Result<(f64, f64, serde_json::Value)> {
         let episodes = sac.evaluate(config.eval_episodes, noise, eval_seed(config.seed))?;
@@ -261,17 +265,21 @@ fn checkpoint(
     sac: &Sac,
     run_dir: &Path,
     run: &mut RunRecord,
-    log: &mut BufWriter<fs::File>,
+    log: &mut Log,
     log_path: &Path,
 ) -> Result<()> {
     log.flush().map_err(|e| Error::io(log_path, e))?;
     run.log_bytes = log
+        .get_ref()
         .get_ref()
         .metadata()
         .map_err(|e| Error::io(log_path, e))?
         .len();
     sac.save_checkpoint(run_dir, run)
 }
+
+/// The run's JSON-lines log, with its optional event file.
+type Log = Tensorboard<BufWriter<fs::File>>;
 
 /// Opens the log for appending after truncating it to `bytes` (what the checkpoint saw).
 fn open_log(path: &Path, bytes: u64) -> Result<BufWriter<fs::File>> {
@@ -285,7 +293,7 @@ fn open_log(path: &Path, bytes: u64) -> Result<BufWriter<fs::File>> {
 }
 
 /// Writes one JSON line and flushes it, so the run can be followed as it goes.
-fn log_line(log: &mut BufWriter<fs::File>, path: &Path, value: &serde_json::Value) -> Result<()> {
+fn log_line(log: &mut Log, path: &Path, value: &serde_json::Value) -> Result<()> {
     let line = serde_json::to_string(value).map_err(|e| Error::file(path, e.to_string()))?;
     writeln!(log, "{line}")
         .and_then(|()| log.flush())
