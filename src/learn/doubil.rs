@@ -33,44 +33,36 @@
 //! loss down by fitting each row's recorded noise through its fixed fresh samples: the
 //! training loss keeps falling while the held-out projected error rises (the reference
 //! implementation's 1e7 action error). BC's bias `E[u | s]` lies mostly in those unseen
-//! directions (on half-cheetah at sigma 3 the instrument sees about 7% of its variance), so
-//! every stabiliser centred on BC keeps most of it: a BC anchor of 0.1 kept 62-75%, and
-//! early stopping from the BC weights returned the warm start. The regulariser is instead
-//! the number of steps from a fresh network (what the instrument cannot see stays near its
-//! small initial outputs), chosen from the data by the ladder of [`super::path`]: budgets
-//! of 1, 2, 4, ... passes, each ending in the average of its second half, the smallest
-//! within one standard error of the best held-out projected error kept. A fixed budget
-//! (30 passes, the earlier default) and the conditional-variance penalty `mu` (0.5) were a
-//! regularisation of fixed strength that did not shrink with the data: on the LQG system a
-//! linear DoubIL stayed at BC's error, and on half-cheetah at sigma 0.5 the share of BC's
-//! bias removed did not grow from 50 to 200 demonstrations. Measured with the ladder and
-//! `mu = 0` (one dataset each; action error on held-out episodes, `causil train` then
-//! `causil eval --test`): LQG linear 0.0079 (BC 0.161; 30 passes with `mu = 0.5`: 0.136),
-//! LQG MLP 0.011 (BC 0.189, before 0.081); half-cheetah sigma 3, 50 demonstrations 1.62
-//! (chose 1 pass; before 2.0-2.2, BC 24.5), sigma 0.5 0.59 (chose 32 passes, return under
-//! the noise 892; before 0.63 and 619); the lander at sigma 1, 80 demonstrations 0.195 (BC
-//! 0.292).
+//! directions, so every stabiliser centred on BC keeps most of it (a BC anchor, early
+//! stopping from the BC weights). The regulariser is instead the number of steps from a
+//! fresh network (what the instrument cannot see stays near its small initial outputs),
+//! chosen from the data by the ladder of [`super::path`]: budgets of 1, 2, 4, ... passes,
+//! each ending in the average of its second half, the smallest within one standard error
+//! of the best held-out projected error kept. A fixed budget and a conditional-variance
+//! penalty `mu` (the earlier defaults) were a regularisation of fixed strength that did
+//! not shrink with the data. The measurements behind each choice are in
+//! results/README.md ("Why the defaults are what they are").
 //!
 //! The fit loop's guard (held-out BC error grown tenfold) still stops a run gone astray.
 //! The paper's stage 2 is `--stage2-init bc --doubil-select best`.
 
-use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use tch::{nn, Device, Kind, Tensor};
 
 use super::bc::{self, Trained};
+use super::resim::{resimulate, Anchors, FreshNoise};
 use super::{
     fit, matrix, mse, seeded_init, FitConfig, FitContext, FitReport, Learner, Rows, Select,
 };
-use crate::env::noise::{NoiseConfig, NoiseDims, Tcn};
+use crate::env::noise::NoiseDims;
 use crate::env::Env;
 use crate::error::{Error, Result};
-use crate::nn::nets::{Mlp, Normalizer};
+use crate::nn::nets::Mlp;
 use crate::nn::optim::Adam;
+use crate::nn::scaling::Normalizer;
 use crate::policy::network::NetPolicy;
 use crate::policy::Policy;
 use crate::seeds;
-use crate::sim::SimState;
 
 /// DoubIL's own settings (the optimiser's are the shared [`FitConfig`], used for both
 /// stages, as in the paper).
@@ -81,7 +73,7 @@ pub struct DoubilConfig {
     #[arg(long, default_value_t = 4)]
     pub samples: usize,
     /// Weight of a BC anchor `|pi(s_t) - a_t|^2` in stage 2 (off: it keeps most of BC's
-    /// bias, 62-75% at 0.1 on half-cheetah at sigma 3).
+    /// bias, which lies where the instrument cannot see).
     #[arg(long, default_value_t = 0.0)]
     pub anchor: f64,
     /// Weight of the conditional-variance penalty `E[Var(pi(s~) | z)]` in stage 2 (1: the
@@ -145,107 +137,6 @@ impl DoubilConfig {
         }
         Ok(())
     }
-}
-
-/// The recorded steps to resimulate from: the instrument's observation and simulator state.
-pub struct Anchors<'a> {
-    /// Observations `s_{t-H}` (n x obs_dim, row-major, raw).
-    pub z_obs: &'a [f64],
-    /// Simulator states at `t - H` (n).
-    pub z_states: &'a [SimState],
-}
-
-/// The fresh noise of the resimulation: at step j of the H rolled from the anchor,
-/// `a = pi_1^(j)(..) + scale_j * xi` with `xi ~ N(0, 1)` drawn anew (stage 1 models the
-/// action's distribution as a Gaussian around its regression), shared or independent
-/// across action dimensions as in the recording.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct FreshNoise {
-    /// Shared or independent draws, as in the recording.
-    pub dims: NoiseDims,
-    /// Standard deviation of stage 1's residuals per action dimension, for each of the H
-    /// steps (H x act_dim).
-    pub scale: Vec<Vec<f64>>,
-}
-
-/// Resimulates K fresh observations for each anchor: restore its state, then H steps,
-/// step j acting with `stage1[j]` plus noise. `stage1[0]` sees the anchor's observation;
-/// for j >= 1, `stage1[j]` sees the current observation followed by the anchor's
-/// (`2 obs_dim` numbers). Returns `n x K x obs_dim` row-major. Runs on all cores (one
-/// forked env per worker); anchor i, sample k uses its own noise seed, so the result does
-/// not depend on the number of workers.
-pub fn resimulate(
-    env: &dyn Env,
-    stage1: &[&dyn Policy],
-    anchors: &Anchors<'_>,
-    noise: &FreshNoise,
-    samples: usize,
-    seed: u64,
-) -> Result<Vec<f64>> {
-    let spec = env.spec().clone();
-    let (obs_dim, act_dim) = (spec.obs_dim, spec.act_dim);
-    let n = anchors.z_states.len();
-    let horizon = stage1.len();
-    let sizes_fit = anchors.z_obs.len() == n * obs_dim
-        && noise.scale.len() == horizon
-        && noise.scale.iter().all(|s| s.len() == act_dim)
-        && stage1.iter().enumerate().all(|(j, p)| {
-            p.obs_dim() == obs_dim * if j == 0 { 1 } else { 2 } && p.act_dim() == act_dim
-        });
-    if horizon == 0 || !sizes_fit {
-        return Err(Error::Invalid(format!(
-            "resimulation: {} observation numbers for {n} anchors of {obs_dim}, {} stage-1 policies and {} noise scales (need H >= 1 of each, sized obs {obs_dim}, act {act_dim})",
-            anchors.z_obs.len(),
-            stage1.len(),
-            noise.scale.len()
-        )));
-    }
-    // Unit-variance draws, independent across steps, shared or not across dimensions as
-    // in the recording; scaled per dimension below.
-    let unit = NoiseConfig::new(1.0, 0, noise.dims);
-    let workers = rayon::current_num_threads().max(1);
-    let chunk = n.div_ceil(workers).max(1);
-    let mut envs = (0..n.div_ceil(chunk))
-        .map(|_| env.fork())
-        .collect::<Result<Vec<_>>>()?;
-    let mut out = vec![0.0; n * samples * obs_dim];
-    envs.par_iter_mut()
-        .zip(out.par_chunks_mut(chunk * samples * obs_dim))
-        .enumerate()
-        .try_for_each(|(w, (env, out))| -> Result<()> {
-            let mut tcn = Tcn::new(unit, act_dim);
-            for (j, fresh) in out.chunks_exact_mut(samples * obs_dim).enumerate() {
-                let i = w * chunk + j;
-                let z = &anchors.z_obs[i * obs_dim..(i + 1) * obs_dim];
-                for (k, sample) in fresh.chunks_exact_mut(obs_dim).enumerate() {
-                    env.restore(&anchors.z_states[i])?;
-                    tcn.reset(seeds::derive(
-                        seed,
-                        "doubil-resim",
-                        (i * samples + k) as u64,
-                    ));
-                    let mut obs = z.to_vec();
-                    for (j, (policy, scale)) in stage1.iter().zip(&noise.scale).enumerate() {
-                        let mut action = if j == 0 {
-                            policy.act(&obs)
-                        } else {
-                            policy.act(&[obs.as_slice(), z].concat())
-                        };
-                        for ((a, u), s) in action.iter_mut().zip(tcn.sample()).zip(scale) {
-                            *a += s * u;
-                        }
-                        let step = env.step(&action)?;
-                        obs = step.obs;
-                        if step.terminated {
-                            break;
-                        }
-                    }
-                    sample.copy_from_slice(&obs);
-                }
-            }
-            Ok(())
-        })?;
-    Ok(out)
 }
 
 /// Per-dimension standard deviation of the residuals `a - pi(s)` (rows: n x act_dim).

@@ -352,7 +352,8 @@ pub(crate) fn fit(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::nn::nets::{NetConfig, Normalizer};
+    use crate::nn::nets::NetConfig;
+    use crate::nn::scaling::Normalizer;
 
     /// A learner whose every step reports the same loss and changes nothing.
     struct Constant {

@@ -11,6 +11,7 @@ mod fit_loop;
 pub mod path;
 pub mod projection;
 pub mod residuil;
+pub mod resim;
 mod rows;
 pub mod sac;
 mod select;

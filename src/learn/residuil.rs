@@ -13,13 +13,11 @@
 //! Regularisation, as for DoubIL's stage 2 (see there for why not towards BC): the policy
 //! starts from a fresh network and the number of game steps is chosen by the ladder of
 //! [`super::path`] on the held-out projected error (a cross-fitted ridge regression of the
-//! residuals on the instrument, [`Projection`]). The learning rate is 5e-4, ten times the
-//! paper's: with the paper's 5e-5 and OAdam's `beta2 = 0.01` (nearly sign descent) a
-//! linear policy on the LQG system needs 512 passes to reach the truth (0.0136, BC 0.161),
-//! at 5e-4 it is there in 128 (0.0014); on half-cheetah at sigma 3 (50 demonstrations,
-//! the sweep's datasets 0 and 1) the ladder keeps 4 passes, action error 2.31 and 2.82 (BC
-//! about 25), where its held-out objective keeps falling slightly to 16 passes (within a
-//! standard error) and the error against the expert rises to 5.7. The paper's BC term of 0.05 pulls the policy towards BC's
+//! residuals on the instrument, [`Projection`]). The learning rate is ten times the
+//! paper's: with the paper's and OAdam's `beta2 = 0.01` (nearly sign descent) a linear
+//! policy on the LQG system needs four times the passes to reach the truth (the figures
+//! are in results/README.md, "Why the defaults are what they are"). The paper's BC term
+//! pulls the policy towards BC's
 //! biased `E[a | s]`; its selection, the best single validation (`--residuil-select
 //! best`), is as noisy as DoubIL's.
 

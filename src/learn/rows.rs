@@ -5,7 +5,8 @@ use rand_chacha::ChaCha8Rng;
 use tch::Tensor;
 
 use crate::error::Result;
-use crate::nn::nets::{Mlp, Normalizer};
+use crate::nn::nets::Mlp;
+use crate::nn::scaling::Normalizer;
 
 /// Training rows as f32 tensors: observations already normalised.
 pub struct Rows {

@@ -19,7 +19,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::env::{EnvName, EnvSpec};
 use crate::error::{Error, Result};
-use crate::nn::nets::{ActionScale, Layer, NetConfig, Normalizer};
+use crate::nn::nets::{Layer, NetConfig};
+use crate::nn::scaling::{ActionScale, Normalizer};
 use crate::policy::network::NetPolicy;
 use crate::policy::Policy;
 use crate::tensors::{TensorFile, TensorsOut};

@@ -5,7 +5,8 @@
 use nalgebra::{DMatrix, DVector};
 
 use crate::error::{Error, Result};
-use crate::nn::nets::{ActionScale, Layer, Mlp, NetConfig, Normalizer, Output};
+use crate::nn::nets::{Layer, Mlp, NetConfig, Output};
+use crate::nn::scaling::{ActionScale, Normalizer};
 use crate::policy::Policy;
 
 /// One affine layer, `y = W x + b`.

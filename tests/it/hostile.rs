@@ -537,7 +537,8 @@ fn a_policy_of_another_model_is_refused() {
 #[test]
 fn non_finite_activations_are_an_error() {
     use causil::env::EnvName;
-    use causil::nn::nets::{Layer, NetConfig, Normalizer, Output as Out};
+    use causil::nn::nets::{Layer, NetConfig, Output as Out};
+    use causil::nn::scaling::Normalizer;
     use causil::policy::file::{save, PolicyMeta};
     use causil::policy::network::NetPolicy;
     let dir = tempfile::tempdir().unwrap();

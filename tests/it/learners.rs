@@ -9,7 +9,8 @@ use causil::data::rollout::{episode_seeds, run_episode};
 use causil::env::lqg::LqgConfig;
 use causil::env::noise::{NoiseConfig, NoiseDims, Tcn};
 use causil::env::EnvName;
-use causil::learn::doubil::{self, Anchors, DoubilConfig};
+use causil::learn::doubil::DoubilConfig;
+use causil::learn::resim::{self, Anchors};
 use causil::learn::train::{train, TrainConfig};
 use causil::learn::{residuil, Algo, FitConfig, FitContext};
 use causil::policy::baselines::LqgExpert;
@@ -295,7 +296,7 @@ fn resimulated_states_are_independent_of_the_recorded_noise() {
     let data = rows(100, noise, 7);
     let env = EnvName::Lqg.make(None).unwrap();
     let expert = LqgExpert::new(&LqgConfig::default());
-    let fresh_noise = doubil::FreshNoise {
+    let fresh_noise = resim::FreshNoise {
         dims: NoiseDims::Shared,
         scale: vec![vec![1.0]],
     };
@@ -303,7 +304,7 @@ fn resimulated_states_are_independent_of_the_recorded_noise() {
         z_obs: &data.z,
         z_states: &data.states,
     };
-    let fresh = doubil::resimulate(env.as_ref(), &[&expert], &anchors, &fresh_noise, 2, 3).unwrap();
+    let fresh = resim::resimulate(env.as_ref(), &[&expert], &anchors, &fresh_noise, 2, 3).unwrap();
     // Velocity component of the recorded and the first fresh state of each row.
     let recorded_v: Vec<f64> = data.obs.chunks(2).map(|s| s[1]).collect();
     let fresh_v: Vec<f64> = fresh.chunks(4).map(|s| s[1]).collect();

@@ -1,7 +1,8 @@
 //! Networks: export and import, the torch-free policy against the torch forward pass, the
 //! normaliser, and the training-thread setup.
 
-use causil::nn::nets::{init_torch, ActionScale, Layer, Mlp, NetConfig, Normalizer, Output};
+use causil::nn::nets::{init_torch, Layer, Mlp, NetConfig, Output};
+use causil::nn::scaling::{ActionScale, Normalizer};
 use causil::policy::network::NetPolicy;
 use causil::policy::Policy;
 use rand::{Rng, SeedableRng};

@@ -5,7 +5,8 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use causil::env::{EnvName, EnvSpec};
-use causil::nn::nets::{ActionScale, Layer, NetConfig, Normalizer, Output};
+use causil::nn::nets::{Layer, NetConfig, Output};
+use causil::nn::scaling::{ActionScale, Normalizer};
 use causil::policy;
 use causil::policy::file::PolicyMeta;
 use causil::policy::network::NetPolicy;

@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 use crate::env::{Ant, Env, EnvName, HalfCheetah, Lander, Robot};
 use crate::error::Result;
 use crate::learn::sac::Sac;
-use crate::nn::nets::Normalizer;
+use crate::nn::scaling::Normalizer;
 use crate::policy::network::NetPolicy;
 use crate::policy::Policy;
 use crate::sim::Data;

@@ -172,7 +172,7 @@ fn run_peer(
 /// against them, else against the constants.
 pub fn train(episodes: usize, steps: usize, peer: Option<&Peer>) -> Result<TrainBench> {
     use crate::data::{Recorder, Recording, RecordingInfo};
-    use crate::learn::doubil::{self, Anchors};
+    use crate::learn::resim::{self, Anchors};
     use crate::learn::train::TrainConfig;
     use crate::learn::{FitConfig, FitContext};
     let name = EnvName::HalfCheetah;
@@ -280,7 +280,7 @@ pub fn train(episodes: usize, steps: usize, peer: Option<&Peer>) -> Result<Train
         z_obs: &dataset.z[..n * spec.obs_dim],
         z_states: &dataset.z_state[..n],
     };
-    let fresh = doubil::FreshNoise {
+    let fresh = resim::FreshNoise {
         dims: noise.dims,
         scale: vec![vec![1.0; spec.act_dim]],
     };
@@ -295,7 +295,7 @@ pub fn train(episodes: usize, steps: usize, peer: Option<&Peer>) -> Result<Train
         || {
             let start = Instant::now();
             one.install(|| {
-                doubil::resimulate(
+                resim::resimulate(
                     env.as_ref(),
                     &[policy.as_ref()],
                     &anchors,
@@ -318,13 +318,13 @@ pub fn train(episodes: usize, steps: usize, peer: Option<&Peer>) -> Result<Train
     let peer_times = match peer {
         Some(peer) => {
             let normalizer =
-                crate::nn::nets::Normalizer::fit(&dataset.obs, dataset.len(), spec.obs_dim)?;
+                crate::nn::scaling::Normalizer::fit(&dataset.obs, dataset.len(), spec.obs_dim)?;
             let norm = |rows: &[f64]| {
                 let mut rows = rows.to_vec();
                 normalizer.apply(&mut rows);
                 rows
             };
-            let fresh = doubil::resimulate(
+            let fresh = resim::resimulate(
                 env.as_ref(),
                 &[policy.as_ref()],
                 &anchors,

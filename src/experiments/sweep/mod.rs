@@ -50,6 +50,7 @@ mod grid;
 mod pieces;
 mod results;
 mod run;
+mod summary;
 
 pub use cells::*;
 pub use figures::*;
@@ -57,3 +58,4 @@ pub use grid::*;
 pub use pieces::*;
 pub use results::*;
 pub use run::*;
+pub use summary::*;

@@ -25,9 +25,10 @@
 //! nothing. A run is resumable from its run directory ([`train`], [`Sac::load`]); the
 //! shipped policy is the deterministic `tanh(mu)`, scaled to the action box.
 //!
-//! This file is the algorithm (settings, networks, acting, the update); around it
-//! `replay` (the buffer), `checkpoint` (saving and restoring a run exactly), `run` (the
-//! training loop: logs, evaluations, the best policy); its acting costs are
+//! This file is the learner (networks, acting, stepping the env); beside it `config` (the
+//! settings), `update` (the gradient step), `replay` (the buffer), `checkpoint` (saving
+//! and restoring a run exactly), `run` (the training loop: logs, evaluations, the best
+//! policy); its acting costs are
 //! measured in [`crate::analysis::bench::sac_acting`].
 
 use std::collections::BTreeMap;
@@ -48,8 +49,9 @@ use crate::data::rollout::{episode_seeds, EpisodeSummary};
 use crate::env::noise::{NoiseConfig, Tcn};
 use crate::env::{Env, EnvName, EnvSpec, Reward};
 use crate::error::{Error, Result};
-use crate::nn::nets::{ActionScale, Layer, Mlp, NetConfig, Normalizer, Output};
+use crate::nn::nets::{Layer, Mlp, NetConfig, Output};
 use crate::nn::optim::{Adam, OAdamConfig};
+use crate::nn::scaling::{ActionScale, Normalizer};
 use crate::policy::file::PolicyMeta;
 use crate::policy::network::NetPolicy;
 use crate::seeds;
@@ -57,10 +59,13 @@ use crate::sim::SimState;
 use crate::tensors::{TensorFile, TensorsOut};
 
 mod checkpoint;
+mod config;
 mod replay;
 mod run;
+mod update;
 
 pub use checkpoint::*;
+pub use config::*;
 pub use replay::*;
 pub use run::*;
 
@@ -68,152 +73,6 @@ pub use run::*;
 const LOG_STD_MIN: f64 = -20.0;
 /// Upper bound of the actor's log standard deviation.
 const LOG_STD_MAX: f64 = 2.0;
-
-/// Settings of a SAC run. The defaults are the usual ones for the MuJoCo locomotion tasks
-/// (Stable-Baselines3's zoo: lr 3e-4, batch 256, gamma 0.99, tau 0.005, 10k random steps,
-/// one gradient step per env step, a buffer of 1M, 256x256 networks).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, clap::Args)]
-#[serde(deny_unknown_fields)]
-pub struct SacConfig {
-    /// Env steps to train for (the step budget).
-    #[arg(long, default_value_t = 1_000_000)]
-    pub steps: usize,
-    /// Seed of the weights, env resets, exploration, minibatches and evaluations.
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
-    /// Hidden layer widths of the actor and of each critic.
-    #[arg(long, num_args = 1.., value_delimiter = ',', default_value = "256,256")]
-    pub hidden: Vec<usize>,
-    /// Adam learning rate of the actor, the critics and the temperature.
-    #[arg(long, default_value_t = 3e-4)]
-    pub lr: f64,
-    /// Minibatch size of each gradient step.
-    #[arg(long, default_value_t = 256)]
-    pub batch: usize,
-    /// Discount factor gamma.
-    #[arg(long, default_value_t = 0.99)]
-    pub gamma: f64,
-    /// Polyak rate tau of the target critics (1: copy).
-    #[arg(long, default_value_t = 0.005)]
-    pub tau: f64,
-    /// Env steps with uniform random actions before learning starts (at least `batch`).
-    #[arg(long, default_value_t = 10_000)]
-    pub warmup: usize,
-    /// Gradient steps per env step once learning has started.
-    #[arg(long, default_value_t = 1)]
-    pub updates_per_step: usize,
-    /// Capacity of the replay buffer in transitions (oldest overwritten first).
-    #[arg(long, default_value_t = 1_000_000)]
-    pub buffer: usize,
-    /// Initial entropy temperature alpha (then tuned towards entropy -act_dim).
-    #[arg(long, default_value_t = 1.0)]
-    pub init_alpha: f64,
-    /// Evaluate the deterministic policy every this many env steps (0: only at the end).
-    #[arg(long, default_value_t = 20_000)]
-    pub eval_every: usize,
-    /// Episodes per evaluation (noiseless, and as many under the training noise if any).
-    #[arg(long, default_value_t = 10)]
-    pub eval_episodes: usize,
-    /// Stop once an evaluation's mean return reaches this (under the training noise when
-    /// there is one, less the control cost of the noisy actions; default: train to the
-    /// budget).
-    #[arg(long)]
-    pub target_return: Option<f64>,
-    /// Write a checkpoint into the run directory every this many minutes (and at the end
-    /// and on Ctrl-C).
-    #[arg(long, default_value_t = 5.0)]
-    pub checkpoint_minutes: f64,
-    /// Log training statistics every this many env steps.
-    #[arg(long, default_value_t = 1000)]
-    pub log_every: usize,
-    /// The TCN noise the environment adds to every action (none: the noiseless robot);
-    /// set from `expert train --noise tcn --sigma ...`.
-    #[arg(skip = NoiseConfig::none())]
-    #[serde(default = "NoiseConfig::none")]
-    pub noise: NoiseConfig,
-    /// Env steps over which the training noise grows linearly from sigma 0 to its full
-    /// sigma, each episode at the sigma of its first step (a curriculum: the robot learns
-    /// to move before it learns to move under the noise; 0: full noise from the start).
-    #[arg(long, default_value_t = 0)]
-    #[serde(default)]
-    pub noise_ramp: usize,
-}
-
-impl Default for SacConfig {
-    /// The defaults of the `#[arg]` attributes above.
-    fn default() -> Self {
-        crate::defaults::parsed()
-    }
-}
-
-impl SacConfig {
-    /// Checks the settings before any work.
-    pub fn validate(&self) -> Result<()> {
-        let finite_pos = |v: f64| v.is_finite() && v > 0.0;
-        let problem = if self.hidden.contains(&0) {
-            format!("hidden widths must be at least 1, got {:?}", self.hidden)
-        } else if !finite_pos(self.lr) {
-            format!("the learning rate must be finite and > 0, got {}", self.lr)
-        } else if self.batch == 0 {
-            "the batch must hold at least 1 transition".into()
-        } else if !(0.0..=1.0).contains(&self.gamma) {
-            format!("gamma must lie in [0, 1], got {}", self.gamma)
-        } else if !(self.tau > 0.0 && self.tau <= 1.0) {
-            format!("tau must lie in (0, 1], got {}", self.tau)
-        } else if self.warmup < self.batch {
-            format!(
-                "the warm-up ({}) must fill at least one batch ({})",
-                self.warmup, self.batch
-            )
-        } else if self.buffer < self.batch {
-            format!(
-                "the buffer ({}) must hold at least one batch ({})",
-                self.buffer, self.batch
-            )
-        } else if self.updates_per_step == 0 {
-            "at least one gradient step per env step".into()
-        } else if !finite_pos(self.init_alpha) {
-            format!("the initial alpha must be > 0, got {}", self.init_alpha)
-        } else if self.eval_episodes == 0 {
-            "an evaluation needs at least one episode".into()
-        } else if self.target_return.is_some_and(|t| !t.is_finite()) {
-            "the target return must be finite".into()
-        } else if !finite_pos(self.checkpoint_minutes) {
-            format!(
-                "the checkpoint interval must be > 0 minutes, got {}",
-                self.checkpoint_minutes
-            )
-        } else if self.log_every == 0 {
-            "log at least every 1 step (--log-every >= 1)".into()
-        } else if let Err(e) = self.noise.validate() {
-            e.to_string()
-        } else {
-            return Ok(());
-        };
-        Err(Error::Invalid(format!("sac: {problem}")))
-    }
-
-    /// The training noise of an episode that starts at env step `step`: `noise` with its
-    /// sigma scaled by `min(1, step / noise_ramp)`.
-    pub fn episode_noise(&self, step: usize) -> NoiseConfig {
-        let share = if self.noise_ramp == 0 {
-            1.0
-        } else {
-            (step as f64 / self.noise_ramp as f64).min(1.0)
-        };
-        NoiseConfig {
-            sigma: self.noise.sigma * share,
-            ..self.noise
-        }
-    }
-
-    fn net(&self, output: Output) -> NetConfig {
-        NetConfig {
-            hidden: self.hidden.clone(),
-            output,
-        }
-    }
-}
 
 /// Where the time of a run went, in seconds.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
@@ -605,128 +464,5 @@ impl Sac {
             }
         }
         Ok((finished, stats))
-    }
-
-    /// `(y, log pi(y|s))` for observations `obs` (B x obs_dim) and noise `eps` (B x A):
-    /// `y` is B x A, the log-probability B x 1.
-    fn sample_pi(&self, obs: &Tensor, eps: &Tensor) -> (Tensor, Tensor) {
-        let a = self.spec.act_dim as i64;
-        let out = self.actor.forward(obs);
-        let mu = out.narrow(1, 0, a);
-        let log_std = out.narrow(1, a, a).clamp(LOG_STD_MIN, LOG_STD_MAX);
-        let u = &mu + log_std.exp() * eps;
-        let y = u.tanh();
-        // ln(1 - tanh(u)^2) = 2 (ln 2 - u - softplus(-2u)), stable for large |u|.
-        let log_det = (std::f64::consts::LN_2 - &u - (&u * -2.0).softplus()) * 2.0;
-        let log_gauss = eps.square() * -0.5 - &log_std - 0.5 * (2.0 * std::f64::consts::PI).ln();
-        let logp = (log_gauss - log_det).sum_dim_intlist(Some(&[1i64][..]), true, Kind::Float);
-        (y, logp)
-    }
-
-    /// `min(Q_1, Q_2)` of `nets` at `(s, y)`: B x 1.
-    fn min_q(nets: &[Mlp; 2], obs: &Tensor, y: &Tensor) -> Tensor {
-        let sa = Tensor::cat(&[obs, y], 1);
-        nets[0].forward(&sa).minimum(&nets[1].forward(&sa))
-    }
-
-    /// One gradient step on a fresh minibatch.
-    fn update(&mut self) -> Result<UpdateStats> {
-        let t0 = Instant::now();
-        let (o, a) = (self.spec.obs_dim as i64, self.spec.act_dim as i64);
-        let b = self.config.batch;
-        let n = self.replay.len();
-        self.idx.clear();
-        for _ in 0..b {
-            self.idx.push(self.rng.gen_range(0..n));
-        }
-        self.replay.gather(&self.idx, &mut self.batch);
-        for _ in 0..2 * b * a as usize {
-            self.batch.eps.push(self.rng.sample(StandardNormal));
-        }
-        let bt = b as i64;
-        let obs = Tensor::of_slice(&self.batch.obs).view([bt, o]);
-        let act = Tensor::of_slice(&self.batch.act).view([bt, a]);
-        let reward = Tensor::of_slice(&self.batch.reward).view([bt, 1]);
-        let next_obs = Tensor::of_slice(&self.batch.next_obs).view([bt, o]);
-        let not_done = 1.0 - Tensor::of_slice(&self.batch.done).view([bt, 1]);
-        let eps = Tensor::of_slice(&self.batch.eps).view([2, bt, a]);
-        let t1 = Instant::now();
-
-        // Temperature, with the actor's sample of this step.
-        let (y_pi, logp_pi) = self.sample_pi(&obs, &eps.get(0));
-        let logp_detached = logp_pi.detach();
-        let alpha = self.log_alpha.exp().detach();
-        let target_entropy = -(a as f64);
-        let alpha_loss = -(&self.log_alpha * (&logp_detached + target_entropy)).mean(Kind::Float);
-        self.alpha_opt.zero_grad();
-        alpha_loss.backward();
-        self.alpha_opt.step();
-        let t2 = Instant::now();
-
-        // Critics.
-        let q_hat = tch::no_grad(|| {
-            let (y_next, logp_next) = self.sample_pi(&next_obs, &eps.get(1));
-            let q_next = Self::min_q(&self.targets, &next_obs, &y_next) - &alpha * logp_next;
-            reward + not_done * q_next * self.config.gamma
-        });
-        let sa = Tensor::cat(&[&obs, &act], 1);
-        let q1 = self.critics[0].forward(&sa);
-        let q2 = self.critics[1].forward(&sa);
-        let critic_loss = (q1.mse_loss(&q_hat, tch::Reduction::Mean)
-            + q2.mse_loss(&q_hat, tch::Reduction::Mean))
-            * 0.5;
-        self.critic_opt.zero_grad();
-        critic_loss.backward();
-        self.critic_opt.step();
-        let t3 = Instant::now();
-
-        // Actor, through the updated critics (whose weights need no gradient here).
-        set_requires_grad(&self.critic_vs, false);
-        let q_pi = Self::min_q(&self.critics, &obs, &y_pi);
-        let actor_loss = (&alpha * &logp_pi - q_pi).mean(Kind::Float);
-        self.actor_opt.zero_grad();
-        actor_loss.backward();
-        self.actor_opt.step();
-        set_requires_grad(&self.critic_vs, true);
-        let t4 = Instant::now();
-
-        tch::no_grad(|| {
-            for (target, source) in &mut self.polyak_pairs {
-                let _ = target.lerp_(source, self.config.tau);
-            }
-        });
-        let t5 = Instant::now();
-        self.updates += 1;
-        let timings = &mut self.timings;
-        timings.sample_s += (t1 - t0).as_secs_f64();
-        timings.alpha_s += (t2 - t1).as_secs_f64();
-        timings.critic_s += (t3 - t2).as_secs_f64();
-        timings.actor_s += (t4 - t3).as_secs_f64();
-        timings.polyak_s += (t5 - t4).as_secs_f64();
-        let stats = UpdateStats {
-            critic_loss: critic_loss.double_value(&[]),
-            actor_loss: actor_loss.double_value(&[]),
-            alpha_loss: alpha_loss.double_value(&[]),
-            alpha: alpha.double_value(&[0]),
-            entropy: -logp_detached.mean(Kind::Float).double_value(&[]),
-            q: q1.detach().mean(Kind::Float).double_value(&[]),
-        };
-        if ![stats.critic_loss, stats.actor_loss, stats.alpha_loss]
-            .iter()
-            .all(|v| v.is_finite())
-        {
-            return Err(Error::Diverged(format!(
-                "non-finite loss at gradient step {}: {stats:?}",
-                self.updates
-            )));
-        }
-        Ok(stats)
-    }
-}
-
-/// Sets `requires_grad` on every variable of a store.
-fn set_requires_grad(vs: &nn::VarStore, on: bool) {
-    for t in vs.trainable_variables() {
-        let _ = t.set_requires_grad(on);
     }
 }
