@@ -85,6 +85,21 @@ pub(crate) fn assert_fails(out: &Output, code: i32, parts: &[&str]) {
     }
 }
 
+/// `causil train --algo bc --data <data> -o <policy>`, then `extra`.
+pub(crate) fn train_bc(data: &Path, policy: &Path, extra: &[&str]) -> Output {
+    let mut args = vec![
+        "train",
+        "--algo",
+        "bc",
+        "--data",
+        path_str(data),
+        "-o",
+        path_str(policy),
+    ];
+    args.extend_from_slice(extra);
+    run(&args)
+}
+
 /// A path as a command-line argument.
 pub(crate) fn path_str(p: &Path) -> &str {
     p.to_str().unwrap()

@@ -8,7 +8,8 @@ use std::process::{Command, Output, Stdio};
 use std::time::Duration;
 
 use crate::common::{
-    assert_fails, assert_ok, causil, kill, lqg_file, path_str, run, stderr, wait_for, wait_until,
+    assert_fails, assert_ok, causil, kill, lqg_file, path_str, run, stderr, train_bc, wait_for,
+    wait_until,
 };
 
 #[test]
@@ -19,19 +20,7 @@ fn a_log_never_overwrites_a_file_without_force_and_a_failed_run_leaves_none() {
     fs::copy(&data, &copy).unwrap();
     let before = fs::read(&copy).unwrap();
     let policy = dir.path().join("p.policy");
-    let out = run(&[
-        "train",
-        "--algo",
-        "bc",
-        "--data",
-        path_str(&copy),
-        "-o",
-        path_str(&policy),
-        "--log",
-        path_str(&copy),
-        "--steps",
-        "50",
-    ]);
+    let out = train_bc(&copy, &policy, &["--log", path_str(&copy), "--steps", "50"]);
     assert_fails(&out, 1, &["x.mcap", "--force"]);
     assert_eq!(
         fs::read(&copy).unwrap(),
@@ -39,37 +28,18 @@ fn a_log_never_overwrites_a_file_without_force_and_a_failed_run_leaves_none() {
         "the recording was touched"
     );
     // Not even with --force may the log replace the recording it reads.
-    let out = run(&[
-        "train",
-        "--algo",
-        "bc",
-        "--data",
-        path_str(&copy),
-        "-o",
-        path_str(&policy),
-        "--log",
-        path_str(&copy),
-        "--steps",
-        "50",
-        "--force",
-    ]);
+    let out = train_bc(
+        &copy,
+        &policy,
+        &["--log", path_str(&copy), "--steps", "50", "--force"],
+    );
     assert_fails(&out, 1, &["would overwrite the recording"]);
     assert_eq!(fs::read(&copy).unwrap(), before);
     // A run that fails on its data leaves no log behind.
     let broken = dir.path().join("broken.mcap");
     fs::write(&broken, &before[..before.len() / 2]).unwrap();
     let log = dir.path().join("run.log.jsonl");
-    let out = run(&[
-        "train",
-        "--algo",
-        "bc",
-        "--data",
-        path_str(&broken),
-        "-o",
-        path_str(&policy),
-        "--log",
-        path_str(&log),
-    ]);
+    let out = train_bc(&broken, &policy, &["--log", path_str(&log)]);
     assert_fails(&out, 1, &["broken.mcap"]);
     assert!(!log.exists() && !policy.exists());
 }
@@ -238,20 +208,9 @@ fn an_expert_run_killed_soon_after_start_can_be_resumed() {
 #[test]
 fn a_fatal_mujoco_error_ends_the_process_with_a_message_not_a_crash() {
     let dir = tempfile::tempdir().unwrap();
-    let xml = fs::read_to_string(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/models/half_cheetah.xml"
-    ))
-    .unwrap();
     // 30000 x 30000 floats (3.6 GB) cannot be allocated under a 4 GB address-space limit.
-    let big = xml.replacen(
-        "<worldbody>",
-        "<asset><hfield name=\"big\" nrow=\"30000\" ncol=\"30000\" size=\"1 1 1 1\"/></asset>\n  <worldbody>",
-        1,
-    );
-    assert_ne!(big, xml);
-    let model = dir.path().join("big.xml");
-    fs::write(&model, big).unwrap();
+    let model = shipped_model_with(dir.path(), "big.xml", "<worldbody>",
+        "<asset><hfield name=\"big\" nrow=\"30000\" ncol=\"30000\" size=\"1 1 1 1\"/></asset>\n  <worldbody>");
     let out = Command::new("sh")
         .arg("-c")
         .arg(format!(
@@ -280,17 +239,7 @@ fn sizes_that_cannot_fit_are_refused_before_allocating() {
     assert_fails(&out, 1, &["/dev/zero", "not a regular file"]);
     let data = lqg_file(dir.path(), 3);
     let policy = dir.path().join("p.policy");
-    let out = run(&[
-        "train",
-        "--algo",
-        "bc",
-        "--data",
-        path_str(&data),
-        "-o",
-        path_str(&policy),
-        "--batch",
-        "100000000",
-    ]);
+    let out = train_bc(&data, &policy, &["--batch", "100000000"]);
     assert_fails(&out, 1, &["minibatch of 100000000 rows", "--batch"]);
     assert!(!policy.exists());
     let rec = dir.path().join("h.mcap");
@@ -404,15 +353,12 @@ fn a_closed_pipe_is_quiet_and_a_full_stdout_an_error() {
 #[test]
 fn a_model_without_time_and_zero_episodes_are_refused() {
     let dir = tempfile::tempdir().unwrap();
-    let xml = fs::read_to_string(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/models/half_cheetah.xml"
-    ))
-    .unwrap();
-    let frozen = xml.replacen("timestep=\"0.01\"", "timestep=\"0\"", 1);
-    assert_ne!(frozen, xml);
-    let model = dir.path().join("frozen.xml");
-    fs::write(&model, frozen).unwrap();
+    let model = shipped_model_with(
+        dir.path(),
+        "frozen.xml",
+        "timestep=\"0.01\"",
+        "timestep=\"0\"",
+    );
     let out = run(&[
         "env",
         "rollout",
@@ -441,21 +387,11 @@ fn training_that_diverges_at_once_writes_nothing() {
     let dir = tempfile::tempdir().unwrap();
     let data = lqg_file(dir.path(), 3);
     let policy = dir.path().join("p.policy");
-    let out = run(&[
-        "train",
-        "--algo",
-        "bc",
-        "--data",
-        path_str(&data),
-        "-o",
-        path_str(&policy),
-        "--lr",
-        "1e30",
-        "--steps",
-        "200",
-        "--val-every",
-        "10",
-    ]);
+    let out = train_bc(
+        &data,
+        &policy,
+        &["--lr", "1e30", "--steps", "200", "--val-every", "10"],
+    );
     assert_fails(
         &out,
         1,
@@ -475,15 +411,12 @@ fn doubil_interrupted_in_stage_one_writes_no_policy() {
 #[test]
 fn a_policy_of_another_model_is_refused() {
     let dir = tempfile::tempdir().unwrap();
-    let xml = fs::read_to_string(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/models/half_cheetah.xml"
-    ))
-    .unwrap();
-    let heavy = xml.replacen("gravity=\"0 0 -9.81\"", "gravity=\"0 0 -12\"", 1);
-    assert_ne!(heavy, xml);
-    let model = dir.path().join("heavy.xml");
-    fs::write(&model, heavy).unwrap();
+    let model = shipped_model_with(
+        dir.path(),
+        "heavy.xml",
+        "gravity=\"0 0 -9.81\"",
+        "gravity=\"0 0 -12\"",
+    );
     let data = dir.path().join("d.mcap");
     let out = run(&[
         "record",
@@ -503,17 +436,7 @@ fn a_policy_of_another_model_is_refused() {
     ]);
     assert_ok(&out);
     let policy = dir.path().join("p.policy");
-    let out = run(&[
-        "train",
-        "--algo",
-        "bc",
-        "--data",
-        path_str(&data),
-        "-o",
-        path_str(&policy),
-        "--steps",
-        "20",
-    ]);
+    let out = train_bc(&data, &policy, &["--steps", "20"]);
     assert_ok(&out);
     // On the shipped model: refused; on the model it was trained on: evaluated.
     let out = run(&["eval", "--policy", path_str(&policy), "--episodes", "1"]);
@@ -675,4 +598,19 @@ fn a_damaged_expert_run_is_refused_in_one_line() {
     ]);
     assert_fails(&out, 1, &["checkpoint.safetensors", "truncated"]);
     assert!(!stderr(&out).contains("frame #"), "{}", stderr(&out));
+}
+
+/// The shipped half-cheetah model with its first `from` replaced by `to`, written to
+/// `dir/name`.
+fn shipped_model_with(dir: &Path, name: &str, from: &str, to: &str) -> PathBuf {
+    let xml = fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/models/half_cheetah.xml"
+    ))
+    .unwrap();
+    let edited = xml.replacen(from, to, 1);
+    assert_ne!(edited, xml, "{from} is not in the model");
+    let model = dir.join(name);
+    fs::write(&model, edited).unwrap();
+    model
 }

@@ -9,7 +9,7 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use crate::common::{
-    assert_fails, assert_ok, causil, kill, lqg_file, path_str, run, stderr, wait_until,
+    assert_fails, assert_ok, causil, kill, lqg_file, path_str, run, stderr, train_bc, wait_until,
 };
 
 /// Runs `command` under `sh` with an 8 GB address-space limit, so that a regression that
@@ -41,19 +41,7 @@ fn lqg_policy(dir: &Path, horizon: usize) -> PathBuf {
     ]);
     assert_ok(&out);
     let policy = dir.join(format!("h{horizon}.policy"));
-    let out = run(&[
-        "train",
-        "--algo",
-        "bc",
-        "--data",
-        path_str(&data),
-        "-o",
-        path_str(&policy),
-        "--steps",
-        "20",
-        "--hidden",
-        "8",
-    ]);
+    let out = train_bc(&data, &policy, &["--steps", "20", "--hidden", "8"]);
     assert_ok(&out);
     policy
 }
@@ -175,17 +163,7 @@ fn network_widths_and_threads_beyond_bounds_are_refused_before_allocating() {
         dir.path().join("e.policy").display()
     ));
     assert_fails(&out, 1, &["width 1000000000"]);
-    let out = run(&[
-        "train",
-        "--algo",
-        "bc",
-        "--data",
-        path_str(&data),
-        "-o",
-        path_str(&policy),
-        "--threads",
-        "2000",
-    ]);
+    let out = train_bc(&data, &policy, &["--threads", "2000"]);
     assert_fails(&out, 1, &["--threads must be from 1 to", "got 2000"]);
     assert!(!policy.exists() && !log.exists());
 }
@@ -751,19 +729,7 @@ fn config_from_uses_a_stored_model_path_only_when_it_is_the_recordings() {
     ]);
     assert_ok(&out);
     let hc_policy = dir.path().join("hc.policy");
-    let out = run(&[
-        "train",
-        "--algo",
-        "bc",
-        "--data",
-        path_str(&hc),
-        "-o",
-        path_str(&hc_policy),
-        "--steps",
-        "10",
-        "--hidden",
-        "8",
-    ]);
+    let out = train_bc(&hc, &hc_policy, &["--steps", "10", "--hidden", "8"]);
     assert_ok(&out);
     let (net, mut meta) = causil::policy::file::load(&hc_policy).unwrap();
     let decoy = dir.path().join("decoy.xml");
