@@ -164,11 +164,12 @@ class TestRecordingFromGymnasium(unittest.TestCase):
         self.assertTrue((rec.episodes[0].noise == 0).all())
 
     def test_causil_inspects_and_trains_offline_learners_on_it(self):
+        # A short budget (for time): 200 steps for BC and the first stages.
         out = json.loads(causil("inspect", self.path, "--json", cwd=self.tmp))
         self.assertEqual((out["env"], out["episodes"], out["steps"]), ("external", 3, 3000))
         self.assertAlmostEqual(out["return"]["mean"], np.mean([e.ret for e in self.rec.episodes]),
                                places=6)
-        for algo in ("bc", "residuil", "2sls"):
+        for algo in ("bc", "deepiv", "residuil", "2sls"):
             policy = os.path.join(self.tmp, f"{algo}.policy")
             causil("train", "--algo", algo, "--data", self.path, "-o", policy, "--steps", "200",
                    cwd=self.tmp)

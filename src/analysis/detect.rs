@@ -102,9 +102,9 @@ pub fn detect(
     config: &DetectConfig,
     ctx: &mut FitContext<'_>,
 ) -> Result<DetectReport> {
-    if !matches!(config.iv, Algo::Residuil | Algo::Doubil) {
+    if !matches!(config.iv, Algo::Residuil | Algo::Doubil | Algo::Deepiv) {
         return Err(Error::Invalid(
-            "detect compares BC with an IV learner: --iv residuil or doubil".into(),
+            "detect compares BC with an IV learner: --iv residuil, doubil or deepiv".into(),
         ));
     }
     if config.splits < 2 {

@@ -76,6 +76,8 @@ pub struct LearnerArgs {
     #[command(flatten)]
     doubil: crate::learn::doubil::DoubilConfig,
     #[command(flatten)]
+    deepiv: crate::learn::deepiv::DeepivConfig,
+    #[command(flatten)]
     residuil: crate::learn::residuil::ResiduilConfig,
     #[command(flatten)]
     tsls: crate::learn::tsls::TslsConfig,
@@ -94,6 +96,7 @@ impl LearnerArgs {
             horizon,
             fit: self.fit,
             doubil: self.doubil,
+            deepiv: self.deepiv,
             residuil: self.residuil,
             tsls: self.tsls,
             model,

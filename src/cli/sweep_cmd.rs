@@ -208,6 +208,7 @@ fn run_cells(args: RunArgs) -> anyhow::Result<()> {
             horizon: args.lag,
             fit: args.learner.fit,
             doubil: args.learner.doubil,
+            deepiv: args.learner.deepiv,
             residuil: args.learner.residuil,
             tsls: args.learner.tsls,
         },

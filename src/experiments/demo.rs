@@ -263,6 +263,7 @@ fn run_act(
                 ..FitConfig::default()
             },
             doubil: Default::default(),
+            deepiv: Default::default(),
             residuil: Default::default(),
             tsls: Default::default(),
             model: None,

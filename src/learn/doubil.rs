@@ -369,46 +369,70 @@ pub fn train(
     let val_fresh = fresh(&data.val_anchors, 1)?;
     let resim_s = start.elapsed().as_secs_f64();
 
-    let vs = nn::VarStore::new(Device::Cpu);
-    let (obs_dim, act_dim) = (
-        data.train.obs.size()[1] as usize,
-        data.train.act.size()[1] as usize,
-    );
-    let mut pi = Mlp::new(&vs.root(), obs_dim, act_dim, &fit_config.net())?;
-    match config.stage2_init {
-        Stage2Init::Bc => pi.import(&stage1.pi.export())?,
-        Stage2Init::Fresh => {
-            seeded_init(&mut pi, seeds::derive(fit_config.seed, "doubil-stage2", 0))?
-        }
-    }
-    let opt = fit_config.optimizer(&vs)?;
-    let mut learner = Stage2 {
-        pi,
-        opt,
-        config,
-        train: data.train,
-        train_fresh,
-        val: data.val,
-        val_fresh,
-        rng: rand::SeedableRng::seed_from_u64(seeds::derive(fit_config.seed, "doubil-halves", 0)),
+    let init = match config.stage2_init {
+        Stage2Init::Bc => Some(&stage1.pi),
+        Stage2Init::Fresh => None,
     };
-    let report = fit(
-        &mut learner,
-        data.train.len(),
-        &fit_config.for_epochs(config.stage2_epochs, data.train.len()),
-        config.select,
-        "doubil-stage2",
+    let trained = stage2(
+        "doubil",
+        [(data.train, train_fresh), (data.val, val_fresh)],
+        init,
+        fit_config,
+        config,
         ctx,
     )?;
     Ok(Doubil {
-        trained: Trained {
-            vs,
-            pi: learner.pi,
-            report,
-        },
+        trained,
         stage1: stage1_reports,
         fresh_states: (data.train_anchors.z_states.len() + data.val_anchors.z_states.len()) * k,
         noise,
         resim_s,
+    })
+}
+
+/// The double-sample stage 2 that DoubIL (`name` "doubil") and DeepIV share: the policy
+/// fitted on the training and held-out `rows`, each row with its K fresh normalised states
+/// (`n x K x obs_dim`), from `init`'s weights or a fresh network, the weights kept as
+/// `config.select` says. The stage is logged as `<name>-stage2`.
+pub(crate) fn stage2(
+    name: &str,
+    [(train, train_fresh), (val, val_fresh)]: [(&Rows, Tensor); 2],
+    init: Option<&Mlp>,
+    fit_config: &FitConfig,
+    config: &DoubilConfig,
+    ctx: &mut FitContext<'_>,
+) -> Result<Trained> {
+    let stage = format!("{name}-stage2");
+    let vs = nn::VarStore::new(Device::Cpu);
+    let (obs_dim, act_dim) = (train.obs.size()[1] as usize, train.act.size()[1] as usize);
+    let mut pi = Mlp::new(&vs.root(), obs_dim, act_dim, &fit_config.net())?;
+    match init {
+        Some(from) => pi.import(&from.export())?,
+        None => seeded_init(&mut pi, seeds::derive(fit_config.seed, &stage, 0))?,
+    }
+    let opt = fit_config.optimizer(&vs)?;
+    let halves = seeds::derive(fit_config.seed, &format!("{name}-halves"), 0);
+    let mut learner = Stage2 {
+        pi,
+        opt,
+        config,
+        train,
+        train_fresh,
+        val,
+        val_fresh,
+        rng: rand::SeedableRng::seed_from_u64(halves),
+    };
+    let report = fit(
+        &mut learner,
+        train.len(),
+        &fit_config.for_epochs(config.stage2_epochs, train.len()),
+        config.select,
+        &stage,
+        ctx,
+    )?;
+    Ok(Trained {
+        vs,
+        pi: learner.pi,
+        report,
     })
 }

@@ -19,7 +19,8 @@ use crate::nn::nets::Mlp;
 pub struct Validation {
     /// The learner's own held-out objective (lower is better).
     pub objective: f64,
-    /// Mean squared error of the policy against the recorded actions, held out.
+    /// Mean squared error of the policy against the recorded actions, held out (for
+    /// DeepIV's model of the states: its mixture mean's against the recorded states).
     pub bc_mse: f64,
     /// Mean squared error against the expert's clean actions on the held-out rows, where
     /// the recording holds them: a diagnostic that no stopping or selection sees.
@@ -37,8 +38,21 @@ pub(crate) trait Learner {
     fn objective_rows(&self) -> Tensor;
     /// The held-out rows.
     fn val(&self) -> &Rows;
-    /// The policy network.
+    /// The network the fit trains (a policy, or DeepIV's model of the states).
     fn policy(&mut self) -> &mut Mlp;
+    /// The network's held-out regression error and, where the rows hold the expert's
+    /// clean actions, its error against them: by default the policy's mean squared error
+    /// against the recorded actions of [`Learner::val`] (the log's `val_bc_mse`).
+    fn held_out_error(&mut self) -> (f64, Option<f64>) {
+        let val = self.val();
+        let (obs, act) = (val.obs.shallow_clone(), val.act.shallow_clone());
+        let expert = val.expert.as_ref().map(Tensor::shallow_clone);
+        let pred = self.policy().forward(&obs);
+        (
+            mse(&pred, &act).double_value(&[]),
+            expert.map(|e| mse(&pred, &e).double_value(&[])),
+        )
+    }
 }
 
 /// Validates `learner` on its held-out rows: the validation and the objective's rows (n_val).
@@ -46,16 +60,7 @@ fn validate(learner: &mut dyn Learner) -> (Validation, Tensor) {
     tch::no_grad(|| {
         let rows = learner.objective_rows().to_kind(Kind::Double);
         let objective = rows.mean(Kind::Double).double_value(&[]);
-        let (bc_mse, expert_mse) = {
-            let val = learner.val();
-            let (obs, act) = (val.obs.shallow_clone(), val.act.shallow_clone());
-            let expert = val.expert.as_ref().map(Tensor::shallow_clone);
-            let pred = learner.policy().forward(&obs);
-            (
-                mse(&pred, &act).double_value(&[]),
-                expert.map(|e| mse(&pred, &e).double_value(&[])),
-            )
-        };
+        let (bc_mse, expert_mse) = learner.held_out_error();
         let val = Validation {
             objective,
             bc_mse,

@@ -6,6 +6,7 @@
 
 pub mod bc;
 mod config;
+pub mod deepiv;
 pub mod doubil;
 mod fit_loop;
 pub mod path;
@@ -36,6 +37,9 @@ pub enum Algo {
     Bc,
     /// DoubIL: resimulate fresh states from the recorded ones, double-sample IV loss.
     Doubil,
+    /// DeepIV: DoubIL's stage 2 on states drawn from a mixture-density model of
+    /// `P(s_t | s_{t-H})` learned from the data, not resimulated (offline).
+    Deepiv,
     /// ResiduIL: the policy/adversary IV game, offline.
     Residuil,
     /// Two-stage least squares: the classical IV estimator, closed form, linear policy.
@@ -58,6 +62,7 @@ impl Algo {
         match self {
             Algo::Bc => "bc",
             Algo::Doubil => "doubil",
+            Algo::Deepiv => "deepiv",
             Algo::Residuil => "residuil",
             Algo::Tsls => "2sls",
             Algo::Oracle => "oracle",

@@ -13,6 +13,7 @@ use serde::{Deserialize, Serialize};
 use crate::data::{Dataset, Recording};
 use crate::env::{Env, EnvName};
 use crate::error::{Error, Result};
+use crate::learn::deepiv::{self, DeepivConfig};
 use crate::learn::doubil::{self, DoubilConfig, DoubilData};
 use crate::learn::residuil::{self, ResiduilConfig};
 use crate::learn::resim::Anchors;
@@ -32,8 +33,11 @@ pub struct TrainConfig {
     pub horizon: Option<usize>,
     /// Optimisation settings (shared by every learner and stage).
     pub fit: FitConfig,
-    /// DoubIL's settings.
+    /// DoubIL's settings (also DeepIV's stage 2).
     pub doubil: DoubilConfig,
+    /// DeepIV's model of the states.
+    #[serde(default)]
+    pub deepiv: DeepivConfig,
     /// ResiduIL's settings.
     pub residuil: ResiduilConfig,
     /// 2SLS's settings.
@@ -118,7 +122,7 @@ pub fn recorded_env(
             format!(
                 "recorded outside causil ({}), without MuJoCo states of a model causil \
                  loads: DoubIL resimulates recorded states in causil's simulator, so it cannot \
-                 train on this file; bc, residuil and 2sls need no simulator (a MuJoCo robot \
+                 train on this file; bc, deepiv, residuil and 2sls need no simulator (a MuJoCo robot \
                  causil knows is recorded from Python as that env, with its model file, and \
                  then DoubIL trains on it with --model)",
                 recording
@@ -176,6 +180,22 @@ pub fn train(
         Algo::Bc => {
             let t = bc::train(&train_rows, &val_rows, &config.fit, "bc", ctx)?;
             (t.pi, vec![t.report], 0.0, 0)
+        }
+        Algo::Deepiv => {
+            let d = deepiv::train(
+                &train_rows,
+                &val_rows,
+                &config.fit,
+                &config.doubil,
+                &config.deepiv,
+                ctx,
+            )?;
+            (
+                d.trained.pi,
+                vec![d.stage1, d.trained.report],
+                0.0,
+                d.fresh_states,
+            )
         }
         Algo::Residuil => {
             let t = residuil::train(&train_rows, &val_rows, &config.fit, &config.residuil, ctx)?;

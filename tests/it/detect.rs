@@ -32,6 +32,7 @@ fn run(noise: NoiseConfig, seed: u64) -> DetectReport {
                 ..FitConfig::default()
             },
             doubil: Default::default(),
+            deepiv: Default::default(),
             // For time, and because each half holds only one or two validation episodes,
             // too few for the ladder to choose a budget on: a fixed budget of about the
             // 4000 steps of BC on each half's 3.2k rows, averaged, with a linear adversary.

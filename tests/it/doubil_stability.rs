@@ -67,6 +67,7 @@ fn stage2(data: &Recording, doubil: DoubilConfig) -> (Vec<f64>, f64, Stop) {
             ..FitConfig::default()
         },
         doubil,
+        deepiv: Default::default(),
         residuil: Default::default(),
         tsls: Default::default(),
         model: None,

@@ -60,6 +60,7 @@ fn errors(seed: u64) -> [f64; 4] {
                 ..FitConfig::default()
             },
             doubil: Default::default(),
+            deepiv: Default::default(),
             residuil: Default::default(),
             tsls: Default::default(),
             model: None,

@@ -87,6 +87,7 @@ fn defaults(algo: Algo, linear: bool, seed: u64) -> TrainConfig {
             ..FitConfig::default()
         },
         doubil: DoubilConfig::default(),
+        deepiv: Default::default(),
         residuil: residuil::ResiduilConfig::default(),
         tsls: Default::default(),
         model: None,
@@ -208,16 +209,17 @@ fn correlation(x: &[f64], y: &[f64]) -> f64 {
     sxy / (sxx * syy).sqrt()
 }
 
-/// Action errors on 10 held-out episodes (against the optimal controller) of BC, DoubIL and
-/// ResiduIL with every default (`linear` aside), trained on `episodes` LQG episodes at
-/// sigma 1, H 1, dataset seed `seed` (the setting: 50 episodes, a tenth held out).
-fn default_errors(episodes: usize, linear: bool, seed: u64) -> [f64; 3] {
+/// Action errors on 10 held-out episodes (against the optimal controller) of BC, DoubIL,
+/// ResiduIL and DeepIV with every default (`linear` aside), trained on `episodes` LQG
+/// episodes at sigma 1, H 1, dataset seed `seed` (the setting: 50 episodes, a tenth
+/// held out).
+fn default_errors(episodes: usize, linear: bool, seed: u64) -> [f64; 4] {
     let dir = tempfile::tempdir().unwrap();
     let data = common::lqg_recording(dir.path(), episodes, shared(1.0, 1), 7000 + seed);
     let test_dir = tempfile::tempdir().unwrap();
     let test = common::lqg_recording(test_dir.path(), 10, shared(1.0, 1), 999);
     let spec = EnvName::Lqg.make(None).unwrap().spec().clone();
-    [Algo::Bc, Algo::Doubil, Algo::Residuil].map(|algo| {
+    [Algo::Bc, Algo::Doubil, Algo::Residuil, Algo::Deepiv].map(|algo| {
         let config = TrainConfig {
             fit: FitConfig {
                 val_fraction: FitConfig::default().val_fraction,
@@ -249,13 +251,17 @@ fn the_defaults_remove_most_of_bcs_error_on_lqg() {
     for linear in [true, false] {
         let mut residuil_ratios = Vec::new();
         for seed in 100..103 {
-            let [bc, doubil, residuil] = default_errors(50, linear, seed);
+            let [bc, doubil, residuil, deepiv] = default_errors(50, linear, seed);
             println!(
-                "linear {linear} seed {seed}: BC {bc:.4} DoubIL {doubil:.4} ResiduIL {residuil:.4}"
+                "linear {linear} seed {seed}: BC {bc:.4} DoubIL {doubil:.4} ResiduIL {residuil:.4} DeepIV {deepiv:.4}"
             );
             assert!(
                 doubil < 0.2 * bc,
                 "linear {linear}, seed {seed}: DoubIL {doubil} vs BC {bc}"
+            );
+            assert!(
+                deepiv < 0.2 * bc,
+                "linear {linear}, seed {seed}: DeepIV {deepiv} vs BC {bc}"
             );
             let bound = if linear { 0.2 } else { 1.0 };
             assert!(
@@ -281,8 +287,8 @@ fn measure_default_errors() {
         for seed in 0..4 {
             let e = default_errors(50, linear, seed);
             println!(
-                "linear {linear} seed {seed}: BC {:.4} DoubIL {:.4} ResiduIL {:.4}",
-                e[0], e[1], e[2]
+                "linear {linear} seed {seed}: BC {:.4} DoubIL {:.4} ResiduIL {:.4} DeepIV {:.4}",
+                e[0], e[1], e[2], e[3]
             );
         }
     }

@@ -25,6 +25,7 @@ fn config(algo: Algo) -> TrainConfig {
             ..FitConfig::default()
         },
         doubil: Default::default(),
+        deepiv: Default::default(),
         residuil: Default::default(),
         tsls: Default::default(),
         model: None,

@@ -249,6 +249,7 @@ pub fn train(episodes: usize, steps: usize, peer: Option<&Peer>) -> Result<Train
                 select: Select::Average,
                 ..doubil
             },
+            deepiv: Default::default(),
             residuil: crate::learn::residuil::ResiduilConfig {
                 game_epochs: epochs,
                 select: Select::Average,

@@ -27,6 +27,7 @@ impl Learner {
             Learner::Expert => "expert",
             Learner::Algo(Algo::Bc) => "BC",
             Learner::Algo(Algo::Doubil) => "DoubIL",
+            Learner::Algo(Algo::Deepiv) => "DeepIV",
             Learner::Algo(Algo::Residuil) => "ResiduIL",
             Learner::Algo(Algo::Tsls) => "2SLS",
             Learner::Algo(Algo::Oracle) => "oracle",

@@ -10,8 +10,12 @@ pub struct LearnerSettings {
     pub horizon: Option<usize>,
     /// Optimisation settings; its seed is the base of each cell's fit seed.
     pub fit: FitConfig,
-    /// DoubIL's settings.
+    /// DoubIL's settings (also DeepIV's stage 2).
     pub doubil: DoubilConfig,
+    /// DeepIV's model of the states (left out of the hash at its defaults, so that the
+    /// settings of grids made before DeepIV keep their hash).
+    #[serde(default, skip_serializing_if = "DeepivConfig::is_default")]
+    pub deepiv: DeepivConfig,
     /// ResiduIL's settings.
     pub residuil: ResiduilConfig,
     /// 2SLS's settings.
@@ -44,6 +48,7 @@ impl LearnerSettings {
                 ..self.fit.clone()
             },
             doubil: self.doubil.clone(),
+            deepiv: self.deepiv.clone(),
             residuil: self.residuil.clone(),
             tsls: self.tsls.clone(),
             model: None,
@@ -156,6 +161,7 @@ impl SweepConfig {
                 horizon: None,
                 fit: FitConfig::default(),
                 doubil: DoubilConfig::default(),
+                deepiv: DeepivConfig::default(),
                 residuil: ResiduilConfig::default(),
                 tsls: TslsConfig::default(),
             },

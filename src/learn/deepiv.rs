@@ -1,0 +1,343 @@
+//! DeepIV (Hartford, Lewis, Leyton-Brown and Taddy, ICML 2017): the estimator DoubIL
+//! extends, with the simulator replaced by a model of the states learned from the data.
+//!
+//! Stage 1 is a mixture density network for `P(s_t | z)`, `z = s_{t-H}`, both normalised:
+//!
+//! ```text
+//! (l, mu, log_sd) = g(z)               l: n x M,  mu, log_sd: n x M x d (diagonal)
+//! NLL = -mean_rows log sum_m softmax(l)_m N(s_t; mu_m, diag(exp(2 log_sd_m)))
+//! ```
+//!
+//! fitted by the shared fit loop and stopped early on the held-out NLL (a proper scoring
+//! rule: unlike an IV objective, precise enough to rank single checkpoints). Stage 2 is
+//! DoubIL's, with its settings and ladder ([`super::doubil::stage2`]): K states per row
+//! drawn from the model instead of resimulated. Beside DoubIL it measures what
+//! resimulation is worth (exact draws from the true `P(s_t | z)` against learned ones),
+//! and it needs no simulator state: it trains on any recording, one made outside causil
+//! included. On a linear-Gaussian system (the LQG one) one component is exact.
+//!
+//! Stage 2 starts from a fresh network: there is no BC fit to start from.
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+use serde::{Deserialize, Serialize};
+use tch::{nn, Device, Kind, Tensor};
+
+use super::bc::Trained;
+use super::doubil::{self, DoubilConfig, Stage2Init};
+use super::{fit, mse, seeded_init, FitConfig, FitContext, FitReport, Learner, Rows, Select};
+use crate::error::{Error, Result};
+use crate::nn::nets::Mlp;
+use crate::nn::optim::Adam;
+use crate::seeds;
+
+/// Bounds of a component's log standard deviation (normalised states: the data's own
+/// spread is about 1).
+const LOG_SD: (f64, f64) = (-7.0, 2.0);
+
+/// DeepIV's own settings; stage 2 takes DoubIL's ([`DoubilConfig`]), the networks and
+/// optimiser the shared [`FitConfig`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, clap::Args)]
+pub struct DeepivConfig {
+    /// Mixture components of DeepIV's model of the states `P(s_t | s_{t-H})`.
+    #[arg(long = "deepiv-components", default_value_t = 5)]
+    pub components: usize,
+}
+
+impl Default for DeepivConfig {
+    /// The defaults of the `#[arg]` attributes above.
+    fn default() -> Self {
+        crate::defaults::parsed()
+    }
+}
+
+impl DeepivConfig {
+    /// Checks the settings.
+    pub fn validate(&self) -> Result<()> {
+        if !(1..=64).contains(&self.components) {
+            return Err(Error::Invalid(format!(
+                "deepiv-components must be from 1 to 64, got {}",
+                self.components
+            )));
+        }
+        Ok(())
+    }
+
+    /// Whether these are the defaults (a sweep's settings hash leaves them out then).
+    pub fn is_default(&self) -> bool {
+        *self == DeepivConfig::default()
+    }
+}
+
+/// The mixture's parameters for a batch of instruments.
+struct Mixture {
+    /// Log weights, `n x M`.
+    log_w: Tensor,
+    /// Means, `n x M x d`.
+    mu: Tensor,
+    /// Log standard deviations, `n x M x d`.
+    log_sd: Tensor,
+}
+
+/// The model of the states and the rows it is fitted on.
+struct StateModel<'a> {
+    g: Mlp,
+    opt: Adam,
+    components: i64,
+    train: &'a Rows,
+    val: &'a Rows,
+}
+
+impl StateModel<'_> {
+    /// The mixture at instruments `z` (n x d).
+    fn mixture(&self, z: &Tensor) -> Mixture {
+        let (n, d, m) = (z.size()[0], z.size()[1], self.components);
+        let out = self.g.forward(z);
+        Mixture {
+            log_w: out.narrow(1, 0, m).log_softmax(1, Kind::Float),
+            mu: out.narrow(1, m, m * d).view([n, m, d]),
+            log_sd: out
+                .narrow(1, m + m * d, m * d)
+                .view([n, m, d])
+                .clamp(LOG_SD.0, LOG_SD.1),
+        }
+    }
+
+    /// The negative log-likelihood of states `s` (n x d) at instruments `z`, per row (n).
+    fn nll_rows(&self, z: &Tensor, s: &Tensor) -> Tensor {
+        let mix = self.mixture(z);
+        let standard = (s.unsqueeze(1) - &mix.mu) / mix.log_sd.exp();
+        let log_density =
+            (standard.square() * -0.5 - &mix.log_sd - 0.5 * (2.0 * std::f64::consts::PI).ln())
+                .sum_dim_intlist(Some(&[2i64][..]), false, Kind::Float);
+        -(mix.log_w + log_density).logsumexp(&[1i64][..], false)
+    }
+
+    /// `k` draws from the model at each instrument of `z` (n x d): `n x k x d`, from a
+    /// stream seeded `seed` (row by row, so the draws do not depend on torch's generator).
+    fn sample(&self, z: &Tensor, k: usize, seed: u64) -> Tensor {
+        let (n, d, m) = (
+            z.size()[0] as usize,
+            z.size()[1] as usize,
+            self.components as usize,
+        );
+        let mix = tch::no_grad(|| self.mixture(z));
+        let host = |t: &Tensor| Vec::<f32>::from(&t.contiguous().view([-1]));
+        let (w, mu, sd) = (
+            host(&mix.log_w.exp()),
+            host(&mix.mu),
+            host(&mix.log_sd.exp()),
+        );
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut out = Vec::with_capacity(n * k * d);
+        for i in 0..n {
+            let weights = &w[i * m..(i + 1) * m];
+            for _ in 0..k {
+                let u: f32 = rng.gen();
+                let mut c = 0;
+                let mut cum = weights[0];
+                while u > cum && c + 1 < m {
+                    c += 1;
+                    cum += weights[c];
+                }
+                let at = (i * m + c) * d;
+                for j in 0..d {
+                    let eps: f32 = rng.sample(StandardNormal);
+                    out.push(mu[at + j] + sd[at + j] * eps);
+                }
+            }
+        }
+        Tensor::of_slice(&out).view([n as i64, k as i64, d as i64])
+    }
+}
+
+impl Learner for StateModel<'_> {
+    fn step(&mut self, idx: &Tensor) -> Result<f64> {
+        let z = self.train.z.index_select(0, idx);
+        let s = self.train.obs.index_select(0, idx);
+        let loss = self.nll_rows(&z, &s).mean(Kind::Float);
+        self.opt.backward_step(&loss);
+        Ok(loss.double_value(&[]))
+    }
+
+    /// The held-out NLL per row.
+    fn objective_rows(&self) -> Tensor {
+        self.nll_rows(&self.val.z, &self.val.obs)
+    }
+
+    fn val(&self) -> &Rows {
+        self.val
+    }
+
+    fn policy(&mut self) -> &mut Mlp {
+        &mut self.g
+    }
+
+    /// The mixture mean's squared error against the held-out states (no expert here).
+    fn held_out_error(&mut self) -> (f64, Option<f64>) {
+        let mix = self.mixture(&self.val.z);
+        let mean = (mix.log_w.exp().unsqueeze(2) * &mix.mu).sum_dim_intlist(
+            Some(&[1i64][..]),
+            false,
+            Kind::Float,
+        );
+        (mse(&mean, &self.val.obs).double_value(&[]), None)
+    }
+}
+
+/// The outcome of DeepIV: the stage-2 policy and what each stage did.
+pub struct Deepiv {
+    /// Stage 2's policy network.
+    pub trained: Trained,
+    /// Stage 1: the model of the states.
+    pub stage1: FitReport,
+    /// States drawn from the model (train and validation).
+    pub fresh_states: usize,
+}
+
+/// Runs both stages on the training and held-out rows; `doubil` holds stage 2's settings.
+pub fn train(
+    train: &Rows,
+    val: &Rows,
+    fit_config: &FitConfig,
+    doubil: &DoubilConfig,
+    config: &DeepivConfig,
+    ctx: &mut FitContext<'_>,
+) -> Result<Deepiv> {
+    fit_config.validate()?;
+    doubil.validate()?;
+    config.validate()?;
+    if doubil.stage2_init == Stage2Init::Bc {
+        return Err(Error::Invalid(
+            "DeepIV's stage 2 starts from a fresh network: it fits no BC to start from \
+             (--stage2-init bc is DoubIL's)"
+                .into(),
+        ));
+    }
+    let d = train.obs.size()[1];
+    let m = config.components as i64;
+    let vs = nn::VarStore::new(Device::Cpu);
+    let mut g = Mlp::new(
+        &vs.root(),
+        d as usize,
+        (m * (1 + 2 * d)) as usize,
+        &fit_config.net(),
+    )?;
+    seeded_init(&mut g, seeds::derive(fit_config.seed, "deepiv-stage1", 0))?;
+    let opt = fit_config.optimizer(&vs)?;
+    let mut model = StateModel {
+        g,
+        opt,
+        components: m,
+        train,
+        val,
+    };
+    let stage1 = fit(
+        &mut model,
+        train.len(),
+        fit_config,
+        Select::Best,
+        "deepiv-stage1",
+        ctx,
+    )?;
+    let k = doubil.samples;
+    let draw = |rows: &Rows, stream: u64| {
+        model.sample(
+            &rows.z,
+            k,
+            seeds::derive(fit_config.seed, "deepiv-draws", stream),
+        )
+    };
+    let fresh = [(train, draw(train, 0)), (val, draw(val, 1))];
+    let trained = doubil::stage2("deepiv", fresh, None, fit_config, doubil, ctx)?;
+    Ok(Deepiv {
+        trained,
+        stage1,
+        fresh_states: (train.len() + val.len()) * k,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nn::nets::{Layer, NetConfig};
+
+    /// A state model whose mixture does not depend on `z`: two components in one
+    /// dimension, weights 1/4 and 3/4, means -2 and 1, standard deviations 0.5 and 1.
+    fn fixed_mixture<'a>(vs: &nn::VarStore, rows: &'a Rows) -> StateModel<'a> {
+        let config = NetConfig {
+            hidden: Vec::new(),
+            ..NetConfig::default()
+        };
+        let mut g = Mlp::new(&vs.root(), 1, 6, &config).unwrap();
+        let logits = [0.25f32.ln(), 0.75f32.ln()];
+        g.import(&[Layer {
+            in_dim: 1,
+            out_dim: 6,
+            weight: vec![0.0; 6],
+            bias: vec![logits[0], logits[1], -2.0, 1.0, 0.5f32.ln(), 0.0],
+        }])
+        .unwrap();
+        StateModel {
+            opt: FitConfig::default().optimizer(vs).unwrap(),
+            g,
+            components: 2,
+            train: rows,
+            val: rows,
+        }
+    }
+
+    fn rows() -> Rows {
+        let z = [0.0, 0.3, -1.0];
+        let s = [0.7, -2.1, 3.0];
+        Rows {
+            z: Tensor::of_slice(&z.map(|v: f64| v as f32)).view([3, 1]),
+            obs: Tensor::of_slice(&s.map(|v: f64| v as f32)).view([3, 1]),
+            act: Tensor::zeros(&[3, 1], (Kind::Float, Device::Cpu)),
+            expert: None,
+        }
+    }
+
+    #[test]
+    fn the_nll_is_the_mixtures_and_its_draws_have_its_moments() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let rows = rows();
+        let mut model = fixed_mixture(&vs, &rows);
+        let density = |s: f64| {
+            let n = |mu: f64, sd: f64| {
+                (-(s - mu).powi(2) / (2.0 * sd * sd)).exp()
+                    / (sd * (2.0 * std::f64::consts::PI).sqrt())
+            };
+            0.25 * n(-2.0, 0.5) + 0.75 * n(1.0, 1.0)
+        };
+        let nll = Vec::<f32>::from(&model.nll_rows(&rows.z, &rows.obs));
+        for (got, s) in nll.iter().zip([0.7, -2.1, 3.0]) {
+            assert!((*got as f64 + density(s).ln()).abs() < 1e-5, "{got} at {s}");
+        }
+        // The mixture mean 0.25 (-2) + 0.75 (1) = 0.25 against the states.
+        let (mean_err, expert) = model.held_out_error();
+        let want = [0.7f64, -2.1, 3.0]
+            .iter()
+            .map(|s| (s - 0.25).powi(2))
+            .sum::<f64>()
+            / 3.0;
+        assert!((mean_err - want).abs() < 1e-5 && expert.is_none());
+        // 20000 draws per row: mean 0.25 and variance E[sd^2] + Var(mu) = 0.8125 + 1.6875
+        // = 2.5, within about five standard errors (0.011 and 0.04).
+        let draws = Vec::<f32>::from(&model.sample(&rows.z, 20_000, 7).view([-1]));
+        let n = draws.len() as f64;
+        let mean = draws.iter().map(|&v| v as f64).sum::<f64>() / n;
+        let var = draws
+            .iter()
+            .map(|&v| (v as f64 - mean).powi(2))
+            .sum::<f64>()
+            / n;
+        assert!((mean - 0.25).abs() < 0.05, "mean {mean}");
+        assert!((var - 2.5).abs() < 0.15, "variance {var}");
+        // The same seed gives the same draws.
+        assert!(model
+            .sample(&rows.z, 10, 7)
+            .equal(&model.sample(&rows.z, 10, 7)));
+    }
+}
