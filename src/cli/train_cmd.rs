@@ -258,12 +258,17 @@ fn train_and_save(
                 );
             }
         }
-        if outcome.fresh_states > 0 {
+        if outcome.resim_s > 0.0 {
             outln!(
                 "resimulation   {} fresh states in {:.1} s ({:.0}/s)",
                 outcome.fresh_states,
                 outcome.resim_s,
                 outcome.fresh_states as f64 / outcome.resim_s
+            );
+        } else if outcome.fresh_states > 0 {
+            outln!(
+                "fresh states   {} drawn from the learned model of the states",
+                outcome.fresh_states
             );
         }
         outln!("wrote {} (log {})", output.display(), log_path.display());

@@ -53,11 +53,11 @@ pub struct Outcome {
     pub policy: NetPolicy,
     /// What the policy file will say about it.
     pub meta: PolicyMeta,
-    /// Each fit stage's report (DoubIL: stage 1, then stage 2).
+    /// Each fit stage's report (DoubIL and DeepIV: stage 1, then stage 2).
     pub stages: Vec<FitReport>,
     /// Wall time of DoubIL's resimulation in seconds (0 for the others).
     pub resim_s: f64,
-    /// Fresh states DoubIL generated (0 for the others).
+    /// Fresh states DoubIL resimulated or DeepIV drew from its model (0 for the others).
     pub fresh_states: usize,
     /// Total wall time in seconds.
     pub wall_s: f64,
