@@ -130,6 +130,18 @@ pub struct BenchArgs {
     /// Threads for libtorch.
     #[arg(long, default_value_t = 1)]
     threads: usize,
+    /// Also run Stable-Baselines3's SAC on Gymnasium's robot (`bench/peer_sac.py`) with
+    /// the same settings and steps in this run, and compare against it (else against a
+    /// constant measured once).
+    #[arg(long)]
+    peer: bool,
+    /// The peer's interpreter: the environment `scripts/setup.sh` makes (Debian's
+    /// python3-torch with SB3 2.4.1, Gymnasium 1.0 and mujoco).
+    #[arg(long, default_value = ".venv-peer/bin/python")]
+    peer_python: PathBuf,
+    /// The peer's script [default: the project's bench/peer_sac.py, built in].
+    #[arg(long)]
+    peer_script: Option<PathBuf>,
     /// Print JSON instead of text.
     #[arg(long)]
     json: bool,
@@ -317,13 +329,17 @@ fn profile(args: ProfileArgs) -> anyhow::Result<()> {
 }
 
 fn bench(args: BenchArgs) -> anyhow::Result<()> {
-    use crate::analysis::bench::SB3_STEPS_PER_S;
     check_robot(args.env)?;
     crate::nn::nets::init_torch(args.threads)?;
     let bar = progress((args.warmup + args.steps) as u64, "bench sac");
+    let peer = args.peer.then(|| crate::analysis::bench::Peer {
+        python: args.peer_python.clone(),
+        script: args.peer_script.clone(),
+    });
     let report = crate::analysis::bench::sac(
         args.env,
         (args.warmup, args.steps, args.act_calls),
+        peer.as_ref(),
         interrupt_flag(),
         &|step| bar.set_position(step as u64),
     )?;
@@ -333,8 +349,8 @@ fn bench(args: BenchArgs) -> anyhow::Result<()> {
     }
     let s = &report.split_ms;
     outln!(
-        "{}: {:.1} env+update steps/s ({:.2}x the SB3 reference's {SB3_STEPS_PER_S}), {:.1} gradient steps/s of update time",
-        args.env, report.env_steps_per_s, report.ratio_vs_sb3, report.grad_steps_per_s
+        "{}: {:.1} env+update steps/s ({:.2}x SB3's {:.1}: {}), {:.1} gradient steps/s of update time",
+        args.env, report.env_steps_per_s, report.ratio_vs_sb3, report.sb3_steps_per_s, report.baseline, report.grad_steps_per_s
     );
     outln!(
         "{:.1} env+update steps per CPU second ({:.2}x the reference): the wall-clock figure is lower when other work shares the cores",

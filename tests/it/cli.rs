@@ -8,7 +8,7 @@ use causil::nn::nets::NetConfig;
 use causil::policy::file::{save, PolicyMeta};
 use causil::policy::network::NetPolicy;
 
-use crate::common::{assert_ok, causil};
+use crate::common::{assert_fails, assert_ok, causil};
 
 #[test]
 fn help_and_version_explain_the_tool() {
@@ -269,6 +269,55 @@ fn the_training_benchmark_measures_its_peer_in_the_same_run() {
         r["peer"]["torch"].as_str().unwrap().starts_with("1.13"),
         "{r}"
     );
+}
+
+/// `expert bench --peer` runs Stable-Baselines3's SAC (the environment `scripts/setup.sh`
+/// makes, on Debian's torch) after ours, with the same steps, in the same run; the ratio is
+/// the quotient of the two rates; a robot Gymnasium has no peer for is refused before any
+/// work. (A short budget, for time: 300 warm-up and 100 timed steps.)
+#[test]
+fn the_sac_benchmark_measures_stable_baselines3_in_the_same_run() {
+    let python = concat!(env!("CARGO_MANIFEST_DIR"), "/.venv-peer/bin/python");
+    let bench = |env: &str| {
+        causil()
+            .args([
+                "expert", "bench", "--env", env, "--warmup", "300", "--steps", "100",
+            ])
+            .args([
+                "--act-calls",
+                "10",
+                "--peer",
+                "--peer-python",
+                python,
+                "--json",
+            ])
+            .current_dir(std::env::temp_dir())
+            .output()
+            .unwrap()
+    };
+    let out = bench("half-cheetah");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    let r: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let f = |v: &serde_json::Value| v.as_f64().unwrap();
+    assert_eq!(r["peer"]["env"], "HalfCheetah-v5", "{r}");
+    assert_eq!(r["peer"]["steps"], 100, "{r}");
+    assert_eq!(r["peer"]["sb3"], "2.4.1", "{r}");
+    assert!(
+        r["baseline"]
+            .as_str()
+            .unwrap()
+            .contains("measured in this run"),
+        "{r}"
+    );
+    let (ours, theirs) = (f(&r["env_steps_per_s"]), f(&r["peer"]["steps_per_s"]));
+    assert!(ours > 0.0 && theirs > 0.0, "{r}");
+    assert!(
+        (f(&r["ratio_vs_sb3"]) - ours / theirs).abs() < 1e-9 * ours / theirs,
+        "{r}"
+    );
+    let out = bench("lander");
+    assert_fails(&out, 1, &["no Stable-Baselines3 peer for lander"]);
 }
 
 fn lqg_data(dir: &std::path::Path) -> std::path::PathBuf {

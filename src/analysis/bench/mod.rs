@@ -19,6 +19,7 @@ use crate::sim::Data;
 mod acting;
 mod env_steps;
 mod evaluation;
+mod peer;
 mod recording;
 mod sac;
 mod training;
@@ -26,9 +27,10 @@ mod training;
 pub use acting::{sac_acting, ActingTimes};
 pub use env_steps::{sim, SimBench};
 pub use evaluation::{eval, EvalBench};
+pub use peer::Peer;
 pub use recording::{record, RecordBench};
 pub use sac::{sac, SacBench, SplitMs, SB3_STEPS_PER_S};
-pub use training::{train, Peer, PeerTimes, TrainBench};
+pub use training::{train, PeerTimes, TrainBench};
 
 /// Rounds per measurement (interleaved, the median is kept).
 const ROUNDS: usize = 5;

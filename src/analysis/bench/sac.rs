@@ -5,8 +5,38 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use super::*;
 
 /// The Stable-Baselines3 SAC reference: env + update steps per second on half-cheetah from
-/// Python on a 2-core machine like ours (one torch thread), measured once.
+/// Python on a 2-core machine like ours (one torch thread), measured once (the baseline
+/// without `--peer`).
 pub const SB3_STEPS_PER_S: f64 = 84.0;
+
+/// The project's SB3 peer script, compiled in.
+const PEER_SCRIPT: &str = include_str!("../../../bench/peer_sac.py");
+
+/// What `bench/peer_sac.py` reports.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct SacPeer {
+    /// Gymnasium's id of the robot it ran.
+    pub env: String,
+    /// Timed env steps.
+    pub steps: usize,
+    /// Env + update steps per second, wall clock.
+    pub steps_per_s: f64,
+    /// Stable-Baselines3's version.
+    pub sb3: String,
+    /// Torch's version.
+    pub torch: String,
+}
+
+/// Gymnasium's robot for one of ours, where there is one.
+fn gymnasium_id(env: EnvName) -> Result<&'static str> {
+    match env {
+        EnvName::HalfCheetah => Ok("HalfCheetah-v5"),
+        EnvName::Ant => Ok("Ant-v5"),
+        other => Err(crate::Error::Invalid(format!(
+            "no Stable-Baselines3 peer for {other}: Gymnasium's MuJoCo robots are half-cheetah and ant"
+        ))),
+    }
+}
 
 /// Per env step, in milliseconds.
 #[derive(Debug, Clone, Serialize)]
@@ -48,6 +78,10 @@ pub struct SacBench {
     pub cpu_ratio_vs_sb3: f64,
     /// The SB3 reference, env + update steps per second.
     pub sb3_steps_per_s: f64,
+    /// What the ratios divide: "SB3 measured in this run" or the constant measured once.
+    pub baseline: String,
+    /// SB3 run side by side (`--peer`).
+    pub peer: Option<SacPeer>,
     /// Where a step's time goes.
     pub split_ms: SplitMs,
     /// One observation's action by the ways SAC can act.
@@ -56,13 +90,20 @@ pub struct SacBench {
 
 /// Runs SAC with the default settings on `env`: `warmup` random steps (not timed), then
 /// `steps` timed env steps with one gradient step each, then `act_calls` calls of each
-/// acting method. `progress` hears the step count every 100 steps; `interrupted` stops it.
+/// acting method; with `peer`, then Stable-Baselines3's SAC on Gymnasium's robot with the
+/// same settings and step counts (`bench/peer_sac.py`), the ratios against it. `progress`
+/// hears the step count every 100 steps; `interrupted` stops it.
 pub fn sac(
     env: EnvName,
     (warmup, steps, act_calls): (usize, usize, usize),
+    peer: Option<&Peer>,
     interrupted: &AtomicBool,
     progress: &dyn Fn(usize),
 ) -> Result<SacBench> {
+    if let Some(peer) = peer {
+        peer.check()?;
+        gymnasium_id(env)?;
+    }
     let config = crate::learn::sac::SacConfig {
         warmup,
         steps: warmup + steps,
@@ -104,15 +145,48 @@ pub fn sac(
     let accounted = s.env + s.act + s.sample + s.alpha + s.critic + s.actor + s.polyak;
     split_ms.other = 1e3 * wall / steps as f64 - accounted;
     let env_steps_per_s = steps as f64 / wall;
+    let peer = match peer {
+        Some(peer) => {
+            let dir = std::env::temp_dir().join(format!("causil-bench-sac-{}", std::process::id()));
+            std::fs::create_dir_all(&dir).map_err(|e| crate::Error::io(&dir, e))?;
+            let args = [
+                gymnasium_id(env)?.to_string(),
+                "--steps".into(),
+                steps.to_string(),
+                "--warmup".into(),
+                warmup.to_string(),
+            ];
+            let args: Vec<&std::ffi::OsStr> = args.iter().map(|a| a.as_ref()).collect();
+            let report = peer.run::<SacPeer>(("peer_sac.py", PEER_SCRIPT), &dir, &args);
+            let _ = std::fs::remove_dir_all(&dir);
+            Some(report?)
+        }
+        None => None,
+    };
+    let (sb3, baseline) = match &peer {
+        Some(p) => (
+            p.steps_per_s,
+            format!(
+                "SB3 {} on {} measured in this run (torch {})",
+                p.sb3, p.env, p.torch
+            ),
+        ),
+        None => (
+            SB3_STEPS_PER_S,
+            "SB3 on HalfCheetah-v5, a constant measured once".into(),
+        ),
+    };
     Ok(SacBench {
         env,
         steps,
         env_steps_per_s,
         grad_steps_per_s: steps as f64 / (after.update_s() - before.update_s()),
         env_steps_per_cpu_s,
-        ratio_vs_sb3: env_steps_per_s / SB3_STEPS_PER_S,
-        cpu_ratio_vs_sb3: env_steps_per_cpu_s / SB3_STEPS_PER_S,
-        sb3_steps_per_s: SB3_STEPS_PER_S,
+        ratio_vs_sb3: env_steps_per_s / sb3,
+        cpu_ratio_vs_sb3: env_steps_per_cpu_s / sb3,
+        sb3_steps_per_s: sb3,
+        baseline,
+        peer,
         split_ms,
         acting_us,
     })

@@ -66,33 +66,9 @@ pub struct PeerTimes {
     pub torch: String,
 }
 
-/// How to run the peer: the Python interpreter with torch, and the script.
-pub struct Peer {
-    /// The interpreter (Debian's `/usr/bin/python3`, whose python3-torch is causil's
-    /// libtorch).
-    pub python: PathBuf,
-    /// The script; `None`: the project's `bench/peer_train.py`, compiled in (as the
-    /// shipped experts are), so that it runs from any directory.
-    pub script: Option<PathBuf>,
-}
-
-/// The project's peer script.
+/// The project's peer script, compiled in (as the shipped experts are), so that it runs
+/// from any directory.
 const PEER_SCRIPT: &str = include_str!("../../../bench/peer_train.py");
-
-impl Peer {
-    /// Checks that the interpreter and a given script are files, before any work.
-    fn check(&self) -> Result<()> {
-        for path in std::iter::once(&self.python).chain(&self.script) {
-            if !path.is_file() {
-                return Err(crate::Error::file(
-                    path,
-                    "the peer's interpreter or script is not a file here",
-                ));
-            }
-        }
-        Ok(())
-    }
-}
 
 /// The paper's constants, measured once on this kind of machine (the fallback baseline).
 const PAPER_MS: PeerTimes = PeerTimes {
@@ -140,30 +116,15 @@ fn run_peer(
     });
     let path = dir.join("peer.json");
     std::fs::write(&path, settings.to_string()).map_err(|e| crate::Error::io(&path, e))?;
-    let script = match &peer.script {
-        Some(script) => script.clone(),
-        None => {
-            let path = dir.join("peer_train.py");
-            std::fs::write(&path, PEER_SCRIPT).map_err(|e| crate::Error::io(&path, e))?;
-            path
-        }
-    };
-    let out = std::process::Command::new(&peer.python)
-        .arg(&script)
-        .arg(dir)
-        .args(["--steps", &steps.to_string()])
-        .output()
-        .map_err(|e| crate::Error::io(&peer.python, e))?;
-    if !out.status.success() {
-        return Err(crate::Error::Invalid(format!(
-            "the peer {} failed: {}",
-            script.display(),
-            String::from_utf8_lossy(&out.stderr).trim()
-        )));
-    }
-    serde_json::from_slice(&out.stdout).map_err(|e| {
-        crate::Error::Invalid(format!("the peer's output is not its JSON report: {e}"))
-    })
+    peer.run(
+        ("peer_train.py", PEER_SCRIPT),
+        dir,
+        &[
+            dir.as_os_str(),
+            "--steps".as_ref(),
+            steps.to_string().as_ref(),
+        ],
+    )
 }
 
 /// Runs the training benchmark on half-cheetah with `episodes` demonstrations of the
