@@ -87,14 +87,17 @@ const LEGEND_FONT: u32 = 18;
 const LEGEND_TEXT_X: i32 = 60;
 /// Font family name the loaded font is registered under.
 const FAMILY: &str = "sans-serif";
-/// Okabe-Ito colours (distinguishable with colour-blindness), one per series.
-const COLOURS: [RGBColor; 6] = [
+/// The Okabe-Ito colours (distinguishable with colour-blindness), one per series; each
+/// series also has its own marker (as many as colours).
+const COLOURS: [RGBColor; 8] = [
     RGBColor(0, 114, 178),
     RGBColor(213, 94, 0),
     RGBColor(0, 158, 115),
     RGBColor(204, 121, 167),
     RGBColor(230, 159, 0),
     RGBColor(86, 180, 233),
+    RGBColor(0, 0, 0),
+    RGBColor(240, 228, 66),
 ];
 /// Colours of the reference lines.
 const REFERENCE_COLOURS: [RGBColor; 3] = [
@@ -324,7 +327,7 @@ fn marker<DB: DrawingBackend>(
 ) -> std::result::Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
     let filled = colour.filled();
     let hollow = colour.stroke_width(2);
-    match index % 6 {
+    match index % COLOURS.len() {
         0 => area.draw(&Circle::new(at, 6, filled)),
         1 => area.draw(&PathElement::new(triangle(at, 10), hollow)),
         2 => area.draw(&Rectangle::new(
@@ -333,7 +336,21 @@ fn marker<DB: DrawingBackend>(
         )),
         3 => area.draw(&Cross::new(at, 6, colour.stroke_width(3))),
         4 => area.draw(&Circle::new(at, 8, hollow)),
-        _ => area.draw(&Polygon::new(triangle(at, 7), filled)),
+        5 => area.draw(&Polygon::new(triangle(at, 7), filled)),
+        6 => area.draw(&Rectangle::new(
+            [(at.0 - 6, at.1 - 6), (at.0 + 6, at.1 + 6)],
+            hollow,
+        )),
+        _ => area.draw(&PathElement::new(
+            vec![
+                (at.0, at.1 - 8),
+                (at.0 + 8, at.1),
+                (at.0, at.1 + 8),
+                (at.0 - 8, at.1),
+                (at.0, at.1 - 8),
+            ],
+            hollow,
+        )),
     }
 }
 
