@@ -242,9 +242,13 @@ impl<W: Write> Tensorboard<W> {
         &self.inner
     }
 
+    /// The event file's path, if there is one.
+    pub fn event_path(&self) -> Option<&Path> {
+        self.events.as_ref().map(EventFile::path)
+    }
+
     fn write_lines(&mut self) -> io::Result<()> {
         let Some(events) = self.events.as_mut() else {
-            self.pending.clear();
             return Ok(());
         };
         while let Some(end) = self.pending.iter().position(|b| *b == b'\n') {
@@ -270,8 +274,11 @@ impl<W: Write> Tensorboard<W> {
 impl<W: Write> Write for Tensorboard<W> {
     fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
         let n = self.inner.write(buf)?;
-        self.pending.extend_from_slice(&buf[..n]);
-        self.write_lines()?;
+        // Without an event file the log only passes through: nothing is kept.
+        if self.events.is_some() {
+            self.pending.extend_from_slice(&buf[..n]);
+            self.write_lines()?;
+        }
         Ok(n)
     }
 

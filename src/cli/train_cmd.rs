@@ -126,9 +126,13 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         &log_path,
     );
     let flushed = log.flush().map_err(|e| crate::Error::io(&log_path, e));
+    let events = log.event_path().map(std::path::Path::to_path_buf);
     drop(log);
     if result.is_err() && std::fs::metadata(&log_path).is_ok_and(|m| m.len() == 0) {
-        let _ = std::fs::remove_file(&log_path);
+        // Nor an event file without a row.
+        for path in std::iter::once(log_path.clone()).chain(events) {
+            let _ = std::fs::remove_file(path);
+        }
     }
     result?;
     flushed?;
