@@ -102,9 +102,12 @@ pub fn detect(
     config: &DetectConfig,
     ctx: &mut FitContext<'_>,
 ) -> Result<DetectReport> {
-    if !matches!(config.iv, Algo::Residuil | Algo::Doubil | Algo::Deepiv) {
+    if !matches!(
+        config.iv,
+        Algo::Residuil | Algo::Doubil | Algo::Deepiv | Algo::Dfiv
+    ) {
         return Err(Error::Invalid(
-            "detect compares BC with an IV learner: --iv residuil, doubil or deepiv".into(),
+            "detect compares BC with an IV learner: --iv residuil, doubil, deepiv or dfiv".into(),
         ));
     }
     if config.splits < 2 {

@@ -80,6 +80,8 @@ pub struct LearnerArgs {
     #[command(flatten)]
     residuil: crate::learn::residuil::ResiduilConfig,
     #[command(flatten)]
+    dfiv: crate::learn::dfiv::DfivConfig,
+    #[command(flatten)]
     tsls: crate::learn::tsls::TslsConfig,
     /// Older (state, action) pairs in the instrument after the state H steps back, for
     /// deepiv, residuil and 2sls: z = (s_{t-H}, s_{t-H-1}, a_{t-H-1}, ..., s_{t-H-N},
@@ -106,6 +108,7 @@ impl LearnerArgs {
             doubil: self.doubil,
             deepiv: self.deepiv,
             residuil: self.residuil,
+            dfiv: self.dfiv,
             tsls: self.tsls,
             model,
         }

@@ -211,6 +211,7 @@ fn run_cells(args: RunArgs) -> anyhow::Result<()> {
             doubil: args.learner.doubil,
             deepiv: args.learner.deepiv,
             residuil: args.learner.residuil,
+            dfiv: args.learner.dfiv,
             tsls: args.learner.tsls,
         },
         eval_episodes: args.eval_episodes.unwrap_or(base.eval_episodes),

@@ -11,7 +11,7 @@ use tch::{Kind, Tensor};
 
 use super::{mse, path, FitConfig, Minibatches, Rows, Select, WeightAverage, AVERAGE_EVERY};
 use crate::error::{Error, Result};
-use crate::nn::nets::Mlp;
+use crate::nn::nets::{Layer, Mlp};
 
 /// One validation: the value early stopping minimises, and the BC error on held-out rows
 /// (which guards against a run going astray).
@@ -40,6 +40,11 @@ pub(crate) trait Learner {
     fn val(&self) -> &Rows;
     /// The network the fit trains (a policy, or DeepIV's model of the states).
     fn policy(&mut self) -> &mut Mlp;
+    /// The weights an average or a ladder's budget takes in: by default the network's as
+    /// they are (DFIV first refits its output layer on every training row).
+    fn snapshot(&mut self) -> Vec<Layer> {
+        self.policy().export()
+    }
     /// The network's held-out regression error and, where the rows hold the expert's
     /// clean actions, its error against them: by default the policy's mean squared error
     /// against the recorded actions of [`Learner::val`] (the log's `val_bc_mse`).
@@ -242,12 +247,12 @@ pub(crate) fn fit(
         loss_sum += loss;
         loss_steps += 1;
         if select == Select::Average && steps > average_from && steps % AVERAGE_EVERY == 0 {
-            average.add(&learner.policy().export());
+            average.add(&learner.snapshot());
         }
         if let Some(ladder) = ladder.as_mut() {
             let (snapshot, budget_ends) = ladder.after_step(steps);
             if snapshot {
-                ladder.add(&learner.policy().export());
+                ladder.add(&learner.snapshot());
             }
             if budget_ends {
                 let current = learner.policy().export();

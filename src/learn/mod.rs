@@ -7,6 +7,7 @@
 pub mod bc;
 mod config;
 pub mod deepiv;
+pub mod dfiv;
 pub mod doubil;
 mod fit_loop;
 pub mod path;
@@ -42,6 +43,9 @@ pub enum Algo {
     Deepiv,
     /// ResiduIL: the policy/adversary IV game, offline.
     Residuil,
+    /// DFIV: 2SLS on learned features of the state and of the instrument, both stages
+    /// closed-form ridge regressions (offline).
+    Dfiv,
     /// Two-stage least squares: the classical IV estimator, closed form, linear policy.
     #[value(name = "2sls")]
     #[serde(rename = "2sls")]
@@ -64,6 +68,7 @@ impl Algo {
             Algo::Doubil => "doubil",
             Algo::Deepiv => "deepiv",
             Algo::Residuil => "residuil",
+            Algo::Dfiv => "dfiv",
             Algo::Tsls => "2sls",
             Algo::Oracle => "oracle",
             Algo::Unconfounded => "unconfounded",

@@ -14,6 +14,7 @@ use crate::data::{Dataset, Recording};
 use crate::env::{Env, EnvName};
 use crate::error::{Error, Result};
 use crate::learn::deepiv::{self, DeepivConfig};
+use crate::learn::dfiv::{self, DfivConfig};
 use crate::learn::doubil::{self, DoubilConfig, DoubilData};
 use crate::learn::residuil::{self, ResiduilConfig};
 use crate::learn::resim::Anchors;
@@ -43,6 +44,9 @@ pub struct TrainConfig {
     pub deepiv: DeepivConfig,
     /// ResiduIL's settings.
     pub residuil: ResiduilConfig,
+    /// DFIV's settings.
+    #[serde(default)]
+    pub dfiv: DfivConfig,
     /// 2SLS's settings.
     #[serde(default)]
     pub tsls: TslsConfig,
@@ -62,6 +66,7 @@ impl TrainConfig {
             doubil: DoubilConfig::default(),
             deepiv: DeepivConfig::default(),
             residuil: ResiduilConfig::default(),
+            dfiv: DfivConfig::default(),
             tsls: TslsConfig::default(),
             model: None,
         }
@@ -75,6 +80,7 @@ impl TrainConfig {
         self.doubil.validate()?;
         self.deepiv.validate()?;
         self.residuil.validate()?;
+        self.dfiv.validate()?;
         self.tsls.validate()
     }
 }
@@ -124,8 +130,8 @@ fn check_instrument(algo: Algo, history: usize) -> Result<()> {
     if history > 0 && algo == Algo::Doubil {
         return Err(Error::Invalid(format!(
             "DoubIL resimulates from the state H steps back alone, drawing from P(s_t | s_{{t-H}}), \
-             not from P(s_t | history): --instrument-history {history} is for deepiv, residuil \
-             and 2sls"
+             not from P(s_t | history): --instrument-history {history} is for deepiv, residuil, \
+             dfiv and 2sls"
         )));
     }
     Ok(())
@@ -180,7 +186,7 @@ pub fn recorded_env(
             format!(
                 "recorded outside causil ({}), without MuJoCo states of a model causil \
                  loads: DoubIL resimulates recorded states in causil's simulator, so it cannot \
-                 train on this file; bc, deepiv, residuil and 2sls need no simulator (a MuJoCo robot \
+                 train on this file; bc, deepiv, residuil, dfiv and 2sls need no simulator (a MuJoCo robot \
                  causil knows is recorded from Python as that env, with its model file, and \
                  then DoubIL trains on it with --model)",
                 recording
@@ -256,6 +262,10 @@ pub fn train(
         }
         Algo::Residuil => {
             let t = residuil::train(&train_rows, &val_rows, &config.fit, &config.residuil, ctx)?;
+            (t.pi, vec![t.report], 0.0, 0)
+        }
+        Algo::Dfiv => {
+            let t = dfiv::train(&train_rows, &val_rows, &config.fit, &config.dfiv, ctx)?;
             (t.pi, vec![t.report], 0.0, 0)
         }
         Algo::Tsls => {

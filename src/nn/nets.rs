@@ -236,6 +236,28 @@ impl Mlp {
         }
     }
 
+    /// The activations that feed the output layer (`batch x` its input width): the last
+    /// hidden layer's after its ReLU, or `x` itself for a linear map. `forward` is the
+    /// output layer applied to them (and the output activation).
+    pub fn features(&self, x: &Tensor) -> Tensor {
+        let mut h = x.shallow_clone();
+        for layer in &self.layers[..self.layers.len() - 1] {
+            h = h.linear(&layer.ws, layer.bs.as_ref()).relu_();
+        }
+        h
+    }
+
+    /// Overwrites the output layer: `weight` (`out x in`) and `bias` (`out`), f32.
+    pub fn set_output_layer(&mut self, weight: &Tensor, bias: &Tensor) {
+        let last = self.layers.last_mut().expect("a network has a layer");
+        tch::no_grad(|| {
+            last.ws.copy_(weight);
+            if let Some(bs) = last.bs.as_mut() {
+                bs.copy_(bias);
+            }
+        });
+    }
+
     /// Input width.
     pub fn in_dim(&self) -> usize {
         self.widths[0]

@@ -220,16 +220,23 @@ fn correlation(x: &[f64], y: &[f64]) -> f64 {
 }
 
 /// Action errors on 10 held-out episodes (against the optimal controller) of BC, DoubIL,
-/// ResiduIL and DeepIV with every default (`linear` aside), trained on `episodes` LQG
-/// episodes at sigma 1, H 1, dataset seed `seed` (the issue's setting: 50 episodes, a tenth
-/// held out).
-fn default_errors(episodes: usize, linear: bool, seed: u64) -> [f64; 4] {
+/// ResiduIL, DeepIV and DFIV with every default (`linear` aside), trained on `episodes`
+/// LQG episodes at sigma 1, H 1, dataset seed `seed` (the issue's setting: 50 episodes, a
+/// tenth held out).
+fn default_errors(episodes: usize, linear: bool, seed: u64) -> [f64; 5] {
     let dir = tempfile::tempdir().unwrap();
     let data = common::lqg_recording(dir.path(), episodes, shared(1.0, 1), 7000 + seed);
     let test_dir = tempfile::tempdir().unwrap();
     let test = common::lqg_recording(test_dir.path(), 10, shared(1.0, 1), 999);
     let spec = EnvName::Lqg.make(None).unwrap().spec().clone();
-    [Algo::Bc, Algo::Doubil, Algo::Residuil, Algo::Deepiv].map(|algo| {
+    [
+        Algo::Bc,
+        Algo::Doubil,
+        Algo::Residuil,
+        Algo::Deepiv,
+        Algo::Dfiv,
+    ]
+    .map(|algo| {
         let config = TrainConfig {
             fit: FitConfig {
                 val_fraction: FitConfig::default().val_fraction,
@@ -249,26 +256,29 @@ fn default_errors(episodes: usize, linear: bool, seed: u64) -> [f64; 4] {
 //   MLP:    BC 0.173..0.184, DoubIL 0.0113..0.0150 (at most 0.087x), ResiduIL 0.011,
 //           0.014, 0.022 and 0.073 (0.06x..0.42x, mean 0.17x), DeepIV 0.0107, 0.0111,
 //           0.041 and 0.049 (0.06x..0.27x, mean 0.16x)
+//   DFIV:   linear 0.0013..0.0047 (at most 0.03x), MLP 0.0060..0.0200 (at most 0.11x)
 // The MLP ResiduIL's and DeepIV's held-out objectives misrank their budgets on some
 // datasets (ResiduIL on seed 2 kept 4 passes, where 16 score ten times lower against the
 // expert; DeepIV's objective on states drawn from its learned model is flat across budgets,
 // and its ladder keeps the first). The test runs other dataset seeds (100..103) and asks
-// what the issue asks, DoubIL (both policies) and the linear ResiduIL and DeepIV at most
-// 0.2x BC's error on every seed; of the MLP ResiduIL and DeepIV what the measurements
+// what the issues ask, DoubIL and DFIV (both policies) and the linear ResiduIL and DeepIV
+// at most 0.2x BC's error on every seed; of the MLP ResiduIL and DeepIV what the measurements
 // support: below 0.5x BC (ResiduIL: below BC) on every seed, at most 0.3x on their mean.
 #[test]
 fn the_defaults_remove_most_of_bcs_error_on_lqg() {
     for linear in [true, false] {
         let (mut residuil_ratios, mut deepiv_ratios) = (Vec::new(), Vec::new());
         for seed in 100..103 {
-            let [bc, doubil, residuil, deepiv] = default_errors(50, linear, seed);
+            let [bc, doubil, residuil, deepiv, dfiv] = default_errors(50, linear, seed);
             println!(
-                "linear {linear} seed {seed}: BC {bc:.4} DoubIL {doubil:.4} ResiduIL {residuil:.4} DeepIV {deepiv:.4}"
+                "linear {linear} seed {seed}: BC {bc:.4} DoubIL {doubil:.4} ResiduIL {residuil:.4} DeepIV {deepiv:.4} DFIV {dfiv:.4}"
             );
-            assert!(
-                doubil < 0.2 * bc,
-                "linear {linear}, seed {seed}: DoubIL {doubil} vs BC {bc}"
-            );
+            for (name, e) in [("DoubIL", doubil), ("DFIV", dfiv)] {
+                assert!(
+                    e < 0.2 * bc,
+                    "linear {linear}, seed {seed}: {name} {e} vs BC {bc}"
+                );
+            }
             let (residuil_bound, deepiv_bound) = if linear { (0.2, 0.2) } else { (1.0, 0.5) };
             assert!(
                 residuil < residuil_bound * bc,
@@ -297,8 +307,8 @@ fn measure_default_errors() {
         for seed in 0..4 {
             let e = default_errors(50, linear, seed);
             println!(
-                "linear {linear} seed {seed}: BC {:.4} DoubIL {:.4} ResiduIL {:.4} DeepIV {:.4}",
-                e[0], e[1], e[2], e[3]
+                "linear {linear} seed {seed}: BC {:.4} DoubIL {:.4} ResiduIL {:.4} DeepIV {:.4} DFIV {:.4}",
+                e[0], e[1], e[2], e[3], e[4]
             );
         }
     }

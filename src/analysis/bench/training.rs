@@ -217,6 +217,7 @@ pub fn train(episodes: usize, steps: usize, peer: Option<&Peer>) -> Result<Train
                 select: Select::Average,
                 ..Default::default()
             },
+            dfiv: Default::default(),
             tsls: Default::default(),
             model: None,
         };

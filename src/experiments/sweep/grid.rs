@@ -22,6 +22,9 @@ pub struct LearnerSettings {
     pub deepiv: DeepivConfig,
     /// ResiduIL's settings.
     pub residuil: ResiduilConfig,
+    /// DFIV's settings (left out of the hash at their defaults, as DeepIV's).
+    #[serde(default, skip_serializing_if = "DfivConfig::is_default")]
+    pub dfiv: DfivConfig,
     /// 2SLS's settings.
     pub tsls: TslsConfig,
 }
@@ -52,6 +55,7 @@ impl LearnerSettings {
             doubil: self.doubil.clone(),
             deepiv: self.deepiv.clone(),
             residuil: self.residuil.clone(),
+            dfiv: self.dfiv.clone(),
             tsls: self.tsls.clone(),
             model: None,
         }
@@ -166,6 +170,7 @@ impl SweepConfig {
                 doubil: DoubilConfig::default(),
                 deepiv: DeepivConfig::default(),
                 residuil: ResiduilConfig::default(),
+                dfiv: DfivConfig::default(),
                 tsls: TslsConfig::default(),
             },
             eval_episodes: 100,
