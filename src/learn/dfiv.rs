@@ -1,7 +1,7 @@
 //! DFIV, Deep Feature Instrumental Variable regression (Xu, Chen, Srinivasan, de Freitas,
 //! Doucet and Gretton, ICLR 2021): 2SLS on learned features of the state and of the
-//! instrument, both stages closed-form ridge regressions, the feature networks trained in
-//! alternation through them.
+//! instrument, both stages closed-form ridge regressions, the feature networks trained
+//! through them.
 //!
 //! ```text
 //! phi(s) = [1, the policy's last hidden layer]  (n x q)   ([1, s] for a linear policy)
@@ -26,12 +26,23 @@
 //! policy's error about 1.5 times 0.01's; results/README.md, "Why the defaults are what
 //! they are"), and one stage-1 step per stage-2 step on minibatches of 1024 rows (the
 //! paper's code takes 20 full-batch stage-1 steps per stage-2 step, on datasets of 1,000
-//! to 10,000 rows; half-cheetah's 50 demonstrations are 45,000).
+//! to 10,000 rows; half-cheetah's 50 demonstrations are 45,000), both taken at the same
+//! features, so that they share stage 1's `V` (the paper's stage 2 follows stage 1's
+//! update: on the LQG system the two orders give the same errors within their noise,
+//! results/README.md).
 //!
 //! Regularisation as for ResiduIL: the number of steps, chosen by the ladder of
 //! [`super::path`] on the held-out projected error ([`Projection`]). Each step writes its
-//! minibatch's `u` into the output layer; the weights a budget's tail average takes in
-//! have theirs refitted on every training row (one minibatch's `u` is too noisy to keep).
+//! minibatch's `u` into the output layer; a budget's tail average has its output layer
+//! refitted on every training row for the averaged features (one minibatch's `u` is too
+//! noisy to keep).
+//!
+//! Both stage losses are the ridge objectives their closed-form solutions minimise, so
+//! (the envelope theorem) their gradient in the features with the solution held fixed is
+//! the whole gradient: stage 1's loss holds `V` fixed and stage 2's `u`, and no backward
+//! pass runs through those solves (the paper's code differentiates through them; a test
+//! checks the two gradients agree). Stage 2 still differentiates through `V`, which is not
+//! stage 2's minimiser.
 
 use serde::{Deserialize, Serialize};
 use tch::{nn, Device, Kind, Tensor};
@@ -40,7 +51,7 @@ use super::bc::Trained;
 use super::projection::Projection;
 use super::{fit, seeded_init, FitConfig, FitContext, Learner, Rows, Select};
 use crate::error::{Error, Result};
-use crate::nn::nets::{Layer, Mlp, NetConfig};
+use crate::nn::nets::{Mlp, NetConfig};
 use crate::nn::optim::{Adam, OAdamConfig};
 use crate::seeds;
 
@@ -163,16 +174,22 @@ impl Dfiv<'_> {
         with_ones(&self.pi.features(obs))
     }
 
-    /// Both stages' regressions for the current features, stage 1 on `(z1, phi1)` (`phi1`
-    /// the features of the stage-1 states) and stage 2 on `(z2, act2)`: `u` (q x k) and
-    /// stage 2's loss. Differentiable in `phi1`.
-    fn stages(&self, z1: &Tensor, phi1: &Tensor, z2: &Tensor, act2: &Tensor) -> (Tensor, Tensor) {
-        let (psi1, psi2) = tch::no_grad(|| (self.psi(z1), self.psi(z2)));
-        let v = ridge(&psi1, phi1, self.ridge);
+    /// Both stages' regressions for the current features, stage 1 on the rows `(psi1,
+    /// phi1)` and stage 2 on `(psi2, act2)`: `V` (p x q), `u` (q x k) and stage 2's loss,
+    /// differentiable in `phi1` (through `V`; `u` minimises the loss, so held fixed it
+    /// gives the loss's whole gradient).
+    fn stages(
+        &self,
+        psi1: &Tensor,
+        phi1: &Tensor,
+        psi2: &Tensor,
+        act2: &Tensor,
+    ) -> (Tensor, Tensor, Tensor) {
+        let v = ridge(psi1, phi1, self.ridge);
         let phi2_hat = psi2.matmul(&v);
-        let u = ridge(&phi2_hat, act2, self.ridge);
+        let u = tch::no_grad(|| ridge(&phi2_hat, act2, self.ridge));
         let loss = ridge_loss(&phi2_hat, act2, &u, self.ridge);
-        (u, loss)
+        (v, u, loss)
     }
 
     /// Writes `u` (q x k) into the policy's output layer: its rows after the constant's,
@@ -198,44 +215,40 @@ impl Learner for Dfiv<'_> {
             rows(&self.train.act, half, rest),
         );
 
-        // The state's features once: fixed in stage 1, differentiated through in stage 2.
+        // Both stages at the same features: stage 1 trains g with phi fixed, stage 2
+        // trains phi through V with psi fixed, and the two share V.
         let phi1 = self.phi(&obs1);
-
-        // Stage 1: the instrument's features, the state's fixed.
-        self.opt_g.zero_grad();
         let psi1 = self.psi(&z1);
-        let phi1_fixed = phi1.detach();
-        let v = ridge(&psi1, &phi1_fixed, self.ridge);
-        self.opt_g
-            .backward_step(&ridge_loss(&psi1, &phi1_fixed, &v, self.ridge));
-
-        // Stage 2: the state's features through stage 1, the instrument's fixed.
+        let psi2 = tch::no_grad(|| self.psi(&z2));
+        let (v, u, loss2) = self.stages(&psi1.detach(), &phi1, &psi2, &act2);
+        let loss1 = ridge_loss(&psi1, &phi1.detach(), &v.detach(), self.ridge);
+        self.opt_g.zero_grad();
         self.opt_pi.zero_grad();
-        let (u, loss) = self.stages(&z1, &phi1, &z2, &act2);
+        (&loss1 + &loss2).backward();
+        self.opt_g.step();
         if self.learned_phi {
-            self.opt_pi.backward_step(&loss);
+            self.opt_pi.step();
         }
         self.write_output(&u);
-        Ok(loss.double_value(&[]))
+        Ok(loss2.double_value(&[]))
     }
 
-    /// The output layer refitted on every training row first (stage 1 on the first half,
-    /// stage 2 on the second: in episode order, so nearly a split by episode), so that an
-    /// average or a budget takes in the features' `u`, not one minibatch's.
-    fn snapshot(&mut self) -> Vec<Layer> {
+    /// The output layer refitted on every training row for the averaged features (stage 1
+    /// on the first half, stage 2 on the second: in episode order, so nearly a split by
+    /// episode), so that a budget keeps the features' `u`, not an average of minibatches'.
+    fn finish_average(&mut self) {
         let t = self.train;
         let half = t.len() as i64 / 2;
         let rest = t.len() as i64 - half;
-        let (u, _) = tch::no_grad(|| {
+        let (_, u, _) = tch::no_grad(|| {
             self.stages(
-                &t.z.narrow(0, 0, half),
+                &self.psi(&t.z.narrow(0, 0, half)),
                 &self.phi(&t.obs.narrow(0, 0, half)),
-                &t.z.narrow(0, half, rest),
+                &self.psi(&t.z.narrow(0, half, rest)),
                 &t.act.narrow(0, half, rest),
             )
         });
         self.write_output(&u);
-        self.pi.export()
     }
 
     /// The held-out projected error, as ResiduIL's ([`Projection`]).
@@ -301,6 +314,7 @@ pub fn train(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::nn::nets::Layer;
     use nalgebra::DMatrix;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
@@ -330,6 +344,38 @@ mod tests {
         let n = x.nrows() as f64;
         let gram = x.transpose() * x / n + DMatrix::identity(x.ncols(), x.ncols()) * ridge;
         gram.cholesky().unwrap().solve(&(x.transpose() * y / n))
+    }
+
+    // Each stage's loss is the objective its ridge solution minimises, so holding the
+    // solution fixed must leave its gradient in the regressors what it is through the solve
+    // (the envelope theorem DFIV's steps rely on). A loss that is not at its optimum (the
+    // solution of another ridge strength) must not pass, or the check could not fail.
+    #[test]
+    fn a_stage_loss_has_the_same_gradient_with_its_solution_held_fixed() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let (n, p, q) = (300, 12, 4);
+        let x0 = normal(n, p, &mut rng);
+        let y = x0.matmul(&normal(p, q, &mut rng)) + normal(n, q, &mut rng);
+        let gradient = |solve_ridge: f64, through_solve: bool| {
+            let x = x0.copy().set_requires_grad(true);
+            let w = ridge(&x, &y, solve_ridge);
+            let w = if through_solve { w } else { w.detach() };
+            ridge_loss(&x, &y, &w, 0.05).backward();
+            x.grad()
+        };
+        let full = gradient(0.05, true);
+        let scale = full.abs().max().double_value(&[]);
+        let gap = |g: &Tensor| (g - &full).abs().max().double_value(&[]) / scale;
+        assert!(
+            gap(&gradient(0.05, false)) < 1e-4,
+            "{}",
+            gap(&gradient(0.05, false))
+        );
+        assert!(
+            gap(&gradient(0.5, false)) > 1e-2,
+            "{}",
+            gap(&gradient(0.5, false))
+        );
     }
 
     // With a linear policy and an instrument network whose features are all zero, DFIV's
@@ -377,7 +423,8 @@ mod tests {
             val: &val,
             projection: Projection::new(&val.z),
         };
-        let layer = dfiv.snapshot().remove(0);
+        dfiv.finish_average();
+        let layer = dfiv.pi.export().remove(0);
 
         let (zf, xf) = (ones_and(&z), ones_and(&obs));
         let a = ones_and(&act).columns(1, 2).into_owned();

@@ -11,7 +11,7 @@ use tch::{Kind, Tensor};
 
 use super::{mse, path, FitConfig, Minibatches, Rows, Select, WeightAverage, AVERAGE_EVERY};
 use crate::error::{Error, Result};
-use crate::nn::nets::{Layer, Mlp};
+use crate::nn::nets::Mlp;
 
 /// One validation: the value early stopping minimises, and the BC error on held-out rows
 /// (which guards against a run going astray).
@@ -40,11 +40,10 @@ pub(crate) trait Learner {
     fn val(&self) -> &Rows;
     /// The network the fit trains (a policy, or DeepIV's model of the states).
     fn policy(&mut self) -> &mut Mlp;
-    /// The weights an average or a ladder's budget takes in: by default the network's as
-    /// they are (DFIV first refits its output layer on every training row).
-    fn snapshot(&mut self) -> Vec<Layer> {
-        self.policy().export()
-    }
+    /// Finishes averaged weights, just imported into [`Learner::policy`], before they are
+    /// scored (a ladder's budget, [`Select::Average`]'s mean): by default nothing (DFIV
+    /// refits its output layer on every training row for the averaged features).
+    fn finish_average(&mut self) {}
     /// The network's held-out regression error and, where the rows hold the expert's
     /// clean actions, its error against them: by default the policy's mean squared error
     /// against the recorded actions of [`Learner::val`] (the log's `val_bc_mse`).
@@ -247,17 +246,19 @@ pub(crate) fn fit(
         loss_sum += loss;
         loss_steps += 1;
         if select == Select::Average && steps > average_from && steps % AVERAGE_EVERY == 0 {
-            average.add(&learner.snapshot());
+            average.add(&learner.policy().export());
         }
         if let Some(ladder) = ladder.as_mut() {
             let (snapshot, budget_ends) = ladder.after_step(steps);
             if snapshot {
-                ladder.add(&learner.snapshot());
+                ladder.add(&learner.policy().export());
             }
             if budget_ends {
                 let current = learner.policy().export();
                 let tail = ladder.average(&current).unwrap_or_else(|| current.clone());
                 learner.policy().import(&tail)?;
+                learner.finish_average();
+                let tail = learner.policy().export();
                 let (val, rows) = validate(learner);
                 let obs = learner.val().obs.shallow_clone();
                 let actions = tch::no_grad(|| learner.policy().forward(&obs));
@@ -325,6 +326,7 @@ pub(crate) fn fit(
             learner
                 .policy()
                 .import(&average.mean(&best.2).expect("one snapshot"))?;
+            learner.finish_average();
             (steps, validate(learner).0)
         }
         // The ladder's choice among the budgets it completed, however it stopped.
