@@ -1,7 +1,7 @@
 //! DFIV, Deep Feature Instrumental Variable regression (Xu, Chen, Srinivasan, de Freitas,
 //! Doucet and Gretton, ICLR 2021): 2SLS on learned features of the state and of the
-//! instrument, both stages closed-form ridge regressions, the feature networks trained
-//! through them.
+//! instrument, both stages closed-form ridge regressions, the feature networks trained in
+//! alternation through them.
 //!
 //! ```text
 //! phi(s) = [1, the policy's last hidden layer]  (n x q)   ([1, s] for a linear policy)
@@ -26,10 +26,7 @@
 //! policy's error about 1.5 times 0.01's; results/README.md, "Why the defaults are what
 //! they are"), and one stage-1 step per stage-2 step on minibatches of 1024 rows (the
 //! paper's code takes 20 full-batch stage-1 steps per stage-2 step, on datasets of 1,000
-//! to 10,000 rows; half-cheetah's 50 demonstrations are 45,000), both taken at the same
-//! features, so that they share stage 1's `V` (the paper's stage 2 follows stage 1's
-//! update: on the LQG system the two orders give the same errors within their noise,
-//! results/README.md).
+//! to 10,000 rows; half-cheetah's 50 demonstrations are 45,000).
 //!
 //! Regularisation as for ResiduIL: the number of steps, chosen by the ladder of
 //! [`super::path`] on the held-out projected error ([`Projection`]). Each step writes its
@@ -128,14 +125,17 @@ fn with_ones(x: &Tensor) -> Tensor {
 }
 
 /// The ridge regression of `y` (n x q) on `x` (n x p), `(x'x / n + ridge I)^-1 x'y / n`
-/// (p x q), solved in f64 and differentiable in both.
-fn ridge(x: &Tensor, y: &Tensor, ridge: f64) -> Tensor {
-    let (x, y) = (x.to_kind(Kind::Double), y.to_kind(Kind::Double));
+/// (p x q), differentiable in both: `x'x` and `x'y` summed in `sums` (f32 on a
+/// minibatch, f64 on every training row), the system solved in f64.
+fn ridge(x: &Tensor, y: &Tensor, ridge: f64, sums: Kind) -> Tensor {
+    let (x, y) = (x.to_kind(sums), y.to_kind(sums));
     let n = x.size()[0] as f64;
     let p = x.size()[1];
-    let gram =
-        x.transpose(0, 1).matmul(&x) / n + Tensor::eye(p, (Kind::Double, x.device())) * ridge;
-    Tensor::linalg_solve(&gram, &(x.transpose(0, 1).matmul(&y) / n), true).to_kind(Kind::Float)
+    let xt = x.transpose(0, 1);
+    let gram = (xt.matmul(&x) / n).to_kind(Kind::Double)
+        + Tensor::eye(p, (Kind::Double, x.device())) * ridge;
+    let moment = (xt.matmul(&y) / n).to_kind(Kind::Double);
+    Tensor::linalg_solve(&gram, &moment, true).to_kind(Kind::Float)
 }
 
 /// `mean_rows |y - x w|^2 + ridge |w|^2`, the loss each stage's regression minimises.
@@ -175,21 +175,22 @@ impl Dfiv<'_> {
     }
 
     /// Both stages' regressions for the current features, stage 1 on the rows `(psi1,
-    /// phi1)` and stage 2 on `(psi2, act2)`: `V` (p x q), `u` (q x k) and stage 2's loss,
+    /// phi1)` and stage 2 on `(psi2, act2)`: `u` (q x k) and stage 2's loss,
     /// differentiable in `phi1` (through `V`; `u` minimises the loss, so held fixed it
-    /// gives the loss's whole gradient).
+    /// gives the loss's whole gradient); the regressions' sums in `sums` ([`ridge`]).
     fn stages(
         &self,
         psi1: &Tensor,
         phi1: &Tensor,
         psi2: &Tensor,
         act2: &Tensor,
-    ) -> (Tensor, Tensor, Tensor) {
-        let v = ridge(psi1, phi1, self.ridge);
+        sums: Kind,
+    ) -> (Tensor, Tensor) {
+        let v = ridge(psi1, phi1, self.ridge, sums);
         let phi2_hat = psi2.matmul(&v);
-        let u = tch::no_grad(|| ridge(&phi2_hat, act2, self.ridge));
+        let u = tch::no_grad(|| ridge(&phi2_hat, act2, self.ridge, sums));
         let loss = ridge_loss(&phi2_hat, act2, &u, self.ridge);
-        (v, u, loss)
+        (u, loss)
     }
 
     /// Writes `u` (q x k) into the policy's output layer: its rows after the constant's,
@@ -215,19 +216,25 @@ impl Learner for Dfiv<'_> {
             rows(&self.train.act, half, rest),
         );
 
-        // Both stages at the same features: stage 1 trains g with phi fixed, stage 2
-        // trains phi through V with psi fixed, and the two share V.
+        // The state's features once: fixed in stage 1, differentiated through in stage 2.
         let phi1 = self.phi(&obs1);
-        let psi1 = self.psi(&z1);
-        let psi2 = tch::no_grad(|| self.psi(&z2));
-        let (v, u, loss2) = self.stages(&psi1.detach(), &phi1, &psi2, &act2);
-        let loss1 = ridge_loss(&psi1, &phi1.detach(), &v.detach(), self.ridge);
+
+        // Stage 1: the instrument's features, the state's fixed (and V, which minimises
+        // the loss: held fixed, it gives the loss's whole gradient).
         self.opt_g.zero_grad();
+        let psi1 = self.psi(&z1);
+        let phi1_fixed = phi1.detach();
+        let v = tch::no_grad(|| ridge(&psi1, &phi1_fixed, self.ridge, Kind::Float));
+        self.opt_g
+            .backward_step(&ridge_loss(&psi1, &phi1_fixed, &v, self.ridge));
+
+        // Stage 2: the state's features through stage 1's V, the instrument's fixed (at
+        // g after stage 1's step).
         self.opt_pi.zero_grad();
-        (&loss1 + &loss2).backward();
-        self.opt_g.step();
+        let (psi1, psi2) = tch::no_grad(|| (self.psi(&z1), self.psi(&z2)));
+        let (u, loss2) = self.stages(&psi1, &phi1, &psi2, &act2, Kind::Float);
         if self.learned_phi {
-            self.opt_pi.step();
+            self.opt_pi.backward_step(&loss2);
         }
         self.write_output(&u);
         Ok(loss2.double_value(&[]))
@@ -240,12 +247,13 @@ impl Learner for Dfiv<'_> {
         let t = self.train;
         let half = t.len() as i64 / 2;
         let rest = t.len() as i64 - half;
-        let (_, u, _) = tch::no_grad(|| {
+        let (u, _) = tch::no_grad(|| {
             self.stages(
                 &self.psi(&t.z.narrow(0, 0, half)),
                 &self.phi(&t.obs.narrow(0, 0, half)),
                 &self.psi(&t.z.narrow(0, half, rest)),
                 &t.act.narrow(0, half, rest),
+                Kind::Double,
             )
         });
         self.write_output(&u);
@@ -358,7 +366,7 @@ mod tests {
         let y = x0.matmul(&normal(p, q, &mut rng)) + normal(n, q, &mut rng);
         let gradient = |solve_ridge: f64, through_solve: bool| {
             let x = x0.copy().set_requires_grad(true);
-            let w = ridge(&x, &y, solve_ridge);
+            let w = ridge(&x, &y, solve_ridge, Kind::Double);
             let w = if through_solve { w } else { w.detach() };
             ridge_loss(&x, &y, &w, 0.05).backward();
             x.grad()
