@@ -7,6 +7,7 @@ use clap::{Args, Subcommand};
 
 use super::output::{outln, print_json};
 use crate::env::EnvName;
+use crate::learn::Algo;
 
 #[derive(Subcommand)]
 pub enum BenchCommand {
@@ -20,6 +21,35 @@ pub enum BenchCommand {
     /// Learner steps per second and resimulation throughput on 50 half-cheetah
     /// demonstrations, against the paper's PyTorch timings and the bare env loop.
     Train(TrainBenchArgs),
+    /// Wall time and peak memory of recording, each learner's fit (a pass over the rows
+    /// per stage) and evaluation against the number of demonstrations and the robot, each
+    /// a `causil` child process.
+    Scale(ScaleBenchArgs),
+}
+
+#[derive(Args)]
+pub struct ScaleBenchArgs {
+    /// Robots to measure.
+    #[arg(long, value_enum, num_args = 1.., value_delimiter = ',', default_values_t = [EnvName::HalfCheetah, EnvName::Ant])]
+    env: Vec<EnvName>,
+    /// Numbers of demonstrations.
+    #[arg(long, num_args = 1.., value_delimiter = ',', default_values_t = [10, 100, 1000], value_parser = super::at_least_one())]
+    sizes: Vec<usize>,
+    /// Learners (the first one's policy is evaluated).
+    #[arg(long, value_enum, num_args = 1.., value_delimiter = ',', default_values_t = [Algo::Bc, Algo::Doubil, Algo::Residuil, Algo::Deepiv, Algo::Dfiv, Algo::Dmliv, Algo::Tsls])]
+    algos: Vec<Algo>,
+    /// Passes over the training rows per stage (the fit's budget).
+    #[arg(long, default_value_t = 1, value_parser = super::at_least_one())]
+    passes: usize,
+    /// Episodes of each evaluation.
+    #[arg(long, default_value_t = 100, value_parser = super::at_least_one())]
+    eval_episodes: usize,
+    /// Where the recordings and policies are written (and left).
+    #[arg(long, default_value = "bench-scale")]
+    work_dir: PathBuf,
+    /// Print JSON instead of text.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Args)]
@@ -155,6 +185,29 @@ pub fn bench(cmd: BenchCommand) -> anyhow::Result<()> {
                 )
             },
         ),
+        BenchCommand::Scale(args) => {
+            let exe = std::env::current_exe()?;
+            let config = crate::analysis::bench::ScaleConfig {
+                exe: &exe,
+                dir: &args.work_dir,
+                envs: args.env,
+                sizes: args.sizes,
+                algos: args.algos,
+                passes: args.passes,
+                eval_episodes: args.eval_episodes,
+            };
+            let r =
+                crate::analysis::bench::scale(&config, |phase| eprintln!("bench scale: {phase}"))?;
+            if args.json {
+                return print_json(&r);
+            }
+            outln!(
+                "{} pass(es) over the training rows per stage, {} evaluation episodes",
+                r.passes,
+                r.eval_episodes
+            );
+            r.rows.iter().try_for_each(print_scale_row)
+        }
         BenchCommand::Train(args) => {
             let peer = args.peer.then(|| crate::analysis::bench::Peer {
                 python: args.peer_python.clone(),
@@ -213,4 +266,36 @@ pub fn bench(cmd: BenchCommand) -> anyhow::Result<()> {
             Ok(())
         }
     }
+}
+
+/// The text lines of one robot and size of `bench scale`.
+fn print_scale_row(row: &crate::analysis::bench::ScaleRow) -> anyhow::Result<()> {
+    let cost =
+        |c: &crate::analysis::bench::Cost| format!("{:>7.1} s {:>6.0} MB", c.wall_s, c.peak_mb);
+    outln!(
+        "{} {} demonstrations ({} steps, {:.1} MB): record {}   eval {}",
+        row.env.as_str(),
+        row.episodes,
+        row.steps,
+        row.file_mb,
+        cost(&row.record),
+        cost(&row.eval)
+    );
+    for fit in &row.fits {
+        let stages: Vec<String> = fit
+            .stages
+            .iter()
+            .map(|s| format!("{} {} steps x {:.2} ms", s.stage, s.steps, s.ms_per_step))
+            .collect();
+        let resim = fit
+            .resim_s
+            .map_or(String::new(), |s| format!("   resimulation {s:.1} s"));
+        outln!(
+            "  {:<9} {}{resim}   {}",
+            fit.algo.as_str(),
+            cost(&fit.cost),
+            stages.join(", ")
+        );
+    }
+    Ok(())
 }

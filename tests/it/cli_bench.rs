@@ -112,3 +112,44 @@ fn the_sac_benchmark_measures_stable_baselines3_in_the_same_run() {
     let out = bench("lander");
     assert_fails(&out, 1, &["no Stable-Baselines3 peer for lander"]);
 }
+
+/// `bench scale` runs each phase as a process of its own and polls its peak memory: every
+/// phase has a wall time and a peak, the recordings hold the steps recorded, and each
+/// learner's stages ran within the one pass over the training rows they were given.
+#[test]
+fn the_scaling_benchmark_measures_each_phase_as_its_own_process() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = causil()
+        .args([
+            "bench", "scale", "--env", "lqg", "--sizes", "10,20", "--algos", "bc,dfiv",
+            "--eval-episodes", "2", "--json", "--work-dir",
+        ])
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert_ok(&out);
+    let r: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let f = |v: &serde_json::Value| v.as_f64().unwrap();
+    let rows = r["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 2, "{r}");
+    for (row, episodes) in rows.iter().zip([10u64, 20]) {
+        // LQG episodes are 200 steps long.
+        assert_eq!(row["steps"], 200 * episodes, "{r}");
+        assert!(f(&row["file_mb"]) > 0.0, "{r}");
+        for cost in [&row["record"], &row["eval"]] {
+            assert!(f(&cost["wall_s"]) > 0.0 && f(&cost["peak_mb"]) > 1.0, "{r}");
+        }
+        let fits = row["fits"].as_array().unwrap();
+        assert_eq!(fits.len(), 2, "{r}");
+        // A pass over the training rows (at most the 200 * episodes recorded) in
+        // minibatches of 128 (BC) and 1024 (DFIV).
+        for (fit, batch) in fits.iter().zip([128u64, 1024]) {
+            assert!(f(&fit["cost"]["peak_mb"]) > 1.0, "{r}");
+            let steps = fit["stages"][0]["steps"].as_u64().unwrap();
+            assert!(
+                steps >= 1 && steps <= (200 * episodes).div_ceil(batch),
+                "{r}"
+            );
+        }
+    }
+}

@@ -22,6 +22,7 @@ mod evaluation;
 mod peer;
 mod recording;
 mod sac;
+mod scale;
 mod training;
 
 pub use acting::{sac_acting, ActingTimes};
@@ -30,6 +31,7 @@ pub use evaluation::{eval, EvalBench};
 pub use peer::Peer;
 pub use recording::{record, RecordBench};
 pub use sac::{sac, SacBench, SplitMs, SB3_STEPS_PER_S};
+pub use scale::{scale, Cost, FitCost, ScaleBench, ScaleConfig, ScaleRow, StageCost};
 pub use training::{train, PeerTimes, TrainBench};
 
 /// Rounds per measurement (interleaved, the median is kept).
