@@ -257,9 +257,12 @@ fn default_errors(episodes: usize, linear: bool, seed: u64) -> [f64; 6] {
 //   MLP:    BC 0.173..0.184, DoubIL 0.0113..0.0150 (at most 0.087x), ResiduIL 0.011,
 //           0.014, 0.022 and 0.073 (0.06x..0.42x, mean 0.17x), DeepIV 0.0107, 0.0111,
 //           0.041 and 0.049 (0.06x..0.27x, mean 0.16x)
-//   DFIV:   linear 0.0013..0.0047 (at most 0.03x), MLP 0.0060..0.0200 (at most 0.11x)
-// and on this test's seeds the MLP DFIV scored 0.0074, 0.0173 and 0.0388 (0.05x, 0.10x and
-// 0.203x: a first bound of 0.2x, the issue's mark, set from seeds 0..3, failed on seed 102).
+//   DFIV:   linear 0.0013..0.0048 (at most 0.03x), MLP 0.0056..0.0142 (at most 0.08x),
+//           and on this test's seeds MLP 0.0077, 0.0197, 0.0202 (0.05x, 0.12x, 0.11x;
+//           measured with `causil train` on `causil record --seed 7000..7003|7100..7102`,
+//           test `--seed 999`, the same recordings). Before its output layer was refitted
+//           once per budget (on the averaged features) the MLP DFIV scored 0.203x on seed
+//           102, and its bound here was 0.5x.
 //   DML-IV (measured with `causil train`, datasets `causil record --seed 11|12`, test
 //           `--seed 99`): linear 0.00019 and 0.00058, MLP 0.0219 and 0.0165 (0.12x BC both)
 // and on this test's seeds DML-IV scored 0.0009, 0.0097, 0.0052 (linear) and 0.0190,
@@ -268,10 +271,10 @@ fn default_errors(episodes: usize, linear: bool, seed: u64) -> [f64; 6] {
 // datasets (ResiduIL on seed 2 kept 4 passes, where 16 score ten times lower against the
 // expert; DeepIV's objective on states drawn from its learned model is flat across budgets,
 // and its ladder keeps the first). The test runs other dataset seeds (100..103) and asks
-// what the issues ask, DoubIL, DML-IV (both policies) and the linear ResiduIL, DeepIV and
-// DFIV at most 0.2x BC's error on every seed; of the MLP ResiduIL, DeepIV and DFIV what
-// the measurements support: below 0.5x BC (ResiduIL: below BC) on every seed, at most 0.3x
-// on their mean.
+// what the issues ask, DoubIL, DFIV, DML-IV (both policies) and the linear ResiduIL and
+// DeepIV at most 0.2x BC's error on every seed; of the MLP ResiduIL and DeepIV what the
+// measurements support: below 0.5x BC (ResiduIL: below BC) on every seed, at most 0.3x on
+// their mean.
 #[test]
 fn the_defaults_remove_most_of_bcs_error_on_lqg() {
     for linear in [true, false] {
@@ -293,7 +296,7 @@ fn the_defaults_remove_most_of_bcs_error_on_lqg() {
             let bounds = if linear {
                 [0.2, 0.2, 0.2, 0.2]
             } else {
-                [1.0, 0.5, 0.5, 0.2]
+                [1.0, 0.5, 0.2, 0.2]
             };
             for (((name, seen), e), bound) in ratios
                 .iter_mut()
