@@ -374,16 +374,9 @@ mod tests {
         let full = gradient(0.05, true);
         let scale = full.abs().max().double_value(&[]);
         let gap = |g: &Tensor| (g - &full).abs().max().double_value(&[]) / scale;
-        assert!(
-            gap(&gradient(0.05, false)) < 1e-4,
-            "{}",
-            gap(&gradient(0.05, false))
-        );
-        assert!(
-            gap(&gradient(0.5, false)) > 1e-2,
-            "{}",
-            gap(&gradient(0.5, false))
-        );
+        let (held, other) = (gap(&gradient(0.05, false)), gap(&gradient(0.5, false)));
+        assert!(held < 1e-4, "held fixed: {held}");
+        assert!(other > 1e-2, "another ridge's solution: {other}");
     }
 
     // With a linear policy and an instrument network whose features are all zero, DFIV's
