@@ -251,7 +251,8 @@ fn default_errors(episodes: usize, linear: bool, seed: u64) -> [f64; 6] {
 }
 
 // The defaults on the paper's LQG system (issue "Consistent by default"), measured on
-// dataset seeds 0..4 by `measure_default_errors` below:
+// dataset seeds 0..3 by `scripts/lqg-defaults.sh` (the command line's `causil record --seed
+// 7000..7003` are this test's recordings of dataset seeds 0..3):
 //   linear: BC 0.153..0.170, DoubIL 0.0076..0.0144 (at most 0.085x BC), ResiduIL
 //           0.0012..0.0026 (at most 0.016x), DeepIV 0.0014..0.0212 (at most 0.12x)
 //   MLP:    BC 0.173..0.184, DoubIL 0.0113..0.0150 (at most 0.087x), ResiduIL 0.011,
@@ -259,8 +260,7 @@ fn default_errors(episodes: usize, linear: bool, seed: u64) -> [f64; 6] {
 //           0.041 and 0.049 (0.06x..0.27x, mean 0.16x)
 //   DFIV:   linear 0.0013..0.0048 (at most 0.03x), MLP 0.0056..0.0142 (at most 0.08x),
 //           and on this test's seeds MLP 0.0077, 0.0197, 0.0202 (0.05x, 0.12x, 0.11x;
-//           measured with `causil train` on `causil record --seed 7000..7003|7100..7102`,
-//           test `--seed 999`, the same recordings). Before its output layer was refitted
+//           `scripts/lqg-defaults.sh 7100 7101 7102`). Before its output layer was refitted
 //           once per budget (on the averaged features) the MLP DFIV scored 0.203x on seed
 //           102, and its bound here was 0.5x.
 //   DML-IV (measured with `causil train`, datasets `causil record --seed 11|12`, test
@@ -313,22 +313,6 @@ fn the_defaults_remove_most_of_bcs_error_on_lqg() {
         for (name, seen) in &ratios {
             let mean = seen.iter().sum::<f64>() / seen.len() as f64;
             assert!(mean < 0.3, "linear {linear}: {name} / BC {seen:?}");
-        }
-    }
-}
-
-/// Re-derives the figures above:
-/// `cargo test --release --test it -- --ignored --nocapture measure_default_errors`.
-#[test]
-#[ignore]
-fn measure_default_errors() {
-    for linear in [true, false] {
-        for seed in 0..4 {
-            let e = default_errors(50, linear, seed);
-            println!(
-                "linear {linear} seed {seed}: BC {:.4} DoubIL {:.4} ResiduIL {:.4} DeepIV {:.4} DFIV {:.4} DML-IV {:.4}",
-                e[0], e[1], e[2], e[3], e[4], e[5]
-            );
         }
     }
 }
