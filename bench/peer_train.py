@@ -13,10 +13,12 @@ What it measures: wall-clock milliseconds per gradient step (time.perf_counter) 
     fits;
   - DFIV: one step of each feature network on a minibatch (its first half for stage 1,
     the second for stage 2): the closed-form ridge regressions of the state's features
-    on the instrument's and of the actions on their prediction, solved in float64, Adam
-    on the instrument's network through stage 1 and on the policy's hidden layers
-    through stage 2, then the stage-2 coefficients written into the output layer, as
-    causil's dfiv.rs takes it;
+    on the instrument's and of the actions on their prediction, in float64 and
+    differentiated through the solves, Adam on the instrument's network through stage 1
+    and on the policy's hidden layers through stage 2, then the stage-2 coefficients
+    written into the output layer: the step of causil's dfiv.rs in its plain form (ours
+    sums a minibatch in float32 and holds each stage's solution fixed in its gradient,
+    which is the same gradient);
 the first three written as the paper's reference implementation (github.com/gkswamy98/
 causal_il, src/learners/{bc,residuil,doubil_pybullet}.py) writes them, the last two (the
 paper has neither) in the same style: plain torch.nn.Linear MLPs with ReLU,

@@ -183,6 +183,13 @@ pub fn scale(config: &ScaleConfig<'_>, mut progress: impl FnMut(&str)) -> Result
     for &env in &config.envs {
         for &episodes in &config.sizes {
             let data = path(format!("{}-{episodes}.mcap", env.as_str()));
+            let policy = |algo: Algo| {
+                path(format!(
+                    "{}-{episodes}-{}.policy",
+                    env.as_str(),
+                    algo.as_str()
+                ))
+            };
             progress(&format!("{} {episodes}: record", env.as_str()));
             let (out, record) = measured(
                 config.exe,
@@ -209,11 +216,7 @@ pub fn scale(config: &ScaleConfig<'_>, mut progress: impl FnMut(&str)) -> Result
             let bc_steps = (config.passes * train_rows).div_ceil(fit.batch).to_string();
             let mut fits = Vec::new();
             for &algo in &config.algos {
-                let policy = path(format!(
-                    "{}-{episodes}-{}.policy",
-                    env.as_str(),
-                    algo.as_str()
-                ));
+                let policy = policy(algo);
                 progress(&format!(
                     "{} {episodes}: train {}",
                     env.as_str(),
@@ -249,11 +252,7 @@ pub fn scale(config: &ScaleConfig<'_>, mut progress: impl FnMut(&str)) -> Result
                     resim_s: trained.resim_s,
                 });
             }
-            let first = path(format!(
-                "{}-{episodes}-{}.policy",
-                env.as_str(),
-                config.algos[0].as_str()
-            ));
+            let first = policy(config.algos[0]);
             let (_, eval) = measured(
                 config.exe,
                 &args(&[
@@ -265,7 +264,7 @@ pub fn scale(config: &ScaleConfig<'_>, mut progress: impl FnMut(&str)) -> Result
                     "--json",
                 ]),
             )?;
-            let row = ScaleRow {
+            rows.push(ScaleRow {
                 env,
                 episodes,
                 steps,
@@ -273,8 +272,7 @@ pub fn scale(config: &ScaleConfig<'_>, mut progress: impl FnMut(&str)) -> Result
                 record,
                 fits,
                 eval,
-            };
-            rows.push(row);
+            });
         }
     }
     Ok(ScaleBench {
