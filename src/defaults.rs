@@ -11,6 +11,28 @@ pub fn parsed<T: clap::Args + clap::FromArgMatches>() -> T {
     T::from_arg_matches(&matches).expect("every setting has a default")
 }
 
+/// Whether `settings` are the defaults (a sweep's settings hash leaves such a learner's
+/// out, so that the grids made before it keep their hash).
+pub fn is_default<T: Default + PartialEq>(settings: &T) -> bool {
+    *settings == T::default()
+}
+
+/// That the setting `name` (its flag) is in `range`.
+pub fn check_range(
+    name: &str,
+    value: usize,
+    range: std::ops::RangeInclusive<usize>,
+) -> crate::error::Result<()> {
+    if range.contains(&value) {
+        return Ok(());
+    }
+    Err(crate::error::Error::Invalid(format!(
+        "{name} must be from {} to {}, got {value}",
+        range.start(),
+        range.end()
+    )))
+}
+
 /// `impl Default` for settings structs whose defaults are their clap attributes'.
 macro_rules! default_from_args {
     ($($settings:ty),+ $(,)?) => {$(

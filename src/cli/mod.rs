@@ -481,8 +481,8 @@ mod tests {
         assert_eq!(fit.hidden, vec![256, 256]);
         let d = DoubilConfig::default();
         assert_eq!(
-            (d.samples, d.variance, d.stage2_epochs, d.select),
-            (4, 0.0, 512, Select::Path)
+            (d.samples, d.pool, d.variance, d.stage2_epochs, d.select),
+            (4, Some(32), 0.0, 512, Select::Path)
         );
         let r = ResiduilConfig::default();
         assert_eq!(

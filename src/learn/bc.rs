@@ -2,9 +2,9 @@
 //! Under temporally correlated noise its solution is `E[a | s] = pi_E(s) + E[u | s]`, biased
 //! by the noise that also pushed the state; it is also DoubIL's first stage.
 
-use tch::{nn, Device, Tensor};
+use tch::{nn, Tensor};
 
-use super::{fit, mse, seeded_init, FitConfig, FitContext, FitReport, Learner, Rows, Select};
+use super::{fit, mse, seeded_policy, FitConfig, FitContext, FitReport, Learner, Rows, Select};
 use crate::error::Result;
 use crate::nn::nets::Mlp;
 use crate::nn::optim::Adam;
@@ -42,12 +42,8 @@ impl Learner for Bc<'_> {
             .sum_dim_intlist(Some(&[1i64][..]), false, tch::Kind::Float)
     }
 
-    fn val(&self) -> &Rows {
-        self.val
-    }
-
-    fn policy(&mut self) -> &mut Mlp {
-        &mut self.pi
+    fn parts(&mut self) -> (&mut Mlp, &Rows) {
+        (&mut self.pi, self.val)
     }
 }
 
@@ -60,11 +56,11 @@ pub fn train(
     stage: &str,
     ctx: &mut FitContext<'_>,
 ) -> Result<Trained> {
-    let vs = nn::VarStore::new(Device::Cpu);
-    let obs_dim = train.obs.size()[1] as usize;
-    let act_dim = train.act.size()[1] as usize;
-    let mut pi = Mlp::new(&vs.root(), obs_dim, act_dim, &config.net())?;
-    seeded_init(&mut pi, crate::seeds::derive(config.seed, stage, 0))?;
+    let (vs, pi) = seeded_policy(
+        train,
+        &config.net(),
+        crate::seeds::derive(config.seed, stage, 0),
+    )?;
     let opt = config.optimizer(&vs)?;
     let mut learner = Bc {
         pi,

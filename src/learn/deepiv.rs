@@ -22,11 +22,11 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
-use tch::{nn, Device, Kind, Tensor};
+use tch::{Kind, Tensor};
 
 use super::bc::Trained;
 use super::doubil::{self, DoubilConfig, Stage2Init};
-use super::{fit, mse, seeded_init, FitConfig, FitContext, FitReport, Learner, Rows, Select};
+use super::{fit, mse, seeded_net, FitConfig, FitContext, FitReport, Learner, Rows, Select};
 use crate::error::{Error, Result};
 use crate::nn::nets::Mlp;
 use crate::nn::optim::Adam;
@@ -50,18 +50,7 @@ crate::defaults::default_from_args!(DeepivConfig);
 impl DeepivConfig {
     /// Checks the settings.
     pub fn validate(&self) -> Result<()> {
-        if !(1..=64).contains(&self.components) {
-            return Err(Error::Invalid(format!(
-                "deepiv-components must be from 1 to 64, got {}",
-                self.components
-            )));
-        }
-        Ok(())
-    }
-
-    /// Whether these are the defaults (a sweep's settings hash leaves them out then).
-    pub fn is_default(&self) -> bool {
-        *self == DeepivConfig::default()
+        crate::defaults::check_range("deepiv-components", self.components, 1..=64)
     }
 }
 
@@ -163,12 +152,8 @@ impl Learner for StateModel<'_> {
         self.nll_rows(&self.val.z, &self.val.obs)
     }
 
-    fn val(&self) -> &Rows {
-        self.val
-    }
-
-    fn policy(&mut self) -> &mut Mlp {
-        &mut self.g
+    fn parts(&mut self) -> (&mut Mlp, &Rows) {
+        (&mut self.g, self.val)
     }
 
     /// The mixture mean's squared error against the held-out states (no expert here).
@@ -211,14 +196,12 @@ pub(crate) fn fit_and_draw(
 ) -> Result<(FitReport, [Tensor; 2])> {
     let (d, z_dim) = (train.obs.size()[1], train.z.size()[1]);
     let m = config.components as i64;
-    let vs = nn::VarStore::new(Device::Cpu);
-    let mut g = Mlp::new(
-        &vs.root(),
+    let (vs, g) = seeded_net(
         z_dim as usize,
         (m * (1 + 2 * d)) as usize,
         &fit_config.net(),
+        init_seed,
     )?;
-    seeded_init(&mut g, init_seed)?;
     let opt = fit_config.optimizer(&vs)?;
     let mut model = StateModel {
         g,
@@ -259,7 +242,7 @@ pub fn train(
     ctx: &mut FitContext<'_>,
 ) -> Result<Deepiv> {
     fresh_stage2_only(doubil, "DeepIV")?;
-    let k = doubil.samples;
+    let k = doubil.pool_size();
     let seed = |name: &str, stream: u64| seeds::derive(fit_config.seed, name, stream);
     let (stage1, draws) = fit_and_draw(
         train,
@@ -289,6 +272,7 @@ pub fn train(
 mod tests {
     use super::*;
     use crate::nn::nets::{Layer, NetConfig};
+    use tch::{nn, Device};
 
     /// A state model whose mixture does not depend on `z`: two components in one
     /// dimension, weights 1/4 and 3/4, means -2 and 1, standard deviations 0.5 and 1.

@@ -42,11 +42,11 @@
 //! stage 2's minimiser.
 
 use serde::{Deserialize, Serialize};
-use tch::{nn, Device, Kind, Tensor};
+use tch::{nn, Kind, Tensor};
 
 use super::bc::Trained;
 use super::projection::Projection;
-use super::{fit, seeded_init, FitConfig, FitContext, Learner, Rows, Select};
+use super::{fit, seeded_net, seeded_policy, FitConfig, FitContext, Learner, Rows, Select};
 use crate::error::{Error, Result};
 use crate::nn::nets::{Mlp, NetConfig};
 use crate::nn::optim::{Adam, OAdamConfig};
@@ -103,11 +103,6 @@ impl DfivConfig {
             return bad("dfiv-instrument-hidden needs at least one width".into());
         }
         self.instrument_net().check()
-    }
-
-    /// Whether these are the defaults (a sweep's settings hash leaves them out then).
-    pub fn is_default(&self) -> bool {
-        *self == DfivConfig::default()
     }
 
     /// The shape of g without its last layer's width (which is its output).
@@ -264,12 +259,8 @@ impl Learner for Dfiv<'_> {
         self.projection.policy_rows(&self.pi, self.val)
     }
 
-    fn val(&self) -> &Rows {
-        self.val
-    }
-
-    fn policy(&mut self) -> &mut Mlp {
-        &mut self.pi
+    fn parts(&mut self) -> (&mut Mlp, &Rows) {
+        (&mut self.pi, self.val)
     }
 }
 
@@ -282,18 +273,21 @@ pub fn train(
     config: &DfivConfig,
     ctx: &mut FitContext<'_>,
 ) -> Result<Trained> {
-    let (obs_dim, act_dim) = (train.obs.size()[1] as usize, train.act.size()[1] as usize);
-    let z_dim = train.z.size()[1] as usize;
-    let vs = nn::VarStore::new(Device::Cpu);
-    let mut pi = Mlp::new(&vs.root(), obs_dim, act_dim, &fit_config.net())?;
-    seeded_init(&mut pi, seeds::derive(fit_config.seed, "dfiv-phi", 0))?;
-    let vs_g = nn::VarStore::new(Device::Cpu);
+    let (vs, pi) = seeded_policy(
+        train,
+        &fit_config.net(),
+        seeds::derive(fit_config.seed, "dfiv-phi", 0),
+    )?;
     let features = *config
         .instrument_hidden
         .last()
         .expect("validated: not empty");
-    let mut g = Mlp::new(&vs_g.root(), z_dim, features, &config.instrument_net())?;
-    seeded_init(&mut g, seeds::derive(fit_config.seed, "dfiv-psi", 0))?;
+    let (vs_g, g) = seeded_net(
+        train.z.size()[1] as usize,
+        features,
+        &config.instrument_net(),
+        seeds::derive(fit_config.seed, "dfiv-psi", 0),
+    )?;
     let adam = |vs: &nn::VarStore| Adam::new(vs, OAdamConfig::adam(config.lr));
     let mut learner = Dfiv {
         opt_pi: adam(&vs)?,
@@ -327,6 +321,7 @@ mod tests {
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
     use rand_distr::{Distribution, StandardNormal};
+    use tch::Device;
 
     /// `n x d` standard normal numbers (f32 tensor).
     fn normal(n: i64, d: i64, rng: &mut ChaCha8Rng) -> Tensor {

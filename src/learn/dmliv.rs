@@ -62,18 +62,7 @@ crate::defaults::default_from_args!(DmlivConfig);
 impl DmlivConfig {
     /// Checks the settings.
     pub fn validate(&self) -> Result<()> {
-        if !(2..=20).contains(&self.folds) {
-            return Err(Error::Invalid(format!(
-                "dmliv-folds must be from 2 to 20, got {}",
-                self.folds
-            )));
-        }
-        Ok(())
-    }
-
-    /// Whether these are the defaults (a sweep's settings hash leaves them out then).
-    pub fn is_default(&self) -> bool {
-        *self == DmlivConfig::default()
+        crate::defaults::check_range("dmliv-folds", self.folds, 2..=20)
     }
 }
 
@@ -129,7 +118,7 @@ pub fn train(
         )));
     }
     let (cuts, val_cuts) = (bounds(n, folds), bounds(n_val, folds));
-    let k = doubil.samples;
+    let k = doubil.pool_size();
     let seed = |name: &str, stream: u64| seeds::derive(fit_config.seed, name, stream);
     let mut nuisances = Vec::new();
     let (mut targets, mut train_draws, mut val_draws) = (Vec::new(), Vec::new(), Vec::new());

@@ -24,8 +24,13 @@
 //!   + lambda mean_rows |pi(s_t) - a|^2                                    BC anchor
 //! ```
 //!
-//! with A and B disjoint random halves of the K samples: the first term's gradient is an
-//! unbiased gradient of the projected error.
+//! with A and B disjoint random halves of K samples: the first term's gradient is an
+//! unbiased gradient of the projected error. Each row has a pool of P >= K fresh states
+//! (`--pool`, 32), and every step draws its K from it anew. With the paper's P = K the
+//! same few states meet the network at every step, and it learns to fit each row's
+//! recorded noise through them (the held-out objective sees it, and the ladder stops
+//! early); a larger pool removes that, as more samples in every step would, at the cost
+//! of the resimulation alone (results/README.md, "Why the defaults are what they are").
 //!
 //! Why stage 2 needs regularising, and why not towards BC. The projected error does not
 //! see any change of `pi` whose conditional mean given the instrument vanishes (the
@@ -44,16 +49,14 @@
 //! results/README.md ("Why the defaults are what they are").
 //!
 //! The fit loop's guard (held-out BC error grown tenfold) still stops a run gone astray.
-//! The paper's stage 2 is `--stage2-init bc --doubil-select best`.
+//! The paper's stage 2 is `--stage2-init bc --doubil-select best --pool 4`.
 
 use serde::{Deserialize, Serialize};
-use tch::{nn, Device, Kind, Tensor};
+use tch::{Kind, Tensor};
 
 use super::bc::{self, Trained};
 use super::resim::{resimulate, Anchors, FreshNoise};
-use super::{
-    fit, matrix, mse, seeded_init, FitConfig, FitContext, FitReport, Learner, Rows, Select,
-};
+use super::{fit, mse, seeded_policy, FitConfig, FitContext, FitReport, Learner, Rows, Select};
 use crate::env::noise::NoiseDims;
 use crate::env::Env;
 use crate::error::{Error, Result};
@@ -68,10 +71,17 @@ use crate::seeds;
 /// stages, as in the paper).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, clap::Args)]
 pub struct DoubilConfig {
-    /// Fresh states per recorded step (K, even): two halves of K/2 for the double-sample
-    /// loss (paper: 4, 8 on the ant).
+    /// Fresh states per recorded step in each training step (K, even): two halves of K/2
+    /// for the double-sample loss (paper: 4, 8 on the ant).
     #[arg(long, default_value_t = 4)]
     pub samples: usize,
+    /// Fresh states drawn per recorded step (at least K): each training step takes its K
+    /// from them at random, and the held-out objective takes all. More than K keeps the
+    /// network from fitting each row's recorded noise through a few fixed states. Absent in
+    /// files written before it: K, the paper's (the same K states at every step).
+    #[arg(long, default_value = "32")]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pool: Option<usize>,
     /// Weight of a BC anchor `|pi(s_t) - a_t|^2` in stage 2 (off: it keeps most of BC's
     /// bias, which lies where the instrument cannot see).
     #[arg(long, default_value_t = 0.0)]
@@ -114,6 +124,11 @@ pub enum Stage2Init {
 crate::defaults::default_from_args!(DoubilConfig);
 
 impl DoubilConfig {
+    /// Fresh states drawn per recorded step: the pool, or K without one.
+    pub fn pool_size(&self) -> usize {
+        self.pool.unwrap_or(self.samples)
+    }
+
     /// Checks the settings.
     pub fn validate(&self) -> Result<()> {
         if self.samples < 2 || !self.samples.is_multiple_of(2) {
@@ -122,6 +137,7 @@ impl DoubilConfig {
                 self.samples
             )));
         }
+        crate::defaults::check_range("pool", self.pool_size(), self.samples..=1024)?;
         for (name, v) in [("anchor", self.anchor), ("variance", self.variance)] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(Error::Invalid(format!("{name} must be >= 0, got {v}")));
@@ -151,17 +167,12 @@ struct Stage2<'a> {
     opt: Adam,
     config: &'a DoubilConfig,
     train: &'a Rows,
-    /// Fresh observations, normalised (n x K x obs_dim).
+    /// Fresh observations, normalised (n x P x obs_dim: the pool of each row).
     train_fresh: Tensor,
     val: &'a Rows,
-    /// Fresh observations of the held-out rows, normalised (n_val x K x obs_dim).
+    /// Fresh observations of the held-out rows, normalised (n_val x P x obs_dim).
     val_fresh: Tensor,
     rng: rand_chacha::ChaCha8Rng,
-}
-
-/// The per-row mean over the samples `which` of outputs `out` (b x K x act_dim): b x act_dim.
-fn mean_over(out: &Tensor, which: &[i64]) -> Tensor {
-    sample_mean(&out.index_select(1, &Tensor::of_slice(which)))
 }
 
 /// The per-row mean over every sample of `out` (b x K x act_dim): b x act_dim.
@@ -178,15 +189,18 @@ fn row_mean(x: Tensor) -> Tensor {
 impl Learner for Stage2<'_> {
     fn step(&mut self, idx: &Tensor) -> Result<f64> {
         use rand::seq::SliceRandom;
-        let k = self.config.samples as i64;
-        let mut order: Vec<i64> = (0..k).collect();
+        let k = self.config.samples;
+        // This step's K of the row's pool (the same for every row), in two halves.
+        let mut order: Vec<i64> = (0..self.train_fresh.size()[1]).collect();
         order.shuffle(&mut self.rng);
-        let (a_half, b_half) = order.split_at(order.len() / 2);
+        let drawn = &order[..k];
+        let (a_half, b_half) = drawn.split_at(k / 2);
         let fresh = self.train_fresh.index_select(0, idx);
         let act = self.train.act.index_select(0, idx);
         let (b, d) = (fresh.size()[0], fresh.size()[2]);
-        // The samples whose outputs need a gradient: the B half, or all K for the variance
-        // term. One forward pass over them and, with an anchor, the recorded observations.
+        // The samples whose outputs need a gradient: the B half, or all K drawn for the
+        // variance term. One forward pass over them and, with an anchor, the recorded
+        // observations.
         let variance = self.config.variance > 0.0;
         let pick = |which: &[i64]| {
             fresh
@@ -194,7 +208,7 @@ impl Learner for Stage2<'_> {
                 .reshape(&[b * which.len() as i64, d])
         };
         let (graded, g) = if variance {
-            (fresh.reshape(&[b * k, d]), k)
+            (pick(drawn), k as i64)
         } else {
             (pick(b_half), b_half.len() as i64)
         };
@@ -209,10 +223,11 @@ impl Learner for Stage2<'_> {
         // 2 (E^_A[pi | z] - a) . grad E^_B[pi | z], unbiased for the projected error's.
         // Without the variance term the A half needs no gradient: its forward pass runs
         // without one, and the backward pass covers the B half alone.
+        let half = k as i64 / 2;
         let (mean_a, mean_b) = if variance {
             (
-                mean_over(&samples, a_half).detach(),
-                mean_over(&samples, b_half),
+                sample_mean(&samples.narrow(1, 0, half)).detach(),
+                sample_mean(&samples.narrow(1, half, half)),
             )
         } else {
             let a_out = tch::no_grad(|| self.pi.forward(&pick(a_half)));
@@ -221,7 +236,7 @@ impl Learner for Stage2<'_> {
         };
         let mut loss = row_mean((mean_a - &act) * (mean_b - &act));
         if variance {
-            // Unbiased within-row sample variance over the K samples.
+            // Unbiased within-row sample variance over the K samples drawn.
             let variance = row_mean(samples.var_dim(Some(&[1i64][..]), true, false));
             loss += self.config.variance * variance;
         }
@@ -254,12 +269,8 @@ impl Learner for Stage2<'_> {
         per_dim.sum_dim_intlist(Some(&[1i64][..]), false, Kind::Float)
     }
 
-    fn val(&self) -> &Rows {
-        self.val
-    }
-
-    fn policy(&mut self) -> &mut Mlp {
-        &mut self.pi
+    fn parts(&mut self) -> (&mut Mlp, &Rows) {
+        (&mut self.pi, self.val)
     }
 }
 
@@ -341,7 +352,7 @@ pub fn train(
     let stage1_policies: Vec<&dyn Policy> = policies.iter().map(|p| p as &dyn Policy).collect();
 
     let start = std::time::Instant::now();
-    let k = config.samples;
+    let k = config.pool_size();
     let fresh = |anchors: &Anchors<'_>, stream: u64| -> Result<Tensor> {
         let n = anchors.z_states.len() as i64;
         let raw = resimulate(
@@ -355,7 +366,7 @@ pub fn train(
         let d = env.spec().obs_dim as i64;
         Ok(data
             .normalizer
-            .forward(&matrix(&raw, n * k as i64, d))
+            .forward(&Tensor::of_slice(&raw).view([n * k as i64, d]))
             .view([n, k as i64, d]))
     };
     let train_fresh = fresh(&data.train_anchors, 0)?;
@@ -384,8 +395,8 @@ pub fn train(
 }
 
 /// The double-sample stage 2 that DoubIL (`name` "doubil") and DeepIV share: the policy
-/// fitted on the training and held-out `rows`, each row with its K fresh normalised states
-/// (`n x K x obs_dim`), from `init`'s weights or a fresh network, the weights kept as
+/// fitted on the training and held-out `rows`, each row with its pool of P >= K fresh
+/// normalised states (`n x P x obs_dim`), from `init`'s weights or a fresh network, the weights kept as
 /// `config.select` says. The stage is logged as `<name>-stage2`.
 pub(crate) fn stage2(
     name: &str,
@@ -396,12 +407,13 @@ pub(crate) fn stage2(
     ctx: &mut FitContext<'_>,
 ) -> Result<Trained> {
     let stage = format!("{name}-stage2");
-    let vs = nn::VarStore::new(Device::Cpu);
-    let (obs_dim, act_dim) = (train.obs.size()[1] as usize, train.act.size()[1] as usize);
-    let mut pi = Mlp::new(&vs.root(), obs_dim, act_dim, &fit_config.net())?;
-    match init {
-        Some(from) => pi.import(&from.export())?,
-        None => seeded_init(&mut pi, seeds::derive(fit_config.seed, &stage, 0))?,
+    let (vs, mut pi) = seeded_policy(
+        train,
+        &fit_config.net(),
+        seeds::derive(fit_config.seed, &stage, 0),
+    )?;
+    if let Some(from) = init {
+        pi.import(&from.export())?;
     }
     let opt = fit_config.optimizer(&vs)?;
     let halves = seeds::derive(fit_config.seed, &format!("{name}-halves"), 0);

@@ -36,10 +36,17 @@ pub(crate) trait Learner {
     /// and paired differences between two weights give the standard error that
     /// [`Select::Path`] needs.
     fn objective_rows(&self) -> Tensor;
+    /// The network the fit trains (a policy, or DeepIV's model of the states) and the
+    /// held-out rows.
+    fn parts(&mut self) -> (&mut Mlp, &Rows);
+    /// The network the fit trains.
+    fn policy(&mut self) -> &mut Mlp {
+        self.parts().0
+    }
     /// The held-out rows.
-    fn val(&self) -> &Rows;
-    /// The network the fit trains (a policy, or DeepIV's model of the states).
-    fn policy(&mut self) -> &mut Mlp;
+    fn val(&mut self) -> &Rows {
+        self.parts().1
+    }
     /// Finishes averaged weights, just imported into [`Learner::policy`], before they are
     /// scored (a ladder's budget, [`Select::Average`]'s mean): by default nothing (DFIV
     /// refits its output layer on every training row for the averaged features).
@@ -383,11 +390,8 @@ mod tests {
         fn objective_rows(&self) -> Tensor {
             Tensor::ones(&[self.val.len() as i64], (Kind::Float, tch::Device::Cpu))
         }
-        fn val(&self) -> &Rows {
-            &self.val
-        }
-        fn policy(&mut self) -> &mut Mlp {
-            &mut self.pi
+        fn parts(&mut self) -> (&mut Mlp, &Rows) {
+            (&mut self.pi, &self.val)
         }
     }
 

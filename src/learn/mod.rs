@@ -27,7 +27,7 @@ pub use config::{DecayMode, FitConfig};
 pub(crate) use fit_loop::{fit, Learner};
 pub use fit_loop::{FitContext, FitReport, Stop, Validation};
 pub use rows::Rows;
-pub(crate) use rows::{matrix, mse, seeded_init, Minibatches};
+pub(crate) use rows::{mse, seeded_init, seeded_net, seeded_policy, Minibatches};
 pub use select::Select;
 pub(crate) use select::{WeightAverage, AVERAGE_EVERY};
 

@@ -22,11 +22,11 @@
 //! best`), is as noisy as DoubIL's.
 
 use serde::{Deserialize, Serialize};
-use tch::{nn, Device, Kind, Tensor};
+use tch::{Kind, Tensor};
 
 use super::bc::Trained;
 use super::projection::Projection;
-use super::{fit, seeded_init, FitConfig, FitContext, Learner, Rows, Select};
+use super::{fit, seeded_net, seeded_policy, FitConfig, FitContext, Learner, Rows, Select};
 use crate::error::{Error, Result};
 use crate::nn::nets::{Mlp, NetConfig};
 use crate::nn::optim::{OAdam, OAdamConfig};
@@ -162,12 +162,8 @@ impl Learner for Game<'_> {
         self.projection.policy_rows(&self.pi, self.val)
     }
 
-    fn val(&self) -> &Rows {
-        self.val
-    }
-
-    fn policy(&mut self) -> &mut Mlp {
-        &mut self.pi
+    fn parts(&mut self) -> (&mut Mlp, &Rows) {
+        (&mut self.pi, self.val)
     }
 }
 
@@ -179,18 +175,21 @@ pub fn train(
     config: &ResiduilConfig,
     ctx: &mut FitContext<'_>,
 ) -> Result<Trained> {
-    let (obs_dim, act_dim) = (train.obs.size()[1] as usize, train.act.size()[1] as usize);
-    let vs = nn::VarStore::new(Device::Cpu);
-    let mut pi = Mlp::new(&vs.root(), obs_dim, act_dim, &fit_config.net())?;
-    seeded_init(&mut pi, seeds::derive(fit_config.seed, "residuil-pi", 0))?;
-    let vs_f = nn::VarStore::new(Device::Cpu);
+    let (vs, pi) = seeded_policy(
+        train,
+        &fit_config.net(),
+        seeds::derive(fit_config.seed, "residuil-pi", 0),
+    )?;
     let adversary = NetConfig {
         hidden: config.adversary_hidden.clone(),
         ..NetConfig::default()
     };
-    let z_dim = train.z.size()[1] as usize;
-    let mut f = Mlp::new(&vs_f.root(), z_dim, act_dim, &adversary)?;
-    seeded_init(&mut f, seeds::derive(fit_config.seed, "residuil-f", 0))?;
+    let (vs_f, f) = seeded_net(
+        train.z.size()[1] as usize,
+        train.act.size()[1] as usize,
+        &adversary,
+        seeds::derive(fit_config.seed, "residuil-f", 0),
+    )?;
     let mut game = Game {
         opt_pi: OAdam::new(&vs, config.oadam())?,
         opt_f: OAdam::new(&vs_f, config.oadam())?,

@@ -36,7 +36,8 @@ pub struct FreshNoise {
 /// Resimulates K fresh observations for each anchor: restore its state, then H steps,
 /// step j acting with `stage1[j]` plus noise. `stage1[0]` sees the anchor's observation;
 /// for j >= 1, `stage1[j]` sees the current observation followed by the anchor's
-/// (`2 obs_dim` numbers). Returns `n x K x obs_dim` row-major. Runs on all cores (one
+/// (`2 obs_dim` numbers). Returns `n x K x obs_dim` row-major, in f32 (what the
+/// networks take; a pool of many states per row is the largest thing a fit holds). Runs on all cores (one
 /// forked env per worker); anchor i, sample k uses its own noise seed, so the result does
 /// not depend on the number of workers.
 pub fn resimulate(
@@ -46,7 +47,7 @@ pub fn resimulate(
     noise: &FreshNoise,
     samples: usize,
     seed: u64,
-) -> Result<Vec<f64>> {
+) -> Result<Vec<f32>> {
     let spec = env.spec().clone();
     let (obs_dim, act_dim) = (spec.obs_dim, spec.act_dim);
     let n = anchors.z_states.len();
@@ -73,7 +74,7 @@ pub fn resimulate(
     let mut envs = (0..n.div_ceil(chunk))
         .map(|_| env.fork())
         .collect::<Result<Vec<_>>>()?;
-    let mut out = vec![0.0; n * samples * obs_dim];
+    let mut out = vec![0.0f32; n * samples * obs_dim];
     envs.par_iter_mut()
         .zip(out.par_chunks_mut(chunk * samples * obs_dim))
         .enumerate()
@@ -82,6 +83,8 @@ pub fn resimulate(
             for (j, fresh) in out.chunks_exact_mut(samples * obs_dim).enumerate() {
                 let i = w * chunk + j;
                 let z = &anchors.z_obs[i * obs_dim..(i + 1) * obs_dim];
+                // Every sample's first step acts from the anchor: its mean action is shared.
+                let first = stage1[0].act(z);
                 for (k, sample) in fresh.chunks_exact_mut(obs_dim).enumerate() {
                     env.restore(anchors.z_states[i])?;
                     tcn.reset(seeds::derive(
@@ -92,7 +95,7 @@ pub fn resimulate(
                     let mut obs = z.to_vec();
                     for (j, (policy, scale)) in stage1.iter().zip(&noise.scale).enumerate() {
                         let mut action = if j == 0 {
-                            policy.act(&obs)
+                            first.clone()
                         } else {
                             policy.act(&[obs.as_slice(), z].concat())
                         };
@@ -105,7 +108,9 @@ pub fn resimulate(
                             break;
                         }
                     }
-                    sample.copy_from_slice(&obs);
+                    for (to, from) in sample.iter_mut().zip(&obs) {
+                        *to = *from as f32;
+                    }
                 }
             }
             Ok(())

@@ -2,10 +2,10 @@
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use tch::Tensor;
+use tch::{nn, Tensor};
 
 use crate::error::Result;
-use crate::nn::nets::Mlp;
+use crate::nn::nets::{Mlp, NetConfig};
 use crate::nn::scaling::Normalizer;
 
 /// Training rows as f32 tensors: observations already normalised.
@@ -76,7 +76,7 @@ impl Rows {
 }
 
 /// An `n x d` f32 tensor of row-major f64 numbers.
-pub(crate) fn matrix(values: &[f64], n: i64, d: i64) -> Tensor {
+fn matrix(values: &[f64], n: i64, d: i64) -> Tensor {
     let values: Vec<f32> = values.iter().map(|&v| v as f32).collect();
     Tensor::of_slice(&values).view([n, d])
 }
@@ -114,6 +114,34 @@ impl Minibatches {
             .collect();
         Tensor::of_slice(&idx)
     }
+}
+
+/// A network `in_dim -> out_dim` of shape `net` in a variable store of its own, initialised
+/// by [`seeded_init`] from `seed`.
+pub(crate) fn seeded_net(
+    in_dim: usize,
+    out_dim: usize,
+    net: &NetConfig,
+    seed: u64,
+) -> Result<(nn::VarStore, Mlp)> {
+    let vs = nn::VarStore::new(tch::Device::Cpu);
+    let mut mlp = Mlp::new(&vs.root(), in_dim, out_dim, net)?;
+    seeded_init(&mut mlp, seed)?;
+    Ok((vs, mlp))
+}
+
+/// A fresh policy network for `rows` (obs_dim -> act_dim): [`seeded_net`].
+pub(crate) fn seeded_policy(
+    rows: &Rows,
+    net: &NetConfig,
+    seed: u64,
+) -> Result<(nn::VarStore, Mlp)> {
+    seeded_net(
+        rows.obs.size()[1] as usize,
+        rows.act.size()[1] as usize,
+        net,
+        seed,
+    )
 }
 
 /// Initialises an MLP with [`crate::nn::nets::random_layers`], so the same seed gives the same network

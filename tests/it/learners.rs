@@ -376,7 +376,7 @@ fn resimulated_states_are_independent_of_the_recorded_noise() {
     let fresh = resim::resimulate(env.as_ref(), &[&expert], &anchors, &fresh_noise, 2, 3).unwrap();
     // Velocity component of the recorded and the first fresh state of each row.
     let recorded_v: Vec<f64> = data.obs.chunks(2).map(|s| s[1]).collect();
-    let fresh_v: Vec<f64> = fresh.chunks(4).map(|s| s[1]).collect();
+    let fresh_v: Vec<f64> = fresh.chunks(4).map(|s| f64::from(s[1])).collect();
     let n = data.noise.len() as f64;
     let bound = 4.0 / n.sqrt(); // 4 standard errors of a zero correlation (n = 19 900)
     let recorded = correlation(&recorded_v, &data.noise);

@@ -329,14 +329,17 @@ pub fn train(episodes: usize, steps: usize, peer: Option<&Peer>) -> Result<Train
                 normalizer.apply(&mut rows);
                 rows
             };
-            let fresh = resim::resimulate(
+            let fresh: Vec<f64> = resim::resimulate(
                 env.as_ref(),
                 &[policy.as_ref()],
                 &anchors,
                 &fresh,
                 samples,
                 0,
-            )?;
+            )?
+            .into_iter()
+            .map(f64::from)
+            .collect();
             let peer_dir = dir.join("peer");
             std::fs::create_dir_all(&peer_dir).map_err(|e| crate::Error::io(&peer_dir, e))?;
             let o = spec.obs_dim;

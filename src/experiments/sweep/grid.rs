@@ -3,8 +3,9 @@
 use super::*;
 
 /// The learners' settings: every learner cell of a sweep trains with these. Their hash is
-/// part of each cell's key, so a sweep with other settings writes other cells.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+/// part of each cell's key, so a sweep with other settings writes other cells. The default:
+/// the recording's lag, no older pairs, every learner at its defaults.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct LearnerSettings {
     /// The instrument lag H; `None` takes the noise horizon (at least 1).
     pub horizon: Option<usize>,
@@ -18,15 +19,15 @@ pub struct LearnerSettings {
     pub doubil: DoubilConfig,
     /// DeepIV's model of the states (left out of the hash at its defaults, so that the
     /// settings of grids made before DeepIV keep their hash).
-    #[serde(default, skip_serializing_if = "DeepivConfig::is_default")]
+    #[serde(default, skip_serializing_if = "crate::defaults::is_default")]
     pub deepiv: DeepivConfig,
     /// ResiduIL's settings.
     pub residuil: ResiduilConfig,
     /// DFIV's settings (left out of the hash at their defaults, as DeepIV's).
-    #[serde(default, skip_serializing_if = "DfivConfig::is_default")]
+    #[serde(default, skip_serializing_if = "crate::defaults::is_default")]
     pub dfiv: DfivConfig,
     /// DML-IV's settings (left out of the hash at their defaults, as DeepIV's).
-    #[serde(default, skip_serializing_if = "DmlivConfig::is_default")]
+    #[serde(default, skip_serializing_if = "crate::defaults::is_default")]
     pub dmliv: DmlivConfig,
     /// 2SLS's settings.
     pub tsls: TslsConfig,
@@ -167,17 +168,7 @@ impl SweepConfig {
             noise_horizon: 1,
             noise_dims: NoiseDims::Shared,
             noise_weights: UNIT_WEIGHTS,
-            learners: LearnerSettings {
-                horizon: None,
-                history: 0,
-                fit: FitConfig::default(),
-                doubil: DoubilConfig::default(),
-                deepiv: DeepivConfig::default(),
-                residuil: ResiduilConfig::default(),
-                dfiv: DfivConfig::default(),
-                dmliv: DmlivConfig::default(),
-                tsls: TslsConfig::default(),
-            },
+            learners: LearnerSettings::default(),
             eval_episodes: 100,
             test_episodes: 10,
             expert: None,
