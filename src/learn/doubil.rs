@@ -75,10 +75,11 @@ pub struct DoubilConfig {
     /// for the double-sample loss (paper: 4, 8 on the ant).
     #[arg(long, default_value_t = 4)]
     pub samples: usize,
-    /// Fresh states drawn per recorded step (at least K): each training step takes its K
-    /// from them at random, and the held-out objective takes all. More than K keeps the
-    /// network from fitting each row's recorded noise through a few fixed states. Absent in
-    /// files written before it: K, the paper's (the same K states at every step).
+    /// Fresh states drawn per recorded step (P, at least K): each training step takes its K
+    /// from them at random, the held-out objective all of them. More than K keeps the
+    /// network from fitting each row's recorded noise through a few fixed states (the
+    /// paper: P = K, the same states at every step).
+    // `None` only in files written before the setting: P = K, as they were trained.
     #[arg(long, default_value = "32")]
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub pool: Option<usize>,

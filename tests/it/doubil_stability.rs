@@ -5,7 +5,9 @@
 //!
 //! The run-away is overfitting of the finite set of fresh samples along directions the
 //! projected error cannot see: the training loss keeps falling while the held-out BC error
-//! grows without bound (the reference implementation's 1e7 action error).
+//! grows without bound (the reference implementation's 1e7 action error). The default pool
+//! of fresh states per row removes most of it: with it the paper's loss and start stayed
+//! within 1.3x of their low here, so the paper's stage 2 below keeps the paper's P = K.
 
 use std::sync::atomic::AtomicBool;
 
@@ -101,8 +103,10 @@ fn growth(errors: &[f64]) -> f64 {
 fn the_default_stage_2_keeps_weights_from_before_a_run_away() {
     let dir = tempfile::tempdir().unwrap();
     let data = noisy_cheetah(dir.path());
-    // The paper's stage 2: the pure double-sample loss from the BC weights, all steps.
+    // The paper's stage 2: the pure double-sample loss from the BC weights, all steps, the
+    // same K fresh states at every step.
     let paper = DoubilConfig {
+        pool: Some(4),
         variance: 0.0,
         stage2_init: Stage2Init::Bc,
         select: Select::Best,
