@@ -196,17 +196,19 @@ impl Learner for Stage2<'_> {
         order.shuffle(&mut self.rng);
         let drawn = &order[..k];
         let (a_half, b_half) = drawn.split_at(k / 2);
-        let fresh = self.train_fresh.index_select(0, idx);
         let act = self.train.act.index_select(0, idx);
-        let (b, d) = (fresh.size()[0], fresh.size()[2]);
+        let (pool, d) = (self.train_fresh.size()[1], self.train_fresh.size()[2]);
+        let b = idx.size()[0];
+        // The pool as one row per state (n P x obs_dim): a gather takes just the states
+        // a step uses, row by row in the order `which` lists them.
+        let states = self.train_fresh.view([-1, d]);
         // The samples whose outputs need a gradient: the B half, or all K drawn for the
         // variance term. One forward pass over them and, with an anchor, the recorded
         // observations.
         let variance = self.config.variance > 0.0;
         let pick = |which: &[i64]| {
-            fresh
-                .index_select(1, &Tensor::of_slice(which))
-                .reshape(&[b * which.len() as i64, d])
+            let flat = idx.unsqueeze(1) * pool + Tensor::of_slice(which).unsqueeze(0);
+            states.index_select(0, &flat.view([-1]))
         };
         let (graded, g) = if variance {
             (pick(drawn), k as i64)
