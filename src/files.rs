@@ -306,6 +306,30 @@ impl Lock {
     }
 }
 
+/// Parses `text`, the JSON metadata of a file that `what` names ("the recording info"),
+/// whose `format_version` must be `version`: a layout of another version is refused by its
+/// number before any other field is read.
+pub fn versioned_json<T: serde::de::DeserializeOwned>(
+    text: &str,
+    what: &str,
+    version: u32,
+) -> std::result::Result<T, String> {
+    let value: serde_json::Value =
+        serde_json::from_str(text).map_err(|e| format!("{what} is not valid JSON: {e}"))?;
+    match value.get("format_version").and_then(|v| v.as_u64()) {
+        Some(v) if v == u64::from(version) => {}
+        Some(v) => {
+            return Err(format!(
+                "{what} has format version {v}, which is not supported: causil {} reads version \
+                 {version}",
+                env!("CARGO_PKG_VERSION")
+            ))
+        }
+        None => return Err(format!("{what} has no format_version")),
+    }
+    serde_json::from_value(value).map_err(|e| format!("{what} is malformed: {e}"))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -9,7 +9,7 @@ use clap::Args;
 use super::interrupt_flag;
 use super::output::{outln, print_json, progress};
 use crate::env::EnvName;
-use crate::experiments::demo::{run, Act, DemoConfig};
+use crate::experiments::demo::{run, Act, DemoConfig, Hooks};
 use crate::learn::Validation;
 
 /// The whole method on shipped defaults, in two acts. Each records confounded
@@ -118,7 +118,12 @@ pub fn run_demo(args: DemoArgs) -> anyhow::Result<()> {
         }
         bar.println(format!("{stage} ..."));
     };
-    let report = run(&config, interrupt_flag(), &status, &fit_progress)?;
+    let hooks = Hooks {
+        interrupted: interrupt_flag(),
+        status: &status,
+        progress: &fit_progress,
+    };
+    let report = run(&config, hooks)?;
     bar.finish_and_clear();
     if args.json {
         print_json(&report)

@@ -213,19 +213,26 @@ impl NoiseShapeArgs {
     /// the flags given are pushed to `given`.
     pub fn over(&self, base: NoiseConfig, given: &mut Vec<&'static str>) -> NoiseConfig {
         let mut config = base;
-        if let Some(horizon) = self.horizon {
-            config.horizon = horizon;
-            given.push("--noise-horizon");
-        }
-        if let Some(dims) = self.noise_dims {
-            config.dims = dims;
-            given.push("--noise-dims");
-        }
-        if let Some(weights) = self.noise_weights {
-            config.weights = weights;
-            given.push("--noise-weights");
-        }
+        given_over(&mut config.horizon, self.horizon, "--noise-horizon", given);
+        given_over(&mut config.dims, self.noise_dims, "--noise-dims", given);
+        given_over(
+            &mut config.weights, self.noise_weights, "--noise-weights", given,
+        );
         config
+    }
+}
+
+/// Replaces `field` by the flag's `value` where the flag was given, and pushes its `flag`
+/// name to `given`.
+fn given_over<T>(
+    field: &mut T,
+    value: Option<T>,
+    flag: &'static str,
+    given: &mut Vec<&'static str>,
+) {
+    if let Some(value) = value {
+        *field = value;
+        given.push(flag);
     }
 }
 
@@ -259,14 +266,10 @@ impl NoiseArgs {
     pub fn over(&self, base: NoiseConfig) -> crate::Result<(NoiseConfig, Vec<&'static str>)> {
         let mut given = Vec::new();
         let mut config = base;
-        if let Some(sigma) = self.sigma {
-            config.sigma = sigma;
-            given.push("--sigma");
-        }
-        if let Some(horizon) = self.old_horizon {
-            config.horizon = horizon;
-            given.push("--noise-horizon");
-        }
+        given_over(&mut config.sigma, self.sigma, "--sigma", &mut given);
+        given_over(
+            &mut config.horizon, self.old_horizon, "--noise-horizon", &mut given,
+        );
         let config = self.shape.over(config, &mut given);
         config.validate()?;
         Ok((config, given))

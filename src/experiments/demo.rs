@@ -192,20 +192,26 @@ pub struct DemoReport {
     pub total_s: f64,
 }
 
-/// Runs the demo; `status` hears of each stage as it starts, `progress` of the fits (from
-/// the threads they run on, as a fit's [`FitContext::progress`]).
-pub fn run(
-    config: &DemoConfig,
-    interrupted: &AtomicBool,
-    status: &dyn Fn(&str),
-    progress: &(dyn Fn(&str, usize, usize, &Validation) + Sync),
-) -> Result<DemoReport> {
+/// How the demo is stopped and what it tells its caller as it runs.
+#[derive(Clone, Copy)]
+pub struct Hooks<'a> {
+    /// Set by a Ctrl-C handler: the demo stops at the next safe point.
+    pub interrupted: &'a AtomicBool,
+    /// Hears of each stage as it starts.
+    pub status: &'a dyn Fn(&str),
+    /// Hears of the fits, from the threads they run on (as a fit's
+    /// [`FitContext::progress`]).
+    pub progress: &'a (dyn Fn(&str, usize, usize, &Validation) + Sync),
+}
+
+/// Runs the demo.
+pub fn run(config: &DemoConfig, hooks: Hooks<'_>) -> Result<DemoReport> {
     let start = Instant::now();
     let mut acts = Vec::new();
     for (i, act) in config.acts.iter().enumerate() {
-        status(&format!("act {}: {}", i + 1, act.title));
+        (hooks.status)(&format!("act {}: {}", i + 1, act.title));
         let dir = config.out_dir.join(format!("act{}", i + 1));
-        acts.push(run_act(act, config, &dir, interrupted, status, progress)?);
+        acts.push(run_act(act, config, &dir, hooks)?);
     }
     Ok(DemoReport {
         config: config.clone(),
@@ -215,14 +221,12 @@ pub fn run(
 }
 
 /// Runs one act in `dir`.
-fn run_act(
-    act: &Act,
-    config: &DemoConfig,
-    dir: &Path,
-    interrupted: &AtomicBool,
-    status: &dyn Fn(&str),
-    progress: &(dyn Fn(&str, usize, usize, &Validation) + Sync),
-) -> Result<ActReport> {
+fn run_act(act: &Act, config: &DemoConfig, dir: &Path, hooks: Hooks<'_>) -> Result<ActReport> {
+    let Hooks {
+        interrupted,
+        status,
+        ..
+    } = hooks;
     let start = Instant::now();
     std::fs::create_dir_all(dir).map_err(|e| crate::Error::io(dir, e))?;
     let env = act.env.make(None)?;
@@ -256,7 +260,7 @@ fn run_act(
     };
     let record_s = t.elapsed().as_secs_f64();
 
-    let learned = train_learners(act, config.seed, &data, dir, interrupted, status, progress)?;
+    let learned = train_learners(act, config.seed, &data, dir, hooks)?;
 
     status("evaluating");
     let t = Instant::now();
@@ -355,10 +359,14 @@ fn train_learners(
     seed: u64,
     data: &Recording,
     dir: &Path,
-    interrupted: &AtomicBool,
-    status: &dyn Fn(&str),
-    progress: &(dyn Fn(&str, usize, usize, &Validation) + Sync),
+    hooks: Hooks<'_>,
 ) -> Result<Vec<Learned>> {
+    // Apart: the fits' threads share the two that are Sync, the status stays on this one.
+    let Hooks {
+        interrupted,
+        status,
+        progress,
+    } = hooks;
     let fit = |algo: Algo| -> Result<Fitted> {
         let fit_config = FitConfig {
             steps: act.steps,

@@ -76,20 +76,8 @@ impl Normalizer {
     /// Checks equal lengths (at least 1), finite means and finite positive stds (not the
     /// floor: a file may hold a normaliser made by hand).
     pub fn check(&self) -> Result<()> {
-        if self.mean.len() != self.std.len() || self.mean.is_empty() {
-            return Err(Error::Invalid(format!(
-                "normaliser has {} means and {} stds (need equal, at least 1)",
-                self.mean.len(),
-                self.std.len()
-            )));
-        }
-        if let Some(i) = self.mean.iter().position(|m| !m.is_finite()) {
-            return Err(Error::Invalid(format!(
-                "normaliser mean[{i}] is not finite ({})",
-                self.mean[i]
-            )));
-        }
-        if let Some(i) = self.std.iter().position(|s| !(s.is_finite() && *s > 0.0)) {
+        check_columns("normaliser", ("means", &self.mean), ("stds", &self.std))?;
+        if let Some(i) = self.std.iter().position(|s| *s <= 0.0) {
             return Err(Error::Invalid(format!(
                 "normaliser std[{i}] must be finite and positive, got {}",
                 self.std[i]
@@ -151,24 +139,11 @@ impl ActionScale {
 
     /// Checks equal lengths and finite numbers.
     pub fn check(&self) -> Result<()> {
-        if self.offset.len() != self.scale.len() || self.offset.is_empty() {
-            return Err(Error::Invalid(format!(
-                "action scale has {} offsets and {} scales (need equal, at least 1)",
-                self.offset.len(),
-                self.scale.len()
-            )));
-        }
-        if let Some(i) = self
-            .offset
-            .iter()
-            .chain(&self.scale)
-            .position(|v| !v.is_finite())
-        {
-            return Err(Error::Invalid(format!(
-                "action scale entry {i} is not finite"
-            )));
-        }
-        Ok(())
+        check_columns(
+            "action scale",
+            ("offsets", &self.offset),
+            ("scales", &self.scale),
+        )
     }
 
     /// Scales a tensor: `y` is `batch x act_dim`, the result `batch x act_dim` (f32).
@@ -177,6 +152,29 @@ impl ActionScale {
         let scale = f32_tensor(&self.scale).to_device(y.device());
         y * scale + offset
     }
+}
+
+/// Checks that the two per-dimension vectors of `what` have the same length, at least 1,
+/// and finite numbers; each is named for the errors.
+fn check_columns(what: &str, a: (&str, &[f64]), b: (&str, &[f64])) -> Result<()> {
+    if a.1.len() != b.1.len() || a.1.is_empty() {
+        return Err(Error::Invalid(format!(
+            "{what} has {} {} and {} {} (need equal, at least 1)",
+            a.1.len(),
+            a.0,
+            b.1.len(),
+            b.0
+        )));
+    }
+    for (name, values) in [a, b] {
+        if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+            return Err(Error::Invalid(format!(
+                "{what}: {name}[{i}] is not finite ({})",
+                values[i]
+            )));
+        }
+    }
+    Ok(())
 }
 
 /// A 1-D f32 tensor of f64 numbers.

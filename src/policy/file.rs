@@ -317,19 +317,8 @@ fn parse_meta(text: Option<&str>) -> std::result::Result<PolicyMeta, String> {
     let text = text.ok_or_else(|| {
         format!("no {META_KEY} metadata: a safetensors file, but not a causil policy")
     })?;
-    let value: serde_json::Value = serde_json::from_str(text)
-        .map_err(|e| format!("the {META_KEY} metadata is not valid JSON: {e}"))?;
-    match value.get("format_version").and_then(|v| v.as_u64()) {
-        Some(v) if v == u64::from(FORMAT_VERSION) => {}
-        Some(v) => {
-            return Err(format!(
-                "policy format version {v}, but this build reads version {FORMAT_VERSION}"
-            ))
-        }
-        None => return Err(format!("the {META_KEY} metadata has no format_version")),
-    }
-    let meta: PolicyMeta = serde_json::from_value(value)
-        .map_err(|e| format!("the {META_KEY} metadata is malformed: {e}"))?;
+    let meta: PolicyMeta =
+        crate::files::versioned_json(text, &format!("the {META_KEY} metadata"), FORMAT_VERSION)?;
     meta.net.check().map_err(|e| format!("metadata net: {e}"))?;
     if meta.obs_dim == 0 || meta.act_dim == 0 {
         return Err(format!(

@@ -30,6 +30,18 @@ impl Drop for Model {
 /// Size of the error buffer handed to the XML loader.
 const ERROR_LEN: usize = 1000;
 
+/// The model's sizes as `usize` accessors, one per `mjModel` count field of that name.
+macro_rules! counts {
+    ($($(#[$doc:meta])* $field:ident;)*) => {
+        $(
+            $(#[$doc])*
+            pub fn $field(&self) -> usize {
+                Self::count(self.raw().$field)
+            }
+        )*
+    };
+}
+
 impl Model {
     /// Loads an MJCF file from disk (includes and meshes resolve relative to it).
     pub fn from_file(path: &Path) -> Result<Arc<Model>> {
@@ -113,33 +125,21 @@ impl Model {
         usize::try_from(n).expect("MuJoCo sizes are non-negative")
     }
 
-    /// Number of generalised coordinates.
-    pub fn nq(&self) -> usize {
-        Self::count(self.raw().nq)
-    }
-    /// Number of degrees of freedom.
-    pub fn nv(&self) -> usize {
-        Self::count(self.raw().nv)
-    }
-    /// Number of actuators.
-    pub fn nu(&self) -> usize {
-        Self::count(self.raw().nu)
-    }
-    /// Number of actuator activations.
-    pub fn na(&self) -> usize {
-        Self::count(self.raw().na)
-    }
-    /// Number of bodies, the world included.
-    pub fn nbody(&self) -> usize {
-        Self::count(self.raw().nbody)
-    }
-    /// Number of joints.
-    pub fn njnt(&self) -> usize {
-        Self::count(self.raw().njnt)
-    }
-    /// Number of geoms.
-    pub fn ngeom(&self) -> usize {
-        Self::count(self.raw().ngeom)
+    counts! {
+        /// Number of generalised coordinates.
+        nq;
+        /// Number of degrees of freedom.
+        nv;
+        /// Number of actuators.
+        nu;
+        /// Number of actuator activations.
+        na;
+        /// Number of bodies, the world included.
+        nbody;
+        /// Number of joints.
+        njnt;
+        /// Number of geoms.
+        ngeom;
     }
 
     /// Every geom's shape: MuJoCo's type number (`mjtGeom`: 0 plane, 2 sphere, 3 capsule,

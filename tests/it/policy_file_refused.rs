@@ -133,7 +133,7 @@ fn truncated_and_foreign_files_are_refused() {
     let e = load_error_with_meta(dir.path(), &bytes, "format_version", json!(2));
     assert_mentions(
         &e,
-        "policy format version 2, but this build reads version 1",
+        "the causil metadata has format version 2, which is not supported",
     );
 
     let e = load_error_with_meta(dir.path(), &bytes, "env", json!("hopper"));

@@ -243,7 +243,7 @@ fn foreign_and_inconsistent_recordings_are_refused_clearly() {
                 info: Some(|v| v["format_version"] = 2.into()),
                 ..Edit::default()
             },
-            &["format version 2 is not supported"],
+            &["the recording info has format version 2, which is not supported"],
         ),
         (
             "info without a field",
@@ -253,7 +253,7 @@ fn foreign_and_inconsistent_recordings_are_refused_clearly() {
                 }),
                 ..Edit::default()
             },
-            &["recording info does not parse", "obs_dim"],
+            &["recording info is malformed", "obs_dim"],
         ),
         (
             "a step without obs",

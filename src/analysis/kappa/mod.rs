@@ -97,8 +97,8 @@ impl Default for KappaConfig {
 }
 
 impl KappaConfig {
-    /// Checks the parameters for the given largest horizon.
-    pub fn validate(&self, max_horizon: usize) -> Result<()> {
+    /// Checks what the exact bound reads: the LQG constants, sigma and the weights.
+    pub(super) fn validate_system(&self) -> Result<()> {
         validate_lqg(&self.lqg)?;
         if !(self.sigma.is_finite() && self.sigma > 0.0) {
             return Err(Error::Invalid(format!(
@@ -106,7 +106,12 @@ impl KappaConfig {
                 self.sigma
             )));
         }
-        crate::env::noise::check_weights(&self.weights).map_err(Error::Invalid)?;
+        crate::env::noise::check_weights(&self.weights).map_err(Error::Invalid)
+    }
+
+    /// Checks the parameters for the given largest horizon.
+    pub fn validate(&self, max_horizon: usize) -> Result<()> {
+        self.validate_system()?;
         if self.batches < 2 {
             return Err(Error::Invalid(format!(
                 "kappa: need at least 2 batches for a standard error, got {}",

@@ -3,7 +3,7 @@
 
 use nalgebra::{DMatrix, DVector, Matrix2};
 
-use super::{eigen_ratio, validate_lqg, KappaConfig};
+use super::{eigen_ratio, KappaConfig};
 use crate::error::{Error, Result};
 
 /// Largest number of Lyapunov iterations before [`kappa_stationary`] gives up.
@@ -22,14 +22,7 @@ const LYAPUNOV_MAX_ITERATIONS: usize = 1_000_000;
 ///
 /// Errors when the LQG constants are invalid or the closed loop is not stable.
 pub fn kappa_stationary(config: &KappaConfig, horizon: usize) -> Result<f64> {
-    validate_lqg(&config.lqg)?;
-    if !(config.sigma.is_finite() && config.sigma > 0.0) {
-        return Err(Error::Invalid(format!(
-            "kappa: sigma must be finite and > 0, got {}",
-            config.sigma
-        )));
-    }
-    crate::env::noise::check_weights(&config.weights).map_err(Error::Invalid)?;
+    config.validate_system()?;
     let [w0, w1] = config.weights;
     let closed_loop = config.lqg.closed_loop();
     let radius = closed_loop

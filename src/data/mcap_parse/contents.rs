@@ -239,20 +239,8 @@ impl Contents {
         let json = metadata.get(INFO_KEY).ok_or(format!(
             "the {METADATA_NAME:?} metadata has no {INFO_KEY:?} entry"
         ))?;
-        let value: serde_json::Value = serde_json::from_str(json)
-            .map_err(|e| format!("the recording info is not JSON: {e}"))?;
-        match value.get("format_version").and_then(|v| v.as_u64()) {
-            Some(v) if v == u64::from(FORMAT_VERSION) => {}
-            Some(v) => {
-                return Err(format!(
-                    "format version {v} is not supported: causil {} reads version {FORMAT_VERSION}",
-                    env!("CARGO_PKG_VERSION")
-                ))
-            }
-            None => return Err("the recording info has no format_version".into()),
-        }
-        let info: RecordingInfo = serde_json::from_value(value)
-            .map_err(|e| format!("the recording info does not parse: {e}"))?;
+        let info: RecordingInfo =
+            crate::files::versioned_json(json, "the recording info", FORMAT_VERSION)?;
         info.check()?;
         Ok(info)
     }
