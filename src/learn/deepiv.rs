@@ -43,6 +43,23 @@ pub struct DeepivConfig {
     /// Mixture components of DeepIV's model of the states `P(s_t | s_{t-H})`.
     #[arg(long = "deepiv-components", default_value_t = 5)]
     pub components: usize,
+    /// Folds of the model of the states: with F > 1 each training row's states are drawn
+    /// from a model fitted on the other folds, so that none holds a share of the row's own
+    /// noise (1: one model fitted on every row, as Hartford et al.).
+    #[arg(id = "deepiv_folds", long = "deepiv-folds", default_value_t = 1)]
+    #[serde(default = "one_fold", skip_serializing_if = "is_one_fold")]
+    pub folds: usize,
+}
+
+/// One model of the states fitted on every row (files written before the setting).
+fn one_fold() -> usize {
+    1
+}
+
+/// Whether the model of the states is not cross-fitted (the field is then left out, so
+/// that settings and their hashes from before it stay as they were).
+fn is_one_fold(folds: &usize) -> bool {
+    *folds == 1
 }
 
 crate::defaults::default_from_args!(DeepivConfig);
@@ -50,7 +67,8 @@ crate::defaults::default_from_args!(DeepivConfig);
 impl DeepivConfig {
     /// Checks the settings.
     pub fn validate(&self) -> Result<()> {
-        crate::defaults::check_range("deepiv-components", self.components, 1..=64)
+        crate::defaults::check_range("deepiv-components", self.components, 1..=64)?;
+        crate::defaults::check_range("deepiv-folds", self.folds, 1..=20)
     }
 }
 
@@ -226,8 +244,8 @@ pub(crate) fn fit_and_draw(
 pub struct Deepiv {
     /// Stage 2's policy network.
     pub trained: Trained,
-    /// Stage 1: the model of the states.
-    pub stage1: FitReport,
+    /// Stage 1: the models of the states, fold by fold.
+    pub stage1: Vec<FitReport>,
     /// States drawn from the model (train and validation).
     pub fresh_states: usize,
 }
@@ -243,22 +261,16 @@ pub fn train(
 ) -> Result<Deepiv> {
     fresh_stage2_only(doubil, "DeepIV")?;
     let k = doubil.pool_size();
-    let seed = |name: &str, stream: u64| seeds::derive(fit_config.seed, name, stream);
-    let (stage1, draws) = fit_and_draw(
+    let (stage1, [train_draws, val_draws]) = cross_fitted_states(
         train,
         val,
         fit_config,
         config,
-        "deepiv-stage1",
-        seed("deepiv-stage1", 0),
-        [
-            (&train.z, seed("deepiv-draws", 0)),
-            (&val.z, seed("deepiv-draws", 1)),
-        ],
+        config.folds,
+        ["deepiv-stage1", "deepiv-draws"],
         k,
         ctx,
     )?;
-    let [train_draws, val_draws] = draws;
     let fresh = [(train, train_draws), (val, val_draws)];
     let trained = doubil::stage2("deepiv", fresh, None, fit_config, doubil, ctx)?;
     Ok(Deepiv {
@@ -266,6 +278,100 @@ pub fn train(
         stage1,
         fresh_states: (train.len() + val.len()) * k,
     })
+}
+
+/// `parts + 1` boundaries cutting `0..n` into contiguous blocks of nearly equal length.
+pub(crate) fn bounds(n: i64, parts: i64) -> Vec<i64> {
+    (0..=parts).map(|k| k * n / parts).collect()
+}
+
+/// The rows of `rows` outside the block `lo..hi`.
+pub(crate) fn outside(rows: &Rows, lo: i64, hi: i64) -> Rows {
+    let cpu = (Kind::Int64, tch::Device::Cpu);
+    let rest = Tensor::cat(
+        &[
+            Tensor::arange(lo, cpu),
+            Tensor::arange_start(hi, rows.len() as i64, cpu),
+        ],
+        0,
+    );
+    rows.select(&rest)
+}
+
+/// `k` states for every training and held-out row (`n x k x d` each), from models of
+/// the states cross-fitted over `folds` contiguous folds of the training rows: fold f's
+/// rows, and the f-th block of the held-out rows, draw from the model fitted on the
+/// training rows outside fold f (stage `<names[0]>-<f>`, draws seeded `names[1]`, streams
+/// 2f and 2f + 1); each model stops early on all the held-out rows. With one fold, one
+/// model fitted on every training row draws for all (stage `names[0]`, streams 0 and 1).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn cross_fitted_states(
+    train: &Rows,
+    val: &Rows,
+    fit_config: &FitConfig,
+    config: &DeepivConfig,
+    folds: usize,
+    names: [&str; 2],
+    k: usize,
+    ctx: &mut FitContext<'_>,
+) -> Result<(Vec<FitReport>, [Tensor; 2])> {
+    let seed = |name: &str, stream: u64| seeds::derive(fit_config.seed, name, stream);
+    let [stage, draws] = names;
+    if folds == 1 {
+        let (report, drawn) = fit_and_draw(
+            train,
+            val,
+            fit_config,
+            config,
+            stage,
+            seed(stage, 0),
+            [(&train.z, seed(draws, 0)), (&val.z, seed(draws, 1))],
+            k,
+            ctx,
+        )?;
+        return Ok((vec![report], drawn));
+    }
+    let (n, n_val) = (train.len() as i64, val.len() as i64);
+    let parts = folds as i64;
+    if n < parts || n_val < parts {
+        return Err(Error::Invalid(format!(
+            "{folds} folds need at least {folds} training and held-out rows, got {n} and \
+             {n_val}"
+        )));
+    }
+    let (cuts, val_cuts) = (bounds(n, parts), bounds(n_val, parts));
+    let mut reports = Vec::new();
+    let (mut train_draws, mut val_draws) = (Vec::new(), Vec::new());
+    for fold in 0..folds {
+        let (lo, hi) = (cuts[fold], cuts[fold + 1]);
+        let (val_lo, val_hi) = (val_cuts[fold], val_cuts[fold + 1]);
+        let stage = format!("{stage}-{fold}");
+        let stream = 2 * fold as u64;
+        let (report, [fold_draws, val_fold_draws]) = fit_and_draw(
+            &outside(train, lo, hi),
+            val,
+            fit_config,
+            config,
+            &stage,
+            seed(&stage, 0),
+            [
+                (&train.z.narrow(0, lo, hi - lo), seed(draws, stream)),
+                (
+                    &val.z.narrow(0, val_lo, val_hi - val_lo),
+                    seed(draws, stream + 1),
+                ),
+            ],
+            k,
+            ctx,
+        )?;
+        reports.push(report);
+        train_draws.push(fold_draws);
+        val_draws.push(val_fold_draws);
+    }
+    Ok((
+        reports,
+        [Tensor::cat(&train_draws, 0), Tensor::cat(&val_draws, 0)],
+    ))
 }
 
 #[cfg(test)]
@@ -351,5 +457,33 @@ mod tests {
         assert!(model
             .sample(&rows.z, 10, 7)
             .equal(&model.sample(&rows.z, 10, 7)));
+    }
+
+    #[test]
+    fn the_folds_cover_every_row_once_in_order() {
+        for (n, parts) in [(10, 2), (11, 3), (5, 5), (1000, 7)] {
+            let b = bounds(n, parts);
+            assert_eq!(b.len() as i64, parts + 1);
+            assert_eq!((b[0], b[parts as usize]), (0, n));
+            let lens: Vec<i64> = b.windows(2).map(|w| w[1] - w[0]).collect();
+            assert!(lens.iter().all(|&l| l == n / parts || l == n / parts + 1));
+        }
+    }
+
+    #[test]
+    fn outside_a_fold_are_the_other_rows_in_order() {
+        let n = 5;
+        let z: Vec<f32> = (0..n).map(|i| i as f32).collect();
+        let rows = Rows {
+            z: Tensor::of_slice(&z).view([n, 1]),
+            obs: Tensor::of_slice(&z).view([n, 1]) * 10.0,
+            act: Tensor::of_slice(&z).view([n, 1]) * -1.0,
+            expert: None,
+        };
+        let rest = outside(&rows, 1, 3);
+        assert_eq!(Vec::<f32>::from(&rest.z.view([-1])), [0.0, 3.0, 4.0]);
+        assert_eq!(Vec::<f32>::from(&rest.obs.view([-1])), [0.0, 30.0, 40.0]);
+        assert_eq!(Vec::<f32>::from(&rest.act.view([-1])), [0.0, -3.0, -4.0]);
+        assert_eq!(outside(&rows, 0, 5).len(), 0);
     }
 }

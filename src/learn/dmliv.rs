@@ -38,14 +38,13 @@
 //! fresh network. No simulator is needed: any recording trains.
 
 use serde::{Deserialize, Serialize};
-use tch::{Kind, Tensor};
+use tch::Tensor;
 
 use super::bc::{self, Trained};
 use super::deepiv::{self, DeepivConfig};
 use super::doubil::{self, DoubilConfig};
 use super::{FitConfig, FitContext, FitReport, Rows};
 use crate::error::{Error, Result};
-use crate::seeds;
 
 /// DML-IV's own settings; its model of the states takes DeepIV's ([`DeepivConfig`]),
 /// stage 2 DoubIL's ([`DoubilConfig`]).
@@ -77,11 +76,6 @@ pub struct Dmliv {
     pub fresh_states: usize,
 }
 
-/// `parts + 1` boundaries cutting `0..n` into contiguous blocks of nearly equal length.
-fn bounds(n: i64, parts: i64) -> Vec<i64> {
-    (0..=parts).map(|k| k * n / parts).collect()
-}
-
 /// Rows whose inputs are their instruments: a regression of the actions on `z`.
 fn on_instrument(rows: &Rows) -> Rows {
     Rows {
@@ -109,63 +103,34 @@ pub fn train(
                 .into(),
         ));
     }
-    let folds = config.folds as i64;
-    let (n, n_val) = (train.len() as i64, val.len() as i64);
-    if n < folds || n_val < folds {
-        return Err(Error::Invalid(format!(
-            "DML-IV's {folds} folds need at least {folds} training and held-out rows, got \
-             {n} and {n_val}"
-        )));
-    }
-    let (cuts, val_cuts) = (bounds(n, folds), bounds(n_val, folds));
     let k = doubil.pool_size();
-    let seed = |name: &str, stream: u64| seeds::derive(fit_config.seed, name, stream);
+    let (state_reports, [train_draws, val_draws]) = deepiv::cross_fitted_states(
+        train,
+        val,
+        fit_config,
+        states,
+        config.folds,
+        ["dmliv-states", "dmliv-draws"],
+        k,
+        ctx,
+    )?;
+    let cuts = deepiv::bounds(train.len() as i64, config.folds as i64);
     let mut nuisances = Vec::new();
-    let (mut targets, mut train_draws, mut val_draws) = (Vec::new(), Vec::new(), Vec::new());
-    for fold in 0..folds as usize {
+    let mut targets = Vec::new();
+    for (fold, states_report) in state_reports.into_iter().enumerate() {
         let (lo, hi) = (cuts[fold], cuts[fold + 1]);
-        let rest = Tensor::cat(
-            &[
-                Tensor::arange(lo, (Kind::Int64, tch::Device::Cpu)),
-                Tensor::arange_start(hi, n, (Kind::Int64, tch::Device::Cpu)),
-            ],
-            0,
-        );
-        let others = train.select(&rest);
-        let z_fold = train.z.narrow(0, lo, hi - lo);
-        let z_val = val
-            .z
-            .narrow(0, val_cuts[fold], val_cuts[fold + 1] - val_cuts[fold]);
-
         let m = bc::train(
-            &on_instrument(&others),
+            &on_instrument(&deepiv::outside(train, lo, hi)),
             &on_instrument(val),
             fit_config,
             &format!("dmliv-actions-{fold}"),
             ctx,
         )?;
-        targets.push(tch::no_grad(|| m.pi.forward(&z_fold)));
+        targets.push(tch::no_grad(|| {
+            m.pi.forward(&train.z.narrow(0, lo, hi - lo))
+        }));
         nuisances.push(m.report);
-
-        let stage = format!("dmliv-states-{fold}");
-        let stream = 2 * fold as u64;
-        let (report, [draws, val_fold_draws]) = deepiv::fit_and_draw(
-            &others,
-            val,
-            fit_config,
-            states,
-            &stage,
-            seed(&stage, 0),
-            [
-                (&z_fold, seed("dmliv-draws", stream)),
-                (&z_val, seed("dmliv-draws", stream + 1)),
-            ],
-            k,
-            ctx,
-        )?;
-        nuisances.push(report);
-        train_draws.push(draws);
-        val_draws.push(val_fold_draws);
+        nuisances.push(states_report);
     }
     let target_rows = Rows {
         z: train.z.shallow_clone(),
@@ -173,30 +138,11 @@ pub fn train(
         act: Tensor::cat(&targets, 0),
         expert: train.expert.as_ref().map(Tensor::shallow_clone),
     };
-    let fresh = [
-        (&target_rows, Tensor::cat(&train_draws, 0)),
-        (val, Tensor::cat(&val_draws, 0)),
-    ];
+    let fresh = [(&target_rows, train_draws), (val, val_draws)];
     let trained = doubil::stage2("dmliv", fresh, None, fit_config, doubil, ctx)?;
     Ok(Dmliv {
         trained,
         nuisances,
         fresh_states: (train.len() + val.len()) * k,
     })
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn the_folds_cover_every_row_once_in_order() {
-        for (n, parts) in [(10, 2), (11, 3), (5, 5), (1000, 7)] {
-            let b = bounds(n, parts);
-            assert_eq!(b.len() as i64, parts + 1);
-            assert_eq!((b[0], b[parts as usize]), (0, n));
-            let lens: Vec<i64> = b.windows(2).map(|w| w[1] - w[0]).collect();
-            assert!(lens.iter().all(|&l| l == n / parts || l == n / parts + 1));
-        }
-    }
 }

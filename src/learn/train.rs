@@ -263,12 +263,9 @@ pub fn train(
             let d = deepiv::train(
                 &train_rows, &val_rows, &config.fit, &config.doubil, &config.deepiv, ctx,
             )?;
-            (
-                d.trained.pi,
-                vec![d.stage1, d.trained.report],
-                0.0,
-                d.fresh_states,
-            )
+            let mut stages = d.stage1;
+            stages.push(d.trained.report);
+            (d.trained.pi, stages, 0.0, d.fresh_states)
         }
         Algo::Dmliv => {
             let d = dmliv::train(

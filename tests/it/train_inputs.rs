@@ -166,3 +166,23 @@ fn dmliv_refuses_the_settings_it_cannot_honour() {
         assert!(e.contains(says) && !e.contains("panicked"), "{e}");
     }
 }
+
+#[test]
+fn deepiv_refuses_no_folds() {
+    // One fold is Hartford et al.'s single model; none is no model of the states at all.
+    use causil::learn::deepiv::DeepivConfig;
+    let dir = tempfile::tempdir().unwrap();
+    let data = sigma1_recording(dir.path(), 3);
+    let none = TrainConfig {
+        deepiv: DeepivConfig {
+            folds: 0,
+            ..DeepivConfig::default()
+        },
+        ..config(Algo::Deepiv)
+    };
+    let e = error(&data, &none);
+    assert!(
+        e.contains("deepiv-folds must be from 1 to 20, got 0"),
+        "{e}"
+    );
+}
