@@ -16,6 +16,11 @@
 //! and it needs no simulator state: it trains on any recording, one made outside causil
 //! included. On a linear-Gaussian system (the LQG one) one component is exact.
 //!
+//! A model fitted on the rows it then draws for holds a share of each row's own noise in
+//! its draws, the dependence the instrument is there to cut. With `--deepiv-folds F > 1`
+//! the model is cross-fitted: each fold's training rows (and a block of the held-out rows)
+//! draw from a model fitted on the other folds, as DML-IV's do ([`cross_fitted_states`]).
+//!
 //! Stage 2 starts from a fresh network: there is no BC fit to start from.
 
 use rand::{Rng, SeedableRng};
