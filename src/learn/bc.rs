@@ -4,7 +4,7 @@
 
 use tch::{nn, Tensor};
 
-use super::{fit, mse, seeded_policy, FitConfig, FitContext, FitReport, Learner, Rows, Select};
+use super::{fit, mse, seeded_policy, Fit, FitContext, FitReport, Learner, Rows, Select};
 use crate::error::Result;
 use crate::nn::nets::Mlp;
 use crate::nn::optim::Adam;
@@ -47,20 +47,11 @@ impl Learner for Bc<'_> {
     }
 }
 
-/// Fits BC on `train`, validating on `val`; `stage` names it in the log. Like every
+/// Fits BC on `data.train`, validating on `data.val`; `stage` names it in the log. Like every
 /// learner's, its settings come checked ([`crate::learn::train::TrainConfig::validate`]).
-pub fn train(
-    train: &Rows,
-    val: &Rows,
-    config: &FitConfig,
-    stage: &str,
-    ctx: &mut FitContext<'_>,
-) -> Result<Trained> {
-    let (vs, pi) = seeded_policy(
-        train,
-        &config.net(),
-        crate::seeds::derive(config.seed, stage, 0),
-    )?;
+pub fn train(data: Fit<'_>, stage: &str, ctx: &mut FitContext<'_>) -> Result<Trained> {
+    let Fit { train, val, config } = data;
+    let (vs, pi) = seeded_policy(train, config, stage)?;
     let opt = config.optimizer(&vs)?;
     let mut learner = Bc {
         pi,

@@ -31,7 +31,7 @@ use tch::{Kind, Tensor};
 
 use super::bc::Trained;
 use super::doubil::{self, DoubilConfig, Stage2Init};
-use super::{fit, mse, seeded_net, FitConfig, FitContext, FitReport, Learner, Rows, Select};
+use super::{fit, mse, seeded_net, Fit, FitContext, FitReport, Learner, Rows, Select};
 use crate::error::{Error, Result};
 use crate::nn::nets::Mlp;
 use crate::nn::optim::Adam;
@@ -205,11 +205,8 @@ pub(crate) fn fresh_stage2_only(doubil: &DoubilConfig, learner: &str) -> Result<
 /// Fits the model of the states `P(s_t | z)` on `train` (initialised from `init_seed`,
 /// stopped early on `val`'s NLL, logged as `stage`), then draws `k` states at each of the
 /// two instrument sets `at` (`n_i x z_dim`, each with its stream's seed): `n_i x k x d`.
-#[allow(clippy::too_many_arguments)]
 pub(crate) fn fit_and_draw(
-    train: &Rows,
-    val: &Rows,
-    fit_config: &FitConfig,
+    data: Fit<'_>,
     config: &DeepivConfig,
     stage: &str,
     init_seed: u64,
@@ -217,6 +214,7 @@ pub(crate) fn fit_and_draw(
     k: usize,
     ctx: &mut FitContext<'_>,
 ) -> Result<(FitReport, [Tensor; 2])> {
+    let (train, val, fit_config) = (data.train, data.val, data.config);
     let (d, z_dim) = (train.obs.size()[1], train.z.size()[1]);
     let m = config.components as i64;
     let (vs, g) = seeded_net(
@@ -257,19 +255,16 @@ pub struct Deepiv {
 
 /// Runs both stages on the training and held-out rows; `doubil` holds stage 2's settings.
 pub fn train(
-    train: &Rows,
-    val: &Rows,
-    fit_config: &FitConfig,
+    data: Fit<'_>,
     doubil: &DoubilConfig,
     config: &DeepivConfig,
     ctx: &mut FitContext<'_>,
 ) -> Result<Deepiv> {
     fresh_stage2_only(doubil, "DeepIV")?;
     let k = doubil.pool_size();
+    let (train, val, fit_config) = (data.train, data.val, data.config);
     let (stage1, [train_draws, val_draws]) = cross_fitted_states(
-        train,
-        val,
-        fit_config,
+        data,
         config,
         config.folds,
         ["deepiv-stage1", "deepiv-draws"],
@@ -309,24 +304,20 @@ pub(crate) fn outside(rows: &Rows, lo: i64, hi: i64) -> Rows {
 /// training rows outside fold f (stage `<names[0]>-<f>`, draws seeded `names[1]`, streams
 /// 2f and 2f + 1); each model stops early on all the held-out rows. With one fold, one
 /// model fitted on every training row draws for all (stage `names[0]`, streams 0 and 1).
-#[allow(clippy::too_many_arguments)]
 pub(crate) fn cross_fitted_states(
-    train: &Rows,
-    val: &Rows,
-    fit_config: &FitConfig,
+    data: Fit<'_>,
     config: &DeepivConfig,
     folds: usize,
     names: [&str; 2],
     k: usize,
     ctx: &mut FitContext<'_>,
 ) -> Result<(Vec<FitReport>, [Tensor; 2])> {
+    let (train, val, fit_config) = (data.train, data.val, data.config);
     let seed = |name: &str, stream: u64| seeds::derive(fit_config.seed, name, stream);
     let [stage, draws] = names;
     if folds == 1 {
         let (report, drawn) = fit_and_draw(
-            train,
-            val,
-            fit_config,
+            data,
             config,
             stage,
             seed(stage, 0),
@@ -353,9 +344,10 @@ pub(crate) fn cross_fitted_states(
         let stage = format!("{stage}-{fold}");
         let stream = 2 * fold as u64;
         let (report, [fold_draws, val_fold_draws]) = fit_and_draw(
-            &outside(train, lo, hi),
-            val,
-            fit_config,
+            Fit {
+                train: &outside(train, lo, hi),
+                ..data
+            },
             config,
             &stage,
             seed(&stage, 0),
@@ -382,6 +374,7 @@ pub(crate) fn cross_fitted_states(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::learn::FitConfig;
     use crate::nn::nets::{Layer, NetConfig};
     use tch::{nn, Device};
 

@@ -46,7 +46,7 @@ use tch::{nn, Kind, Tensor};
 
 use super::bc::Trained;
 use super::projection::Projection;
-use super::{fit, seeded_net, seeded_policy, FitConfig, FitContext, Learner, Rows, Select};
+use super::{fit, seeded_net, seeded_policy, Fit, FitConfig, FitContext, Learner, Rows, Select};
 use crate::error::{Error, Result};
 use crate::nn::nets::{Mlp, NetConfig};
 use crate::nn::optim::{Adam, OAdamConfig};
@@ -264,20 +264,11 @@ impl Learner for Dfiv<'_> {
     }
 }
 
-/// Fits DFIV on `train`, validating on `val`. The policy is the shared shape's network
+/// Fits DFIV on `data.train`, validating on `data.val`. The policy is the shared shape's network
 /// with an identity output (DFIV's last stage is linear in the features).
-pub fn train(
-    train: &Rows,
-    val: &Rows,
-    fit_config: &FitConfig,
-    config: &DfivConfig,
-    ctx: &mut FitContext<'_>,
-) -> Result<Trained> {
-    let (vs, pi) = seeded_policy(
-        train,
-        &fit_config.net(),
-        seeds::derive(fit_config.seed, "dfiv-phi", 0),
-    )?;
+pub fn train(data: Fit<'_>, config: &DfivConfig, ctx: &mut FitContext<'_>) -> Result<Trained> {
+    let (train, val, fit_config) = (data.train, data.val, data.config);
+    let (vs, pi) = seeded_policy(train, fit_config, "dfiv-phi")?;
     let features = *config
         .instrument_hidden
         .last()

@@ -43,7 +43,7 @@ use tch::Tensor;
 use super::bc::{self, Trained};
 use super::deepiv::{self, DeepivConfig};
 use super::doubil::{self, DoubilConfig};
-use super::{FitConfig, FitContext, FitReport, Rows};
+use super::{Fit, FitContext, FitReport, Rows};
 use crate::error::{Error, Result};
 
 /// DML-IV's own settings; its model of the states takes DeepIV's ([`DeepivConfig`]),
@@ -88,9 +88,7 @@ fn on_instrument(rows: &Rows) -> Rows {
 
 /// Runs the cross-fitted first stages and stage 2 on the training and held-out rows.
 pub fn train(
-    train: &Rows,
-    val: &Rows,
-    fit_config: &FitConfig,
+    data: Fit<'_>,
     doubil: &DoubilConfig,
     states: &DeepivConfig,
     config: &DmlivConfig,
@@ -104,10 +102,9 @@ pub fn train(
         ));
     }
     let k = doubil.pool_size();
+    let (train, val, fit_config) = (data.train, data.val, data.config);
     let (state_reports, [train_draws, val_draws]) = deepiv::cross_fitted_states(
-        train,
-        val,
-        fit_config,
+        data,
         states,
         config.folds,
         ["dmliv-states", "dmliv-draws"],
@@ -120,9 +117,11 @@ pub fn train(
     for (fold, states_report) in state_reports.into_iter().enumerate() {
         let (lo, hi) = (cuts[fold], cuts[fold + 1]);
         let m = bc::train(
-            &on_instrument(&deepiv::outside(train, lo, hi)),
-            &on_instrument(val),
-            fit_config,
+            Fit {
+                train: &on_instrument(&deepiv::outside(train, lo, hi)),
+                val: &on_instrument(val),
+                config: fit_config,
+            },
             &format!("dmliv-actions-{fold}"),
             ctx,
         )?;

@@ -56,7 +56,9 @@ use tch::{Kind, Tensor};
 
 use super::bc::{self, Trained};
 use super::resim::{resimulate, Anchors, FreshNoise};
-use super::{fit, mse, seeded_policy, FitConfig, FitContext, FitReport, Learner, Rows, Select};
+use super::{
+    fit, mse, seeded_policy, Fit, FitConfig, FitContext, FitReport, Learner, Rows, Select,
+};
 use crate::env::noise::NoiseDims;
 use crate::env::Env;
 use crate::error::{Error, Result};
@@ -320,7 +322,12 @@ pub fn train(
     config: &DoubilConfig,
     ctx: &mut FitContext<'_>,
 ) -> Result<Doubil> {
-    let stage1 = bc::train(data.train, data.val, fit_config, "doubil-stage1", ctx)?;
+    let on = |train, val| Fit {
+        train,
+        val,
+        config: fit_config,
+    };
+    let stage1 = bc::train(on(data.train, data.val), "doubil-stage1", ctx)?;
     let mut stage1_reports = vec![stage1.report.clone()];
     let mut policies = vec![NetPolicy::from_mlp(
         &stage1.pi,
@@ -337,13 +344,7 @@ pub fn train(
         std: [data.normalizer.std.as_slice(), &data.normalizer.std].concat(),
     };
     for (j, (train, val)) in data.history.iter().enumerate() {
-        let fitted = bc::train(
-            train,
-            val,
-            fit_config,
-            &format!("doubil-stage1-step{}", j + 1),
-            ctx,
-        )?;
+        let fitted = bc::train(on(train, val), &format!("doubil-stage1-step{}", j + 1), ctx)?;
         policies.push(NetPolicy::from_mlp(&fitted.pi, twice.clone(), None)?);
         stage1_reports.push(fitted.report);
         scale.push(residual_scale(&fitted.pi, train));
@@ -410,11 +411,7 @@ pub(crate) fn stage2(
     ctx: &mut FitContext<'_>,
 ) -> Result<Trained> {
     let stage = format!("{name}-stage2");
-    let (vs, mut pi) = seeded_policy(
-        train,
-        &fit_config.net(),
-        seeds::derive(fit_config.seed, &stage, 0),
-    )?;
+    let (vs, mut pi) = seeded_policy(train, fit_config, &stage)?;
     if let Some(from) = init {
         pi.import(&from.export())?;
     }

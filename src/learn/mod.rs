@@ -26,8 +26,8 @@ use serde::{Deserialize, Serialize};
 pub use config::{DecayMode, FitConfig};
 pub(crate) use fit_loop::{fit, Learner};
 pub use fit_loop::{FitContext, FitReport, Stop, Validation};
-pub use rows::Rows;
 pub(crate) use rows::{mse, seeded_init, seeded_net, seeded_policy, Minibatches};
+pub use rows::{Fit, Rows};
 pub use select::Select;
 pub(crate) use select::{WeightAverage, AVERAGE_EVERY};
 

@@ -26,7 +26,7 @@ use tch::{Kind, Tensor};
 
 use super::bc::Trained;
 use super::projection::Projection;
-use super::{fit, seeded_net, seeded_policy, FitConfig, FitContext, Learner, Rows, Select};
+use super::{fit, seeded_net, seeded_policy, Fit, FitContext, Learner, Rows, Select};
 use crate::error::{Error, Result};
 use crate::nn::nets::{Mlp, NetConfig};
 use crate::nn::optim::{OAdam, OAdamConfig};
@@ -167,19 +167,10 @@ impl Learner for Game<'_> {
     }
 }
 
-/// Solves the game on `train`, validating on `val`.
-pub fn train(
-    train: &Rows,
-    val: &Rows,
-    fit_config: &FitConfig,
-    config: &ResiduilConfig,
-    ctx: &mut FitContext<'_>,
-) -> Result<Trained> {
-    let (vs, pi) = seeded_policy(
-        train,
-        &fit_config.net(),
-        seeds::derive(fit_config.seed, "residuil-pi", 0),
-    )?;
+/// Solves the game on `data.train`, validating on `data.val`.
+pub fn train(data: Fit<'_>, config: &ResiduilConfig, ctx: &mut FitContext<'_>) -> Result<Trained> {
+    let (train, val, fit_config) = (data.train, data.val, data.config);
+    let (vs, pi) = seeded_policy(train, fit_config, "residuil-pi")?;
     let adversary = NetConfig {
         hidden: config.adversary_hidden.clone(),
         ..NetConfig::default()

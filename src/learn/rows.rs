@@ -4,9 +4,22 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use tch::{nn, Tensor};
 
+use super::FitConfig;
 use crate::error::Result;
 use crate::nn::nets::{Mlp, NetConfig};
 use crate::nn::scaling::Normalizer;
+
+/// What a fit reads: the rows it learns from, the held-out rows it validates and selects
+/// on, and the settings every learner shares.
+#[derive(Clone, Copy)]
+pub struct Fit<'a> {
+    /// Training rows.
+    pub train: &'a Rows,
+    /// Held-out rows.
+    pub val: &'a Rows,
+    /// Optimiser, network, budget and seed.
+    pub config: &'a FitConfig,
+}
 
 /// Training rows as f32 tensors: observations already normalised.
 pub struct Rows {
@@ -130,17 +143,18 @@ pub(crate) fn seeded_net(
     Ok((vs, mlp))
 }
 
-/// A fresh policy network for `rows` (obs_dim -> act_dim): [`seeded_net`].
+/// A fresh policy network for `rows` (obs_dim -> act_dim) of `config`'s shape, seeded
+/// from its seed and the stage's name: [`seeded_net`].
 pub(crate) fn seeded_policy(
     rows: &Rows,
-    net: &NetConfig,
-    seed: u64,
+    config: &FitConfig,
+    stage: &str,
 ) -> Result<(nn::VarStore, Mlp)> {
     seeded_net(
         rows.obs.size()[1] as usize,
         rows.act.size()[1] as usize,
-        net,
-        seed,
+        &config.net(),
+        crate::seeds::derive(config.seed, stage, 0),
     )
 }
 

@@ -20,7 +20,7 @@ use crate::learn::doubil::{self, DoubilConfig, DoubilData};
 use crate::learn::residuil::{self, ResiduilConfig};
 use crate::learn::resim::Anchors;
 use crate::learn::tsls::{self, TslsConfig};
-use crate::learn::{bc, Algo, FitConfig, FitContext, FitReport, Rows, Stop};
+use crate::learn::{bc, Algo, Fit, FitConfig, FitContext, FitReport, Rows, Stop};
 use crate::nn::scaling::Normalizer;
 use crate::policy::file::PolicyMeta;
 use crate::policy::network::NetPolicy;
@@ -254,44 +254,45 @@ pub fn train(
         rows(&val, &val.act).with_expert(&val.expert_act),
     );
 
+    let on = |train, val| Fit {
+        train,
+        val,
+        config: &config.fit,
+    };
+    let data = on(&train_rows, &val_rows);
     let (pi, stages, resim_s, fresh_states) = match config.algo {
         Algo::Bc => {
-            let t = bc::train(&train_rows, &val_rows, &config.fit, "bc", ctx)?;
+            let t = bc::train(data, "bc", ctx)?;
             (t.pi, vec![t.report], 0.0, 0)
         }
         Algo::Deepiv => {
-            let d = deepiv::train(
-                &train_rows, &val_rows, &config.fit, &config.doubil, &config.deepiv, ctx,
-            )?;
+            let d = deepiv::train(data, &config.doubil, &config.deepiv, ctx)?;
             let mut stages = d.stage1;
             stages.push(d.trained.report);
             (d.trained.pi, stages, 0.0, d.fresh_states)
         }
         Algo::Dmliv => {
-            let d = dmliv::train(
-                &train_rows, &val_rows, &config.fit, &config.doubil, &config.deepiv, &config.dmliv,
-                ctx,
-            )?;
+            let d = dmliv::train(data, &config.doubil, &config.deepiv, &config.dmliv, ctx)?;
             let mut stages = d.nuisances;
             stages.push(d.trained.report);
             (d.trained.pi, stages, 0.0, d.fresh_states)
         }
         Algo::Residuil => {
-            let t = residuil::train(&train_rows, &val_rows, &config.fit, &config.residuil, ctx)?;
+            let t = residuil::train(data, &config.residuil, ctx)?;
             (t.pi, vec![t.report], 0.0, 0)
         }
         Algo::Dfiv => {
-            let t = dfiv::train(&train_rows, &val_rows, &config.fit, &config.dfiv, ctx)?;
+            let t = dfiv::train(data, &config.dfiv, ctx)?;
             (t.pi, vec![t.report], 0.0, 0)
         }
         Algo::Tsls => {
-            let t = tsls::train(&train_rows, &val_rows, &config.fit, &config.tsls)?;
+            let t = tsls::train(data, &config.tsls)?;
             (t.pi, vec![t.report], 0.0, 0)
         }
         Algo::Oracle => {
             // The clean expert actions as targets, for training and validation alike.
             let clean = |d: &Dataset| rows(d, &d.expert_act);
-            let t = bc::train(&clean(&train), &clean(&val), &config.fit, "oracle", ctx)?;
+            let t = bc::train(on(&clean(&train), &clean(&val)), "oracle", ctx)?;
             (t.pi, vec![t.report], 0.0, 0)
         }
         Algo::Unconfounded => {
@@ -301,9 +302,7 @@ pub fn train(
                 rows(d, &act)
             };
             let t = bc::train(
-                &shuffled(&train, 0),
-                &shuffled(&val, 1),
-                &config.fit,
+                on(&shuffled(&train, 0), &shuffled(&val, 1)),
                 "unconfounded",
                 ctx,
             )?;
@@ -318,7 +317,7 @@ pub fn train(
                     Ok((path_rows(&t, &normalizer), path_rows(&v, &normalizer)))
                 })
                 .collect::<Result<Vec<_>>>()?;
-            let data = DoubilData {
+            let doubil_data = DoubilData {
                 train: &train_rows,
                 train_anchors: Anchors {
                     z_obs: &train.z,
@@ -333,7 +332,7 @@ pub fn train(
                 normalizer: &normalizer,
                 history: &history,
             };
-            let d = doubil::train(env.as_ref(), &data, &config.fit, &config.doubil, ctx)?;
+            let d = doubil::train(env.as_ref(), &doubil_data, &config.fit, &config.doubil, ctx)?;
             let mut stages = d.stage1;
             stages.push(d.trained.report);
             (d.trained.pi, stages, d.resim_s, d.fresh_states)

@@ -21,7 +21,7 @@ use tch::{nn, Device, Tensor};
 
 use super::bc::Trained;
 use super::projection::Projection;
-use super::{mse, FitConfig, FitReport, Rows, Stop, Validation};
+use super::{mse, Fit, FitReport, Stop, Validation};
 use crate::error::{Error, Result};
 use crate::nn::nets::{Layer, Mlp, NetConfig};
 
@@ -73,15 +73,11 @@ fn ridge_solve(m: &DMatrix<f64>, y: &DMatrix<f64>, ridge: f64) -> Result<DMatrix
     })
 }
 
-/// Fits 2SLS on `train` (instrument `z`, observation `obs`, action `act`), reporting the
-/// held-out projected error and BC error on `val`. The policy is a linear network (no
+/// Fits 2SLS on `data.train` (instrument `z`, observation `obs`, action `act`), reporting
+/// the held-out projected error and BC error on `data.val`. The policy is a linear network (no
 /// hidden layers, no output squashing) on the normalised observation.
-pub fn train(
-    train: &Rows,
-    val: &Rows,
-    fit_config: &FitConfig,
-    config: &TslsConfig,
-) -> Result<Trained> {
+pub fn train(data: Fit<'_>, config: &TslsConfig) -> Result<Trained> {
+    let (train, val, fit_config) = (data.train, data.val, data.config);
     let start = std::time::Instant::now();
     let n = train.len();
     if n == 0 {
