@@ -202,8 +202,8 @@ pub(crate) fn fresh_stage2_only(doubil: &DoubilConfig, learner: &str) -> Result<
     Ok(())
 }
 
-/// Fits the model of the states `P(s_t | z)` on `train` (initialised from `init_seed`,
-/// stopped early on `val`'s NLL, logged as `stage`), then draws `k` states at each of the
+/// Fits the model of the states `P(s_t | z)` on `data.train` (initialised from
+/// `init_seed`, stopped early on `data.val`'s NLL, logged as `stage`), then draws `k` states at each of the
 /// two instrument sets `at` (`n_i x z_dim`, each with its stream's seed): `n_i x k x d`.
 pub(crate) fn fit_and_draw(
     data: Fit<'_>,
