@@ -10,6 +10,7 @@ use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
 use serde_json::{json, Value};
 
 use crate::env::Geom;
+use crate::sim::GeomKind;
 
 /// The scene topic.
 pub const SCENE_TOPIC: &str = "/scene";
@@ -21,16 +22,6 @@ pub const TF_TOPIC: &str = "/tf";
 pub const TF_SCHEMA: &str = "foxglove.FrameTransforms";
 /// The frame of the robot's root body, which a 3D panel follows.
 pub const ROBOT_FRAME: &str = "robot";
-
-/// MuJoCo's geom types (`mjtGeom`).
-mod kind {
-    pub const PLANE: i32 = 0;
-    pub const SPHERE: i32 = 2;
-    pub const CAPSULE: i32 = 3;
-    pub const ELLIPSOID: i32 = 4;
-    pub const CYLINDER: i32 = 5;
-    pub const BOX: i32 = 6;
-}
 
 /// The least half-size of the drawn ground, metres: the experts run up to 350 m in an
 /// episode, beyond the models' planes (40 m), so the ground is drawn to cover the run.
@@ -81,7 +72,7 @@ pub fn scene(time: f64, geoms: &[Geom], (position, [w, x, y, z]): ([f64; 3], [f6
 fn geom_color(g: &Geom) -> [f32; 4] {
     if g.shape.colored {
         g.shape.rgba
-    } else if g.shape.kind == kind::PLANE || g.shape.body == 0 {
+    } else if g.shape.kind == GeomKind::Plane || g.shape.body == 0 {
         GROUND_COLOR
     } else {
         BODY_COLORS[(g.shape.body - 1) % BODY_COLORS.len()]
@@ -101,10 +92,10 @@ fn scene_update(time: f64, geoms: &[Geom]) -> Value {
         let [a, b, c] = g.shape.size;
         let color = color(geom_color(g));
         match g.shape.kind {
-            kind::BOX => cubes.push(json!({
+            GeomKind::Box => cubes.push(json!({
                 "pose": at(0.0), "size": vector([2.0 * a, 2.0 * b, 2.0 * c]), "color": color,
             })),
-            kind::PLANE => {
+            GeomKind::Plane => {
                 let half = |s: f64| s.max(GROUND_HALF);
                 cubes.push(json!({
                     "pose": at(-0.005),
@@ -112,18 +103,18 @@ fn scene_update(time: f64, geoms: &[Geom]) -> Value {
                     "color": color,
                 }))
             }
-            kind::SPHERE => spheres.push(json!({
+            GeomKind::Sphere => spheres.push(json!({
                 "pose": at(0.0), "size": vector([2.0 * a; 3]), "color": color,
             })),
-            kind::ELLIPSOID => spheres.push(json!({
+            GeomKind::Ellipsoid => spheres.push(json!({
                 "pose": at(0.0), "size": vector([2.0 * a, 2.0 * b, 2.0 * c]), "color": color,
             })),
-            kind::CYLINDER | kind::CAPSULE => {
+            GeomKind::Cylinder | GeomKind::Capsule => {
                 cylinders.push(json!({
                     "pose": at(0.0), "size": vector([2.0 * a, 2.0 * a, 2.0 * b]),
                     "bottom_scale": 1.0, "top_scale": 1.0, "color": color,
                 }));
-                if g.shape.kind == kind::CAPSULE {
+                if g.shape.kind == GeomKind::Capsule {
                     for end in [-b, b] {
                         spheres.push(json!({
                             "pose": at(end), "size": vector([2.0 * a; 3]), "color": color,

@@ -202,12 +202,16 @@ impl Env for Lqg {
         };
         vec![
             super::Geom {
-                shape: shape(6, [20.0, 0.5, 0.005], [0.8, 0.9, 1.0, 1.0]),
+                shape: shape(
+                    crate::sim::GeomKind::Box,
+                    [20.0, 0.5, 0.005],
+                    [0.8, 0.9, 1.0, 1.0],
+                ),
                 position: [0.0, 0.0, -0.005],
                 rotation: identity,
             },
             super::Geom {
-                shape: shape(6, [0.05; 3], [0.7, 0.3, 0.2, 1.0]),
+                shape: shape(crate::sim::GeomKind::Box, [0.05; 3], [0.7, 0.3, 0.2, 1.0]),
                 position: [self.x[0], 0.0, 0.05],
                 rotation: identity,
             },

@@ -27,12 +27,45 @@ pub use state::SimState;
 use std::ffi::{c_char, CStr};
 use std::sync::OnceLock;
 
+/// A geom's type (MuJoCo's `mjtGeom`): the primitives a scene draws, and the rest.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GeomKind {
+    /// An infinite plane, drawn as a finite slab.
+    Plane,
+    /// A sphere of radius `size[0]`.
+    Sphere,
+    /// A cylinder of radius `size[0]` and half-length `size[1]` with round ends.
+    Capsule,
+    /// An ellipsoid of half-axes `size`.
+    Ellipsoid,
+    /// A cylinder of radius `size[0]` and half-length `size[1]`.
+    Cylinder,
+    /// A box of half-sizes `size`.
+    Box,
+    /// A height field, a mesh or a decoration type: MuJoCo's number.
+    Other(i32),
+}
+
+impl GeomKind {
+    /// The kind of MuJoCo's type number `t` (`mjModel::geom_type`).
+    pub fn from_mj(t: i32) -> GeomKind {
+        match ffi::mjtGeom_::try_from(t) {
+            Ok(ffi::mjGEOM_PLANE) => GeomKind::Plane,
+            Ok(ffi::mjGEOM_SPHERE) => GeomKind::Sphere,
+            Ok(ffi::mjGEOM_CAPSULE) => GeomKind::Capsule,
+            Ok(ffi::mjGEOM_ELLIPSOID) => GeomKind::Ellipsoid,
+            Ok(ffi::mjGEOM_CYLINDER) => GeomKind::Cylinder,
+            Ok(ffi::mjGEOM_BOX) => GeomKind::Box,
+            _ => GeomKind::Other(t),
+        }
+    }
+}
+
 /// A geom's shape, as the model defines it.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct GeomShape {
-    /// MuJoCo's `mjtGeom` number (0 plane, 2 sphere, 3 capsule, 4 ellipsoid, 5 cylinder,
-    /// 6 box).
-    pub kind: i32,
+    /// The geom's type.
+    pub kind: GeomKind,
     /// The size parameters (radius, half-length, half-sizes: by type).
     pub size: [f64; 3],
     /// Red, green, blue, alpha in [0, 1]: the geom's, or its material's where the geom

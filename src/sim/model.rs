@@ -142,8 +142,7 @@ impl Model {
         ngeom;
     }
 
-    /// Every geom's shape: MuJoCo's type number (`mjtGeom`: 0 plane, 2 sphere, 3 capsule,
-    /// 4 ellipsoid, 5 cylinder, 6 box, ...), its three size parameters and its colour.
+    /// Every geom's shape: its type, its three size parameters and its colour.
     pub fn geom_shapes(&self) -> Vec<GeomShape> {
         let (m, n) = (self.raw(), self.ngeom());
         let nmat = Self::count(m.nmat);
@@ -179,7 +178,7 @@ impl Model {
                     _ => (own, own != DEFAULT_RGBA),
                 };
                 GeomShape {
-                    kind: kind[g],
+                    kind: GeomKind::from_mj(kind[g]),
                     size: [size[3 * g], size[3 * g + 1], size[3 * g + 2]],
                     rgba,
                     body: usize::try_from(body[g]).unwrap_or(0),

@@ -104,7 +104,7 @@ fn the_scene_topic_draws_the_recorded_states() {
         let geoms: Vec<_> = env
             .geoms()
             .into_iter()
-            .filter(|g| g.shape.kind == 3)
+            .filter(|g| g.shape.kind == causil::sim::GeomKind::Capsule)
             .collect();
         for (g, c) in geoms.iter().zip(cylinders) {
             let p = &c["pose"]["position"];
