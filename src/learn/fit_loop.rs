@@ -406,18 +406,23 @@ mod tests {
         (vs, Constant { pi, val, loss })
     }
 
+    /// The default settings with this budget, minibatch and validation interval.
+    fn budget(steps: usize, batch: usize, val_every: usize) -> FitConfig {
+        FitConfig {
+            steps,
+            batch,
+            val_every,
+            ..FitConfig::default()
+        }
+    }
+
     #[test]
     fn progress_names_the_stages_own_budget_from_step_0_to_where_its_ladder_stopped() {
         let (_vs, mut learner) = constant(1.0);
         // 100 rows in batches of 10: budgets of 10, 20, 40, ... steps; a flat objective
         // keeps the first and settles after the fifth (160 steps), long before the first
         // validation of the interval (1000).
-        let config = FitConfig {
-            steps: 5000,
-            batch: 10,
-            val_every: 1000,
-            ..FitConfig::default()
-        };
+        let config = budget(5000, 10, 1000);
         let calls = std::sync::Mutex::new(Vec::new());
         let progress = |stage: &str, step: usize, total: usize, _: &Validation| {
             calls.lock().unwrap().push((stage.to_string(), step, total));
@@ -441,12 +446,7 @@ mod tests {
     #[test]
     fn the_logged_training_loss_is_the_mean_over_each_interval_the_last_shorter_one_too() {
         let (_vs, mut learner) = constant(2.0);
-        let config = FitConfig {
-            steps: 25,
-            batch: 4,
-            val_every: 10,
-            ..FitConfig::default()
-        };
+        let config = budget(25, 4, 10);
         let mut log = Vec::new();
         let mut ctx = FitContext {
             log: Some(&mut log),

@@ -39,7 +39,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::env::lqg::{Lqg, LqgConfig};
-use crate::env::noise::{NoiseConfig, NoiseDims, Tcn};
+use crate::env::noise::{is_unit, unit_weights, NoiseConfig, NoiseDims, Tcn};
 use crate::env::Env;
 use crate::error::{Error, Result};
 use crate::seeds::derive;
@@ -57,10 +57,7 @@ pub struct KappaConfig {
     pub sigma: f64,
     /// Weights of the newest draw and of each older one, `[W0, W1]` (1, 1: the paper's
     /// plain sum).
-    #[serde(
-        default = "crate::env::noise::unit_weights",
-        skip_serializing_if = "crate::env::noise::is_unit"
-    )]
+    #[serde(default = "unit_weights", skip_serializing_if = "is_unit")]
     pub weights: [f64; 2],
     /// Rollouts per horizon (the paper: 1000).
     pub rollouts: usize,
@@ -85,7 +82,7 @@ impl Default for KappaConfig {
         KappaConfig {
             lqg: LqgConfig::default(),
             sigma: 1.0,
-            weights: crate::env::noise::unit_weights(),
+            weights: unit_weights(),
             rollouts: 1000,
             steps: 200,
             burn_in: 50,

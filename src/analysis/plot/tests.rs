@@ -25,6 +25,15 @@ fn learners() -> LinePlot {
     }
 }
 
+/// [`learners`] rendered to `name` in a fresh folder (kept while the guard lives).
+fn rendered(name: &str) -> (tempfile::TempDir, std::path::PathBuf, LinePlot) {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join(name);
+    let plot = learners();
+    plot.render(&path).unwrap();
+    (dir, path, plot)
+}
+
 fn decode(path: &Path) -> (u32, u32, Vec<[u8; 3]>) {
     let decoder = png::Decoder::new(std::fs::File::open(path).unwrap());
     let mut reader = decoder.read_info().unwrap();
@@ -40,10 +49,7 @@ fn decode(path: &Path) -> (u32, u32, Vec<[u8; 3]>) {
 
 #[test]
 fn png_shows_every_series_and_reference_line() {
-    let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("learners.PNG");
-    let plot = learners();
-    plot.render(&path).unwrap();
+    let (_dir, path, plot) = rendered("learners.PNG");
     let (width, height, pixels) = decode(&path);
     assert_eq!((width, height), SIZE);
     let count = |c: RGBColor| pixels.iter().filter(|p| **p == [c.0, c.1, c.2]).count();
@@ -59,10 +65,7 @@ fn png_shows_every_series_and_reference_line() {
 
 #[test]
 fn svg_carries_the_labels_and_legend() {
-    let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("learners.svg");
-    let plot = learners();
-    plot.render(&path).unwrap();
+    let (_dir, path, _) = rendered("learners.svg");
     let svg = std::fs::read_to_string(&path).unwrap();
     assert!(svg.starts_with("<svg"), "{}", &svg[..40.min(svg.len())]);
     for text in [

@@ -125,10 +125,7 @@ pub struct Setup {
     /// Shared or independent noise draws.
     pub noise_dims: NoiseDims,
     /// Weights of the newest noise draw and of each older one (left out when 1, 1).
-    #[serde(
-        default = "crate::env::noise::unit_weights",
-        skip_serializing_if = "crate::env::noise::is_unit"
-    )]
+    #[serde(default = "unit_weights", skip_serializing_if = "is_unit")]
     pub noise_weights: [f64; 2],
     /// Evaluation episodes per noise setting.
     pub eval_episodes: usize,

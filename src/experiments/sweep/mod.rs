@@ -32,7 +32,7 @@ use crate::data::eval::{action_error, bias_removed, evaluate, mean_se, EvalConfi
 use crate::data::record::{record, RecordConfig};
 use crate::data::rollout::EpisodeSummary;
 use crate::data::{Recorder, Recording, RecordingInfo};
-use crate::env::noise::{NoiseConfig, NoiseDims, UNIT_WEIGHTS};
+use crate::env::noise::{is_unit, unit_weights, NoiseConfig, NoiseDims, UNIT_WEIGHTS};
 use crate::env::{Env, EnvName, Reward};
 use crate::error::{Error, Result};
 use crate::files::short_hash;
