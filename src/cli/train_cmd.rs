@@ -239,7 +239,7 @@ fn train_and_save(
     } else {
         for s in &outcome.stages {
             outln!(
-                "{:<14} {:>6} steps ({}), kept step {} with val {:.5} (bc mse {:.5}), {:.1} s, {:.3} ms/step",
+                "{:<14} {:>6} steps ({}), kept step {} with val {:.5} (bc mse {:.5}), {:.1} s, {:.3} ms a step without validation",
                 s.stage, s.steps, s.stop, s.best_step, s.best.objective, s.best.bc_mse, s.wall_s, s.ms_per_step
             );
             if let Some(path) = &s.path {

@@ -122,7 +122,9 @@ pub struct FitReport {
     pub stop: Stop,
     /// Wall time in seconds.
     pub wall_s: f64,
-    /// Milliseconds per gradient step, over the whole run.
+    /// Milliseconds per gradient step, the step alone (drawing the minibatch, the loss, its
+    /// gradient and the update): the rest of `wall_s` is validation and the selection's
+    /// snapshots and scoring.
     pub ms_per_step: f64,
     /// With [`Select::Path`]: the budgets tried, their held-out scores and the one kept.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -235,6 +237,8 @@ pub(crate) fn fit(
     let (mut loss_sum, mut loss_steps) = (0.0, 0usize);
     let mut stop = Stop::Finished;
     let mut steps = 0;
+    // Seconds in the gradient steps alone.
+    let mut step_s = 0.0;
     let mut average = WeightAverage::new();
     let average_from = config.steps / 2;
     let mut ladder =
@@ -244,7 +248,9 @@ pub(crate) fn fit(
             stop = Stop::Interrupted;
             break;
         }
+        let step_start = Instant::now();
         let loss = learner.step(&batches.next())?;
+        step_s += step_start.elapsed().as_secs_f64();
         steps += 1;
         if !loss.is_finite() {
             stop = Stop::Diverged;
@@ -365,7 +371,7 @@ pub(crate) fn fit(
         best: kept,
         stop,
         wall_s,
-        ms_per_step: 1e3 * wall_s / steps.max(1) as f64,
+        ms_per_step: 1e3 * step_s / steps.max(1) as f64,
         path,
     })
 }
@@ -381,6 +387,8 @@ mod tests {
         pi: Mlp,
         val: Rows,
         loss: f64,
+        /// How long each held-out objective takes.
+        objective_time: std::time::Duration,
     }
 
     impl Learner for Constant {
@@ -388,6 +396,7 @@ mod tests {
             Ok(self.loss)
         }
         fn objective_rows(&self) -> Tensor {
+            std::thread::sleep(self.objective_time);
             Tensor::ones(&[self.val.len() as i64], (Kind::Float, tch::Device::Cpu))
         }
         fn parts(&mut self) -> (&mut Mlp, &Rows) {
@@ -403,7 +412,16 @@ mod tests {
             std: vec![1.0],
         };
         let val = Rows::new(&[0.0; 4], &[0.0; 4], &[0.0; 4], 4, &normalizer, &normalizer);
-        (vs, Constant { pi, val, loss })
+        let objective_time = std::time::Duration::ZERO;
+        (
+            vs,
+            Constant {
+                pi,
+                val,
+                loss,
+                objective_time,
+            },
+        )
     }
 
     /// The default settings with this budget, minibatch and validation interval.
@@ -441,6 +459,31 @@ mod tests {
         assert!(calls.iter().all(|(s, _, t)| s == "stage" && *t == 5000));
         assert_eq!(calls.last().unwrap().1, report.steps, "{calls:?}");
         assert!(report.steps < 1000, "{}", report.steps);
+    }
+
+    #[test]
+    fn the_time_per_step_leaves_out_the_validations() {
+        let (_vs, mut learner) = constant(1.0);
+        learner.objective_time = std::time::Duration::from_millis(20);
+        // Validations at steps 0, 5, 10, 15 and 20 (and the kept weights' once more): at
+        // least 100 ms of the fit's wall time, none of it in a step.
+        let config = budget(20, 10, 5);
+        let report = fit(
+            &mut learner,
+            100,
+            &config,
+            Select::Best,
+            "test",
+            &mut FitContext::quiet(),
+        )
+        .unwrap();
+        assert!(report.wall_s >= 0.1, "{}", report.wall_s);
+        let step_s = report.ms_per_step * report.steps as f64 / 1e3;
+        assert!(
+            step_s < report.wall_s / 2.0,
+            "{step_s} s of {} s",
+            report.wall_s
+        );
     }
 
     #[test]

@@ -31,7 +31,7 @@ pub struct StageCost {
     pub stage: String,
     /// Gradient steps it took.
     pub steps: usize,
-    /// Its wall time per step, ms.
+    /// Its time per gradient step, the step alone (validation and selection apart), ms.
     pub ms_per_step: f64,
 }
 

@@ -11,13 +11,13 @@ pub struct TrainBench {
     pub expert: String,
     /// Gradient steps per learner.
     pub steps: usize,
-    /// Milliseconds per step: BC.
+    /// Milliseconds per gradient step, the step alone (validation and the selection's
+    /// scoring apart, as the peer's loops have neither): BC.
     pub bc_ms: f64,
     /// DoubIL stage 1 (BC on the same data).
     pub doubil_stage1_ms: f64,
-    /// DoubIL stage 2 with its default, the paper's double-sample loss (the K = 4 fresh
-    /// samples of every row through the network with gradient, where the paper's sends two
-    /// of them without).
+    /// DoubIL stage 2 with its defaults: the paper's double-sample loss over K = 4 of each
+    /// row's pool, the A half through the network without a gradient (as the paper's).
     pub doubil_stage2_ms: f64,
     /// DoubIL stage 2 with the conditional-variance penalty (`--variance 0.5`).
     pub doubil_stage2_penalty_ms: f64,
@@ -25,8 +25,8 @@ pub struct TrainBench {
     pub residuil_ms: f64,
     /// DeepIV stage 1, the mixture density network of the states (DML-IV's too).
     pub deepiv_stage1_ms: f64,
-    /// DFIV (both feature networks' steps on one minibatch of `dfiv_batch` rows; with its
-    /// ladder's output-layer refits and validations, which the peer's loop has not).
+    /// DFIV (both feature networks' steps on one minibatch of `dfiv_batch` rows; its
+    /// ladder's output-layer refits, once per budget, are selection and not counted).
     pub dfiv_ms: f64,
     /// DFIV's minibatch: its default, or the training rows where there are fewer.
     pub dfiv_batch: usize,
