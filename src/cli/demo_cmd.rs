@@ -108,7 +108,7 @@ pub fn run_demo(args: DemoArgs) -> anyhow::Result<()> {
             .collect();
         bar.set_prefix(format!("  {stage}"));
         bar.set_length(total as u64);
-        bar.set_message(format!("val {:.4} {}", val.objective, others.join(" ")));
+        bar.set_message(format!("{val} {}", others.join(" ")));
         bar.set_position(step as u64);
     };
     let status = |stage: &str| {

@@ -205,10 +205,7 @@ fn train_and_save(
             bar.set_prefix(stage.to_string());
             bar.set_length(total as u64);
             bar.set_position(step as u64);
-            bar.set_message(format!(
-                "val {:.4} (bc mse {:.4})",
-                val.objective, val.bc_mse
-            ));
+            bar.set_message(val.to_string());
         },
         interrupted: interrupt_flag(),
     };

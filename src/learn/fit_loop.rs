@@ -28,6 +28,17 @@ pub struct Validation {
     pub expert_mse: Option<f64>,
 }
 
+/// `val 4.0367 (bc mse 3.6197)`, or `bc mse 3.6197` where a check skipped the objective.
+impl std::fmt::Display for Validation {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        if self.objective.is_nan() {
+            write!(f, "bc mse {:.4}", self.bc_mse)
+        } else {
+            write!(f, "val {:.4} (bc mse {:.4})", self.objective, self.bc_mse)
+        }
+    }
+}
+
 /// What one learner implements for the fit loop.
 pub(crate) trait Learner {
     /// One optimisation step on the minibatch `idx` (int64, batch); the training loss.
@@ -137,7 +148,7 @@ pub struct FitContext<'a> {
     pub log: Option<&'a mut dyn Write>,
     /// Called with (stage, step, the stage's total steps, validation) at the stage's start
     /// (step 0, the untrained network), after every validation and after every budget of a
-    /// ladder.
+    /// ladder (the objective NaN at a periodic check once the ladder has scored a budget).
     pub progress: &'a (dyn Fn(&str, usize, usize, &Validation) + Sync),
     /// Set by a Ctrl-C handler; the fit stops at the next step and keeps its best weights.
     pub interrupted: &'a AtomicBool,
@@ -173,7 +184,9 @@ struct LogRow<'a> {
     /// Mean training loss since the last validation (none on a ladder's candidate rows).
     #[serde(skip_serializing_if = "Option::is_none")]
     train_loss: Option<f64>,
-    val_objective: f64,
+    /// The held-out objective (none on a periodic check once a ladder scores the budgets).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    val_objective: Option<f64>,
     val_bc_mse: f64,
     #[serde(skip_serializing_if = "Option::is_none")]
     val_expert_mse: Option<f64>,
@@ -280,7 +293,7 @@ pub(crate) fn fit(
                     stage,
                     step: steps,
                     train_loss: None,
-                    val_objective: val.objective,
+                    val_objective: Some(val.objective),
                     val_bc_mse: val.bc_mse,
                     val_expert_mse: val.expert_mse,
                     candidate_epochs: Some(ladder.epochs(steps)),
@@ -302,12 +315,26 @@ pub(crate) fn fit(
             }
         }
         if steps % val_every == 0 || steps == config.steps {
-            let (val, _) = validate(learner);
+            // Once the ladder has scored a budget, the objective is its business, at each
+            // budget's end: a periodic check then takes the held-out errors alone (the
+            // guard's and the log's), a forward pass over the held-out rows, where the
+            // objective can cost many (DoubIL's: every pooled state of every row).
+            let full = !ladder.as_ref().is_some_and(path::Ladder::scored);
+            let val = if full {
+                validate(learner).0
+            } else {
+                let (bc_mse, expert_mse) = tch::no_grad(|| learner.held_out_error());
+                Validation {
+                    objective: f64::NAN,
+                    bc_mse,
+                    expert_mse,
+                }
+            };
             ctx.write(&LogRow {
                 stage,
                 step: steps,
                 train_loss: Some(loss_sum / loss_steps as f64),
-                val_objective: val.objective,
+                val_objective: full.then_some(val.objective),
                 val_bc_mse: val.bc_mse,
                 val_expert_mse: val.expert_mse,
                 candidate_epochs: None,
@@ -315,11 +342,15 @@ pub(crate) fn fit(
             })?;
             (loss_sum, loss_steps) = (0.0, 0);
             (ctx.progress)(stage, steps, config.steps, &val);
-            if !val.objective.is_finite() || val.bc_mse.is_nan() || val.bc_mse > ASTRAY * best_bc {
+            let astray = val.bc_mse.is_nan() || val.bc_mse > ASTRAY * best_bc;
+            if astray || (full && !val.objective.is_finite()) {
                 stop = Stop::Diverged;
                 break;
             }
             best_bc = best_bc.min(val.bc_mse);
+            if !full {
+                continue;
+            }
             if best.1 == 0 || val.objective < best.0.objective {
                 best = (val, steps, learner.policy().export());
                 since_best = 0;
@@ -459,6 +490,39 @@ mod tests {
         assert!(calls.iter().all(|(s, _, t)| s == "stage" && *t == 5000));
         assert_eq!(calls.last().unwrap().1, report.steps, "{calls:?}");
         assert!(report.steps < 1000, "{}", report.steps);
+    }
+
+    #[test]
+    fn once_the_ladder_scored_a_budget_the_periodic_checks_skip_the_objective() {
+        let (_vs, mut learner) = constant(1.0);
+        // 100 rows in batches of 10: the first budget ends at step 10; checks every 5.
+        let config = budget(5000, 10, 5);
+        let mut log = Vec::new();
+        let mut ctx = FitContext {
+            log: Some(&mut log),
+            ..FitContext::quiet()
+        };
+        let report = fit(&mut learner, 100, &config, Select::Path, "test", &mut ctx).unwrap();
+        assert!(report.path.is_some());
+        let rows: Vec<serde_json::Value> = String::from_utf8(log)
+            .unwrap()
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+        let periodic = |r: &&serde_json::Value| r.get("candidate_epochs").is_none();
+        let (before, after): (Vec<_>, Vec<_>) = rows
+            .iter()
+            .filter(periodic)
+            .partition(|r| r["step"].as_u64().unwrap() < 10);
+        assert!(!before.is_empty() && before.iter().all(|r| r["val_objective"].is_number()));
+        assert!(after.len() > 5, "{rows:?}");
+        assert!(after
+            .iter()
+            .all(|r| r.get("val_objective").is_none() && r["val_bc_mse"].is_number()));
+        assert!(rows
+            .iter()
+            .filter(|r| !periodic(r))
+            .all(|r| r["val_objective"].is_number()));
     }
 
     #[test]

@@ -196,6 +196,11 @@ impl Ladder {
         self.average = WeightAverage::new();
     }
 
+    /// Whether a budget has been scored.
+    pub fn scored(&self) -> bool {
+        !self.tried.is_empty()
+    }
+
     /// Whether the ladder is past its choice: it tried [`MIN_BUDGETS`] budgets, and the
     /// last [`PATIENCE`] left the one-standard-error choice where it was. A later budget changes it only by beating
     /// the chosen one by more than a standard error, which a fit past its best does not.
