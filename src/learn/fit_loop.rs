@@ -465,6 +465,26 @@ mod tests {
         }
     }
 
+    /// Fits `learner` on 100 rows with a training log: the report and the log's rows.
+    fn logged_fit(
+        learner: &mut Constant,
+        config: &FitConfig,
+        select: Select,
+    ) -> (FitReport, Vec<serde_json::Value>) {
+        let mut log = Vec::new();
+        let mut ctx = FitContext {
+            log: Some(&mut log),
+            ..FitContext::quiet()
+        };
+        let report = fit(learner, 100, config, select, "test", &mut ctx).unwrap();
+        let rows = String::from_utf8(log)
+            .unwrap()
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+        (report, rows)
+    }
+
     #[test]
     fn progress_names_the_stages_own_budget_from_step_0_to_where_its_ladder_stopped() {
         let (_vs, mut learner) = constant(1.0);
@@ -496,19 +516,8 @@ mod tests {
     fn once_the_ladder_scored_a_budget_the_periodic_checks_skip_the_objective() {
         let (_vs, mut learner) = constant(1.0);
         // 100 rows in batches of 10: the first budget ends at step 10; checks every 5.
-        let config = budget(5000, 10, 5);
-        let mut log = Vec::new();
-        let mut ctx = FitContext {
-            log: Some(&mut log),
-            ..FitContext::quiet()
-        };
-        let report = fit(&mut learner, 100, &config, Select::Path, "test", &mut ctx).unwrap();
+        let (report, rows) = logged_fit(&mut learner, &budget(5000, 10, 5), Select::Path);
         assert!(report.path.is_some());
-        let rows: Vec<serde_json::Value> = String::from_utf8(log)
-            .unwrap()
-            .lines()
-            .map(|l| serde_json::from_str(l).unwrap())
-            .collect();
         let periodic = |r: &&serde_json::Value| r.get("candidate_epochs").is_none();
         let (before, after): (Vec<_>, Vec<_>) = rows
             .iter()
@@ -553,21 +562,10 @@ mod tests {
     #[test]
     fn the_logged_training_loss_is_the_mean_over_each_interval_the_last_shorter_one_too() {
         let (_vs, mut learner) = constant(2.0);
-        let config = budget(25, 4, 10);
-        let mut log = Vec::new();
-        let mut ctx = FitContext {
-            log: Some(&mut log),
-            ..FitContext::quiet()
-        };
-        fit(&mut learner, 100, &config, Select::Best, "test", &mut ctx).unwrap();
-        let losses: Vec<f64> = String::from_utf8(log)
-            .unwrap()
-            .lines()
-            .map(|l| {
-                serde_json::from_str::<serde_json::Value>(l).unwrap()["train_loss"]
-                    .as_f64()
-                    .unwrap()
-            })
+        let (_, rows) = logged_fit(&mut learner, &budget(25, 4, 10), Select::Best);
+        let losses: Vec<f64> = rows
+            .iter()
+            .map(|r| r["train_loss"].as_f64().unwrap())
             .collect();
         // Validations at steps 10, 20 and 25: the last interval has 5 steps.
         assert_eq!(losses, vec![2.0, 2.0, 2.0]);
