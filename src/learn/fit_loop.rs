@@ -79,17 +79,23 @@ pub(crate) trait Learner {
 
 /// Validates `learner` on its held-out rows: the validation and the objective's rows (n_val).
 fn validate(learner: &mut dyn Learner) -> (Validation, Tensor) {
-    tch::no_grad(|| {
-        let rows = learner.objective_rows().to_kind(Kind::Double);
-        let objective = rows.mean(Kind::Double).double_value(&[]);
-        let (bc_mse, expert_mse) = learner.held_out_error();
-        let val = Validation {
-            objective,
-            bc_mse,
-            expert_mse,
-        };
-        (val, rows)
-    })
+    let rows = tch::no_grad(|| learner.objective_rows().to_kind(Kind::Double));
+    let objective = rows.mean(Kind::Double).double_value(&[]);
+    let val = Validation {
+        objective,
+        ..held_out(learner)
+    };
+    (val, rows)
+}
+
+/// The held-out errors alone, without the objective (NaN).
+fn held_out(learner: &mut dyn Learner) -> Validation {
+    let (bc_mse, expert_mse) = tch::no_grad(|| learner.held_out_error());
+    Validation {
+        objective: f64::NAN,
+        bc_mse,
+        expert_mse,
+    }
 }
 
 /// Why a fit stopped.
@@ -323,12 +329,7 @@ pub(crate) fn fit(
             let val = if full {
                 validate(learner).0
             } else {
-                let (bc_mse, expert_mse) = tch::no_grad(|| learner.held_out_error());
-                Validation {
-                    objective: f64::NAN,
-                    bc_mse,
-                    expert_mse,
-                }
+                held_out(learner)
             };
             ctx.write(&LogRow {
                 stage,
