@@ -31,7 +31,9 @@ use tch::{Kind, Tensor};
 
 use super::bc::Trained;
 use super::doubil::{self, DoubilConfig, Stage2Init};
-use super::{fit, mse, seeded_net, Fit, FitContext, FitReport, Learner, Rows, Select};
+use super::{
+    fit, mse, seeded_net, tensor_by_chunks, Fit, FitContext, FitReport, Learner, Rows, Select,
+};
 use crate::error::{Error, Result};
 use crate::nn::nets::Mlp;
 use crate::nn::optim::Adam;
@@ -125,39 +127,44 @@ impl StateModel<'_> {
 
     /// `k` draws from the model at each instrument of `z` (n x d): `n x k x d`, from a
     /// stream seeded `seed` (row by row, so the draws do not depend on torch's generator).
-    fn sample(&self, z: &Tensor, k: usize, seed: u64) -> Tensor {
+    fn sample(&self, z: &Tensor, k: usize, seed: u64) -> Result<Tensor> {
         let (n, d, m) = (
             z.size()[0] as usize,
             self.state_dim as usize,
             self.components as usize,
         );
-        let mix = tch::no_grad(|| self.mixture(z));
         let host = |t: &Tensor| Vec::<f32>::from(&t.contiguous().view([-1]));
-        let (w, mu, sd) = (
-            host(&mix.log_w.exp()),
-            host(&mix.mu),
-            host(&mix.log_sd.exp()),
-        );
+        let (w, mu, sd) = {
+            let mix = tch::no_grad(|| self.mixture(z));
+            (
+                host(&mix.log_w.exp()),
+                host(&mix.mu),
+                host(&mix.log_sd.exp()),
+            )
+        };
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let mut out = Vec::with_capacity(n * k * d);
-        for i in 0..n {
-            let weights = &w[i * m..(i + 1) * m];
-            for _ in 0..k {
-                let u: f32 = rng.gen();
-                let mut c = 0;
-                let mut cum = weights[0];
-                while u > cum && c + 1 < m {
-                    c += 1;
-                    cum += weights[c];
-                }
-                let at = (i * m + c) * d;
-                for j in 0..d {
-                    let eps: f32 = rng.sample(StandardNormal);
-                    out.push(mu[at + j] + sd[at + j] * eps);
+        let draws = tensor_by_chunks(n, k * d, |rows, out| {
+            let mut out = out.iter_mut();
+            for i in rows {
+                let weights = &w[i * m..(i + 1) * m];
+                for _ in 0..k {
+                    let u: f32 = rng.gen();
+                    let mut c = 0;
+                    let mut cum = weights[0];
+                    while u > cum && c + 1 < m {
+                        c += 1;
+                        cum += weights[c];
+                    }
+                    let at = (i * m + c) * d;
+                    for (j, to) in out.by_ref().take(d).enumerate() {
+                        let eps: f32 = rng.sample(StandardNormal);
+                        *to = mu[at + j] + sd[at + j] * eps;
+                    }
                 }
             }
-        }
-        Tensor::of_slice(&out).view([n as i64, k as i64, d as i64])
+            Ok(())
+        });
+        Ok(draws?.view([n as i64, k as i64, d as i64]))
     }
 }
 
@@ -240,7 +247,11 @@ pub(crate) fn fit_and_draw(
         stage,
         ctx,
     )?;
-    Ok((report, at.map(|(z, seed)| model.sample(z, k, seed))))
+    let [a, b] = at;
+    Ok((
+        report,
+        [model.sample(a.0, k, a.1)?, model.sample(b.0, k, b.1)?],
+    ))
 }
 
 /// The outcome of DeepIV: the stage-2 policy and what each stage did.
@@ -337,7 +348,14 @@ pub(crate) fn cross_fitted_states(
     }
     let (cuts, val_cuts) = (bounds(n, parts), bounds(n_val, parts));
     let mut reports = Vec::new();
-    let (mut train_draws, mut val_draws) = (Vec::new(), Vec::new());
+    // Each fold's draws go to their rows of one tensor, not to a list joined at the end.
+    let pool = |rows: &Rows| {
+        Tensor::zeros(
+            &[rows.len() as i64, k as i64, rows.obs.size()[1]],
+            (Kind::Float, tch::Device::Cpu),
+        )
+    };
+    let (train_draws, val_draws) = (pool(train), pool(val));
     for fold in 0..folds {
         let (lo, hi) = (cuts[fold], cuts[fold + 1]);
         let (val_lo, val_hi) = (val_cuts[fold], val_cuts[fold + 1]);
@@ -362,13 +380,12 @@ pub(crate) fn cross_fitted_states(
             ctx,
         )?;
         reports.push(report);
-        train_draws.push(fold_draws);
-        val_draws.push(val_fold_draws);
+        train_draws.narrow(0, lo, hi - lo).copy_(&fold_draws);
+        val_draws
+            .narrow(0, val_lo, val_hi - val_lo)
+            .copy_(&val_fold_draws);
     }
-    Ok((
-        reports,
-        [Tensor::cat(&train_draws, 0), Tensor::cat(&val_draws, 0)],
-    ))
+    Ok((reports, [train_draws, val_draws]))
 }
 
 #[cfg(test)]
@@ -441,7 +458,7 @@ mod tests {
         assert!((mean_err - want).abs() < 1e-5 && expert.is_none());
         // 20000 draws per row: mean 0.25 and variance E[sd^2] + Var(mu) = 0.8125 + 1.6875
         // = 2.5, within about five standard errors (0.011 and 0.04).
-        let draws = Vec::<f32>::from(&model.sample(&rows.z, 20_000, 7).view([-1]));
+        let draws = Vec::<f32>::from(&model.sample(&rows.z, 20_000, 7).unwrap().view([-1]));
         let n = draws.len() as f64;
         let mean = draws.iter().map(|&v| v as f64).sum::<f64>() / n;
         let var = draws
@@ -452,9 +469,8 @@ mod tests {
         assert!((mean - 0.25).abs() < 0.05, "mean {mean}");
         assert!((var - 2.5).abs() < 0.15, "variance {var}");
         // The same seed gives the same draws.
-        assert!(model
-            .sample(&rows.z, 10, 7)
-            .equal(&model.sample(&rows.z, 10, 7)));
+        let draw = || model.sample(&rows.z, 10, 7).unwrap();
+        assert!(draw().equal(&draw()));
     }
 
     #[test]

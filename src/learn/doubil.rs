@@ -178,6 +178,44 @@ struct Stage2<'a> {
     rng: rand_chacha::ChaCha8Rng,
 }
 
+/// Fresh states per forward pass of the held-out objective: its activations, not the pool,
+/// were a fit's largest allocation (two `states x 256` f32 layers: 6.6 GB for 1000
+/// half-cheetah demonstrations' held-out pool of 32), and are now at most 2 GB. Every
+/// committed grid's held-out pool fits one pass (its objectives the same to the bit as
+/// before: a forward pass over part of the rows need not give the same bits).
+const OBJECTIVE_STATES: i64 = 1 << 20;
+
+/// The unbiased per-row projected error `|E^[pi | z] - a|^2` of rows whose pools are
+/// `fresh` (m x K x obs_dim) and actions `act` (m x act_dim): (m). The square of the
+/// conditional mean is the U-statistic over all pairs of samples,
+/// `((sum_k pi_k)^2 - sum_k pi_k^2) / (K (K - 1))`. The rows go through `pi` in passes of
+/// at most `states_per_pass` states.
+fn pair_errors(pi: &Mlp, fresh: &Tensor, act: &Tensor, states_per_pass: i64) -> Tensor {
+    let (m, k, d) = {
+        let s = fresh.size();
+        (s[0], s[1], s[2])
+    };
+    let rows = (states_per_pass / k).max(1);
+    let parts: Vec<Tensor> = (0..m)
+        .step_by(rows as usize)
+        .map(|lo| {
+            let len = rows.min(m - lo);
+            let a = act.narrow(0, lo, len);
+            let p = pi
+                .forward(&fresh.narrow(0, lo, len).reshape(&[len * k, d]))
+                .view([len, k, -1]);
+            let sum = p.sum_dim_intlist(Some(&[1i64][..]), false, Kind::Float);
+            let sum_sq = p
+                .square()
+                .sum_dim_intlist(Some(&[1i64][..]), false, Kind::Float);
+            let mean_sq = (sum.square() - sum_sq) / (k * (k - 1)) as f64;
+            let per_dim: Tensor = mean_sq - (&a * (&sum / k as f64)) * 2.0 + a.square();
+            per_dim.sum_dim_intlist(Some(&[1i64][..]), false, Kind::Float)
+        })
+        .collect();
+    Tensor::cat(&parts, 0)
+}
+
 /// The per-row mean over every sample of `out` (b x K x act_dim): b x act_dim.
 fn sample_mean(out: &Tensor) -> Tensor {
     out.mean_dim(Some(&[1i64][..]), false, Kind::Float)
@@ -252,26 +290,10 @@ impl Learner for Stage2<'_> {
         Ok(loss.double_value(&[]))
     }
 
-    /// The objective is the held-out projected error, estimated without bias by the
-    /// U-statistic over all pairs of samples: per row `|E^[pi | z] - a|^2` where the square
-    /// of the conditional mean is `((sum_k pi_k)^2 - sum_k pi_k^2) / (K (K - 1))`.
+    /// The objective is the held-out projected error, estimated without bias:
+    /// [`pair_errors`] over the held-out pools, [`OBJECTIVE_STATES`] states at a time.
     fn objective_rows(&self) -> Tensor {
-        let (n, k, d) = {
-            let s = self.val_fresh.size();
-            (s[0], s[1], s[2])
-        };
-        let p = self
-            .pi
-            .forward(&self.val_fresh.reshape(&[n * k, d]))
-            .view([n, k, -1]);
-        let sum = p.sum_dim_intlist(Some(&[1i64][..]), false, Kind::Float);
-        let sum_sq = p
-            .square()
-            .sum_dim_intlist(Some(&[1i64][..]), false, Kind::Float);
-        let mean_sq = (sum.square() - sum_sq) / (k * (k - 1)) as f64;
-        let a = &self.val.act;
-        let per_dim: Tensor = mean_sq - (a * (&sum / k as f64)) * 2.0 + a.square();
-        per_dim.sum_dim_intlist(Some(&[1i64][..]), false, Kind::Float)
+        pair_errors(&self.pi, &self.val_fresh, &self.val.act, OBJECTIVE_STATES)
     }
 
     fn parts(&mut self) -> (&mut Mlp, &Rows) {
@@ -359,19 +381,19 @@ pub fn train(
     let k = config.pool_size();
     let fresh = |anchors: &Anchors<'_>, stream: u64| -> Result<Tensor> {
         let n = anchors.z_states.len() as i64;
-        let raw = resimulate(
+        let d = env.spec().obs_dim as i64;
+        // The pool is the largest thing a fit holds: normalised in place, not copied.
+        let mut pool = resimulate(
             env,
             &stage1_policies,
             anchors,
             &noise,
             k,
             seeds::derive(fit_config.seed, "doubil", stream),
-        )?;
-        let d = env.spec().obs_dim as i64;
-        Ok(data
-            .normalizer
-            .forward(&Tensor::of_slice(&raw).view([n * k as i64, d]))
-            .view([n, k as i64, d]))
+        )?
+        .view([n * k as i64, d]);
+        data.normalizer.forward_in_place(&mut pool);
+        Ok(pool.view([n, k as i64, d]))
     };
     let train_fresh = fresh(&data.train_anchors, 0)?;
     let val_fresh = fresh(&data.val_anchors, 1)?;
@@ -440,4 +462,45 @@ pub(crate) fn stage2(
         pi: learner.pi,
         report,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_pair_errors_are_the_mean_over_pairs_in_any_number_of_passes() {
+        let (_vs, pi) = crate::learn::seeded_net(3, 2, &Default::default(), 5).unwrap();
+        let opts = (Kind::Float, tch::Device::Cpu);
+        let _guard = tch::no_grad_guard();
+        tch::manual_seed(1);
+        let (m, k) = (7, 4);
+        let fresh = Tensor::randn(&[m, k, 3], opts);
+        let act = Tensor::randn(&[m, 2], opts);
+        let one_pass = pair_errors(&pi, &fresh, &act, OBJECTIVE_STATES);
+        // Two rows (8 states) per pass: four passes, the last one row.
+        let passes = pair_errors(&pi, &fresh, &act, 8);
+        assert!(passes.allclose(&one_pass, 1e-6, 1e-6, false));
+        // Per row, the mean over ordered pairs i != j of p_i . p_j, less 2 a . mean p, plus |a|^2.
+        let p = pi.forward(&fresh.view([m * k, 3])).view([m, k, 2]);
+        for r in 0..m {
+            let (pr, a) = (p.get(r), act.get(r));
+            let mut pairs = 0.0;
+            for i in 0..k {
+                for j in (0..k).filter(|&j| j != i) {
+                    pairs += pr.get(i).dot(&pr.get(j)).double_value(&[]);
+                }
+            }
+            let want = pairs / (k * (k - 1)) as f64
+                - 2.0
+                    * a.dot(&pr.mean_dim(Some(&[0i64][..]), false, Kind::Float))
+                        .double_value(&[])
+                + a.dot(&a).double_value(&[]);
+            let got = one_pass.double_value(&[r]);
+            assert!(
+                (got - want).abs() < 1e-5 * (1.0 + want.abs()),
+                "row {r}: {got} vs {want}"
+            );
+        }
+    }
 }

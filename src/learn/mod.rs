@@ -26,7 +26,7 @@ use serde::{Deserialize, Serialize};
 pub use config::{DecayMode, FitConfig};
 pub(crate) use fit_loop::{fit, Learner};
 pub use fit_loop::{FitContext, FitReport, Stop, Validation};
-pub(crate) use rows::{mse, seeded_init, seeded_net, seeded_policy, Minibatches};
+pub(crate) use rows::{mse, seeded_init, seeded_net, seeded_policy, tensor_by_chunks, Minibatches};
 pub use rows::{Fit, Rows};
 pub use select::Select;
 pub(crate) use select::{WeightAverage, AVERAGE_EVERY};

@@ -4,6 +4,9 @@
 
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
+use tch::Tensor;
+
+use super::tensor_by_chunks;
 
 use crate::env::noise::{NoiseConfig, NoiseDims, Tcn};
 use crate::env::Env;
@@ -36,8 +39,8 @@ pub struct FreshNoise {
 /// Resimulates K fresh observations for each anchor: restore its state, then H steps,
 /// step j acting with `stage1[j]` plus noise. `stage1[0]` sees the anchor's observation;
 /// for j >= 1, `stage1[j]` sees the current observation followed by the anchor's
-/// (`2 obs_dim` numbers). Returns `n x K x obs_dim` row-major, in f32 (what the
-/// networks take; a pool of many states per row is the largest thing a fit holds). Runs on all cores (one
+/// (`2 obs_dim` numbers). Returns `n x K x obs_dim` in f32 (what the networks take; a pool
+/// of many states per row is the largest thing a fit holds). Runs on all cores (one
 /// forked env per worker); anchor i, sample k uses its own noise seed, so the result does
 /// not depend on the number of workers.
 pub fn resimulate(
@@ -47,7 +50,7 @@ pub fn resimulate(
     noise: &FreshNoise,
     samples: usize,
     seed: u64,
-) -> Result<Vec<f32>> {
+) -> Result<Tensor> {
     let spec = env.spec().clone();
     let (obs_dim, act_dim) = (spec.obs_dim, spec.act_dim);
     let n = anchors.z_states.len();
@@ -69,51 +72,54 @@ pub fn resimulate(
     // Unit-variance draws, independent across steps, shared or not across dimensions as
     // in the recording; scaled per dimension below.
     let unit = NoiseConfig::new(1.0, 0, noise.dims);
-    let workers = rayon::current_num_threads().max(1);
-    let chunk = n.div_ceil(workers).max(1);
-    let mut envs = (0..n.div_ceil(chunk))
+    let workers = rayon::current_num_threads().max(1).min(n.max(1));
+    let mut envs = (0..workers)
         .map(|_| env.fork())
         .collect::<Result<Vec<_>>>()?;
-    let mut out = vec![0.0f32; n * samples * obs_dim];
-    envs.par_iter_mut()
-        .zip(out.par_chunks_mut(chunk * samples * obs_dim))
-        .enumerate()
-        .try_for_each(|(w, (env, out))| -> Result<()> {
-            let mut tcn = Tcn::new(unit, act_dim);
-            for (j, fresh) in out.chunks_exact_mut(samples * obs_dim).enumerate() {
-                let i = w * chunk + j;
-                let z = &anchors.z_obs[i * obs_dim..(i + 1) * obs_dim];
-                // Every sample's first step acts from the anchor: its mean action is shared.
-                let first = stage1[0].act(z);
-                for (k, sample) in fresh.chunks_exact_mut(obs_dim).enumerate() {
-                    env.restore(anchors.z_states[i])?;
-                    tcn.reset(seeds::derive(
-                        seed,
-                        "doubil-resim",
-                        (i * samples + k) as u64,
-                    ));
-                    let mut obs = z.to_vec();
-                    for (j, (policy, scale)) in stage1.iter().zip(&noise.scale).enumerate() {
-                        let mut action = if j == 0 {
-                            first.clone()
-                        } else {
-                            policy.act(&[obs.as_slice(), z].concat())
-                        };
-                        for ((a, u), s) in action.iter_mut().zip(tcn.sample()).zip(scale) {
-                            *a += s * u;
+    let per_anchor = samples * obs_dim;
+    let pool = tensor_by_chunks(n, per_anchor, |rows, buffer| {
+        let chunk = rows.len().div_ceil(workers);
+        envs.par_iter_mut()
+            .zip(buffer.par_chunks_mut(chunk * per_anchor))
+            .enumerate()
+            .try_for_each(|(w, (env, out))| -> Result<()> {
+                let mut tcn = Tcn::new(unit, act_dim);
+                for (j, fresh) in out.chunks_exact_mut(per_anchor).enumerate() {
+                    let i = rows.start + w * chunk + j;
+                    let z = &anchors.z_obs[i * obs_dim..(i + 1) * obs_dim];
+                    // Every sample's first step acts from the anchor: its mean action is
+                    // shared.
+                    let first = stage1[0].act(z);
+                    for (k, sample) in fresh.chunks_exact_mut(obs_dim).enumerate() {
+                        env.restore(anchors.z_states[i])?;
+                        tcn.reset(seeds::derive(
+                            seed,
+                            "doubil-resim",
+                            (i * samples + k) as u64,
+                        ));
+                        let mut obs = z.to_vec();
+                        for (j, (policy, scale)) in stage1.iter().zip(&noise.scale).enumerate() {
+                            let mut action = if j == 0 {
+                                first.clone()
+                            } else {
+                                policy.act(&[obs.as_slice(), z].concat())
+                            };
+                            for ((a, u), s) in action.iter_mut().zip(tcn.sample()).zip(scale) {
+                                *a += s * u;
+                            }
+                            let step = env.step(&action)?;
+                            obs = step.obs;
+                            if step.terminated {
+                                break;
+                            }
                         }
-                        let step = env.step(&action)?;
-                        obs = step.obs;
-                        if step.terminated {
-                            break;
+                        for (to, from) in sample.iter_mut().zip(&obs) {
+                            *to = *from as f32;
                         }
-                    }
-                    for (to, from) in sample.iter_mut().zip(&obs) {
-                        *to = *from as f32;
                     }
                 }
-            }
-            Ok(())
-        })?;
-    Ok(out)
+                Ok(())
+            })
+    })?;
+    Ok(pool.view([n as i64, samples as i64, obs_dim as i64]))
 }

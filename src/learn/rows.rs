@@ -94,6 +94,43 @@ fn matrix(values: &[f64], n: i64, d: i64) -> Tensor {
     Tensor::of_slice(&values).view([n, d])
 }
 
+/// Bytes of the buffer [`tensor_by_chunks`] fills at a time.
+const CHUNK_BYTES: usize = 32 << 20;
+
+/// An `n x width` f32 tensor whose rows `fill(range, buffer)` writes, a chunk of rows at a
+/// time, to `buffer` (`range.len() x width`, row-major): beside the result a fit holds one
+/// chunk (32 MiB), not a second copy of it (for the pools of fresh states, the largest
+/// tensors a fit holds).
+pub(crate) fn tensor_by_chunks(
+    n: usize,
+    width: usize,
+    fill: impl FnMut(std::ops::Range<usize>, &mut [f32]) -> Result<()>,
+) -> Result<Tensor> {
+    tensor_in_chunks(n, width, (CHUNK_BYTES / 4 / width.max(1)).max(1), fill)
+}
+
+/// [`tensor_by_chunks`] with chunks of `chunk` rows.
+fn tensor_in_chunks(
+    n: usize,
+    width: usize,
+    chunk: usize,
+    mut fill: impl FnMut(std::ops::Range<usize>, &mut [f32]) -> Result<()>,
+) -> Result<Tensor> {
+    let out = Tensor::zeros(
+        &[n as i64, width as i64],
+        (tch::Kind::Float, tch::Device::Cpu),
+    );
+    let mut buffer = vec![0.0f32; chunk.min(n) * width];
+    for lo in (0..n).step_by(chunk) {
+        let hi = (lo + chunk).min(n);
+        let buffer = &mut buffer[..(hi - lo) * width];
+        fill(lo..hi, buffer)?;
+        out.narrow(0, lo as i64, (hi - lo) as i64)
+            .copy_(&Tensor::of_slice(buffer).view([(hi - lo) as i64, width as i64]));
+    }
+    Ok(out)
+}
+
 /// Mean squared error of `pred` against `target`, summed over action dimensions and
 /// averaged over rows (the action error the paper reports).
 pub(crate) fn mse(pred: &Tensor, target: &Tensor) -> Tensor {
@@ -166,4 +203,29 @@ pub(crate) fn seeded_init(mlp: &mut Mlp, seed: u64) -> Result<()> {
         &config.widths(mlp.in_dim(), mlp.out_dim()),
         seed,
     ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_tensor_filled_by_chunks_holds_every_row_once_in_order() {
+        // 10 rows in chunks of 3: ranges 0..3, 3..6, 6..9 and 9..10.
+        let mut ranges = Vec::new();
+        let t = tensor_in_chunks(10, 4, 3, |rows, buffer| {
+            assert_eq!(buffer.len(), rows.len() * 4);
+            for (i, row) in rows.clone().zip(buffer.chunks_exact_mut(4)) {
+                for (j, v) in row.iter_mut().enumerate() {
+                    *v = (i * 4 + j) as f32;
+                }
+            }
+            ranges.push(rows);
+            Ok(())
+        })
+        .unwrap();
+        assert_eq!(ranges, [0..3, 3..6, 6..9, 9..10]);
+        let want = Tensor::arange(40, (tch::Kind::Float, tch::Device::Cpu)).view([10, 4]);
+        assert!(t.equal(&want));
+    }
 }

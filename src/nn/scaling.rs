@@ -101,6 +101,16 @@ impl Normalizer {
         let std = f32_tensor(&self.std).to_device(x.device());
         (x.to_kind(Kind::Float) - mean) / std
     }
+
+    /// Normalises an f32 tensor (`batch x dim`) in place: the same numbers as
+    /// [`Normalizer::forward`], without its two copies of `x` (for the largest tensors a
+    /// fit holds, DoubIL's pools of fresh states).
+    pub fn forward_in_place(&self, x: &mut Tensor) {
+        let mean = f32_tensor(&self.mean).to_device(x.device());
+        let std = f32_tensor(&self.std).to_device(x.device());
+        let _ = x.g_sub_(&mean);
+        let _ = x.g_div_(&std);
+    }
 }
 
 /// An affine map from the network's output to actions, `a = offset + scale * y` per

@@ -374,6 +374,7 @@ fn resimulated_states_are_independent_of_the_recorded_noise() {
         z_states: &states,
     };
     let fresh = resim::resimulate(env.as_ref(), &[&expert], &anchors, &fresh_noise, 2, 3).unwrap();
+    let fresh = Vec::<f32>::from(&fresh.view([-1]));
     // Velocity component of the recorded and the first fresh state of each row.
     let recorded_v: Vec<f64> = data.obs.chunks(2).map(|s| s[1]).collect();
     let fresh_v: Vec<f64> = fresh.chunks(4).map(|s| f64::from(s[1])).collect();

@@ -299,7 +299,7 @@ pub fn train(episodes: usize, steps: usize, peer: Option<&Peer>) -> Result<Train
     let (resim_one, bare_one) = interleaved(
         || {
             let start = Instant::now();
-            one.install(|| {
+            let _pool = one.install(|| {
                 resim::resimulate(
                     env.as_ref(),
                     &[policy.as_ref()],
@@ -329,17 +329,18 @@ pub fn train(episodes: usize, steps: usize, peer: Option<&Peer>) -> Result<Train
                 normalizer.apply(&mut rows);
                 rows
             };
-            let fresh: Vec<f64> = resim::resimulate(
-                env.as_ref(),
-                &[policy.as_ref()],
-                &anchors,
-                &fresh,
-                samples,
-                0,
-            )?
-            .into_iter()
-            .map(f64::from)
-            .collect();
+            let fresh = Vec::<f64>::from(
+                &resim::resimulate(
+                    env.as_ref(),
+                    &[policy.as_ref()],
+                    &anchors,
+                    &fresh,
+                    samples,
+                    0,
+                )?
+                .to_kind(tch::Kind::Double)
+                .view([-1]),
+            );
             let peer_dir = dir.join("peer");
             std::fs::create_dir_all(&peer_dir).map_err(|e| crate::Error::io(&peer_dir, e))?;
             let o = spec.obs_dim;
