@@ -466,7 +466,7 @@ pub(crate) fn stage2(
 
 #[cfg(test)]
 mod tests {
-    use super::*;
+    use super::{pair_errors, Kind, Tensor, OBJECTIVE_STATES};
 
     #[test]
     fn the_pair_errors_are_the_mean_over_pairs_in_any_number_of_passes() {
