@@ -178,11 +178,11 @@ struct Stage2<'a> {
     rng: rand_chacha::ChaCha8Rng,
 }
 
-/// Fresh states per forward pass of the held-out objective: its activations, not the pool,
-/// were a fit's largest allocation (two `states x 256` f32 layers: 6.6 GB for 1000
-/// half-cheetah demonstrations' held-out pool of 32), and are now at most 2 GB. Every
-/// committed grid's held-out pool fits one pass (its objectives the same to the bit as
-/// before: a forward pass over part of the rows need not give the same bits).
+/// Fresh states per forward pass of the held-out objective. Its activations over the whole
+/// held-out pool (two `states x 256` f32 layers) were the peak of a fit on many
+/// demonstrations (results/README.md, the scaling table); a pass of 2^20 states holds 2 GiB
+/// of them. Every committed grid's held-out pool fits one pass, so its objectives keep
+/// their bits (a forward pass over part of the rows need not give the same ones).
 const OBJECTIVE_STATES: i64 = 1 << 20;
 
 /// The unbiased per-row projected error `|E^[pi | z] - a|^2` of rows whose pools are
