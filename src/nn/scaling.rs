@@ -97,8 +97,7 @@ impl Normalizer {
 
     /// Normalises a tensor: `x` is `batch x dim`, the result `batch x dim` (f32).
     pub fn forward(&self, x: &Tensor) -> Tensor {
-        let mean = f32_tensor(&self.mean).to_device(x.device());
-        let std = f32_tensor(&self.std).to_device(x.device());
+        let (mean, std) = self.moments(x.device());
         (x.to_kind(Kind::Float) - mean) / std
     }
 
@@ -106,10 +105,17 @@ impl Normalizer {
     /// [`Normalizer::forward`], without its two copies of `x` (for the largest tensors a
     /// fit holds, DoubIL's pools of fresh states).
     pub fn forward_in_place(&self, x: &mut Tensor) {
-        let mean = f32_tensor(&self.mean).to_device(x.device());
-        let std = f32_tensor(&self.std).to_device(x.device());
+        let (mean, std) = self.moments(x.device());
         let _ = x.g_sub_(&mean);
         let _ = x.g_div_(&std);
+    }
+
+    /// The mean and standard deviation (dim each, f32) on `device`.
+    fn moments(&self, device: tch::Device) -> (Tensor, Tensor) {
+        (
+            f32_tensor(&self.mean).to_device(device),
+            f32_tensor(&self.std).to_device(device),
+        )
     }
 }
 
