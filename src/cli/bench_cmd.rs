@@ -5,7 +5,7 @@ use std::path::PathBuf;
 
 use clap::{Args, Subcommand};
 
-use super::output::{outln, print_json};
+use super::output::{fields_line, outln, print_json};
 use crate::env::EnvName;
 use crate::learn::Algo;
 
@@ -114,18 +114,18 @@ pub struct SimBenchArgs {
     json: bool,
 }
 
-/// Runs `measure` on each env in turn: a `line` each as it comes, or all as one JSON array.
+/// Runs `measure` on each env in turn: a line of its fields each as it comes, or all as one
+/// JSON array.
 fn per_env<T: serde::Serialize>(
     envs: Vec<EnvName>,
     json: bool,
     measure: impl Fn(EnvName) -> crate::Result<T>,
-    line: impl Fn(&T) -> String,
 ) -> anyhow::Result<()> {
     let mut results = Vec::new();
     for env in envs {
         let r = measure(env)?;
         if !json {
-            outln!("{}", line(&r));
+            outln!("{}", fields_line(&r)?);
         }
         results.push(r);
     }
@@ -136,55 +136,15 @@ fn per_env<T: serde::Serialize>(
 }
 
 pub fn bench(cmd: BenchCommand) -> anyhow::Result<()> {
+    use crate::analysis::bench;
     match cmd {
-        BenchCommand::Sim(args) => per_env(
-            args.env,
-            args.json,
-            |env| crate::analysis::bench::sim(env, args.steps),
-            |r| {
-                format!(
-                    "{:<13} env {:>9.0} steps/s   bare mj_step loop {:>9.0} steps/s ({:>8.0} mj_step/s)   ratio {:.3}",
-                    r.env.as_str(),
-                    r.env_steps_per_s,
-                    r.bare_steps_per_s,
-                    r.mj_steps_per_s,
-                    r.ratio
-                )
-            },
-        ),
-        BenchCommand::Record(args) => per_env(
-            args.env,
-            args.json,
-            |env| crate::analysis::bench::record(env, args.episodes),
-            |r| {
-                format!(
-                    "{:<13} record {:>8.0} steps/s   bare env loop {:>8.0} steps/s   ratio {:.3}   {:.0} kB per 1000 steps",
-                    r.env.as_str(),
-                    r.record_steps_per_s,
-                    r.env_steps_per_s,
-                    r.ratio,
-                    r.bytes_per_1000_steps / 1e3
-                )
-            },
-        ),
-        BenchCommand::Eval(args) => per_env(
-            args.env,
-            args.json,
-            |env| crate::analysis::bench::eval(env, args.episodes),
-            |r| {
-                format!(
-                    "{:<13} eval {:>8.0} steps/s ({} threads)   one at a time {:>8.0}   bare env loop {:>8.0}   speedup {:.2}   ratio to bare {:.2}   episodes identical: {}",
-                    r.env.as_str(),
-                    r.eval_steps_per_s,
-                    r.threads,
-                    r.serial_steps_per_s,
-                    r.bare_steps_per_s,
-                    r.speedup,
-                    r.ratio,
-                    r.identical
-                )
-            },
-        ),
+        BenchCommand::Sim(args) => per_env(args.env, args.json, |env| bench::sim(env, args.steps)),
+        BenchCommand::Record(args) => {
+            per_env(args.env, args.json, |env| bench::record(env, args.episodes))
+        }
+        BenchCommand::Eval(args) => {
+            per_env(args.env, args.json, |env| bench::eval(env, args.episodes))
+        }
         BenchCommand::Scale(args) => {
             let exe = std::env::current_exe()?;
             let config = crate::analysis::bench::ScaleConfig {

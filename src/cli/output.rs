@@ -41,6 +41,33 @@ pub fn print_json(value: &impl Serialize) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// A flat record's fields on one line: its text fields (which robot, say) first as labels,
+/// then `name value` for each other field in the order of their names; numbers from 100 up
+/// without decimals, smaller ones to three.
+pub fn fields_line(value: &impl Serialize) -> anyhow::Result<String> {
+    use serde_json::Value;
+    let Value::Object(fields) = serde_json::to_value(value)? else {
+        anyhow::bail!("not a record of named fields");
+    };
+    let labels = fields
+        .values()
+        .filter_map(Value::as_str)
+        .map(str::to_string);
+    let numbers = fields
+        .iter()
+        .filter(|(_, v)| !v.is_string())
+        .map(|(k, v)| match v {
+            Value::Number(n) => match (n.as_u64(), n.as_f64()) {
+                (Some(u), _) => format!("{k} {u}"),
+                (None, Some(x)) if x.abs() >= 100.0 => format!("{k} {x:.0}"),
+                (None, Some(x)) => format!("{k} {x:.3}"),
+                (None, None) => format!("{k} {n}"),
+            },
+            other => format!("{k} {other}"),
+        });
+    Ok(labels.chain(numbers).collect::<Vec<_>>().join("   "))
+}
+
 /// Progress on stderr: a bar on a terminal; elsewhere (a SLURM log, a notebook, CI) a
 /// plain line every [`PLAIN_EVERY`], and at the end.
 pub struct Progress {
@@ -140,5 +167,34 @@ impl Progress {
                 self.start.elapsed().as_secs_f64()
             );
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[derive(serde::Serialize)]
+    struct Measured {
+        ratio: f64,
+        env: &'static str,
+        steps_per_s: f64,
+        threads: usize,
+        identical: bool,
+    }
+
+    #[test]
+    fn a_record_prints_its_labels_first_then_its_numbers_by_name() {
+        let line = super::fields_line(&Measured {
+            ratio: 0.98765,
+            env: "ant",
+            steps_per_s: 12345.6,
+            threads: 2,
+            identical: true,
+        })
+        .unwrap();
+        assert_eq!(
+            line,
+            "ant   identical true   ratio 0.988   steps_per_s 12346   threads 2"
+        );
+        assert!(super::fields_line(&[1.0, 2.0]).is_err());
     }
 }
