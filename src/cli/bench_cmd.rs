@@ -223,6 +223,12 @@ pub fn bench(cmd: BenchCommand) -> anyhow::Result<()> {
             for (stage, s) in &r.stage_s {
                 outln!("  wall {stage:<18} {s:.1} s");
             }
+            for (step, roof) in &r.rooflines {
+                outln!(
+                    "  {step:<16} {:.4} GFLOP of products per step at {:.1} GFLOP/s: {:.2} of this machine's {:.1} (floor {:.3} ms)",
+                    roof.step_gflop, roof.step_gflops, roof.fraction, roof.peak_gflops, roof.floor_ms
+                );
+            }
             Ok(())
         }
     }

@@ -127,7 +127,7 @@ pub struct BenchArgs {
     /// Calls per acting method in the acting comparison.
     #[arg(long, default_value_t = 2000)]
     act_calls: usize,
-    /// Threads for libtorch.
+    /// Threads for libtorch, ours and the peer's (1: as `expert train` runs by default).
     #[arg(long, default_value_t = 1)]
     threads: usize,
     /// Also run Stable-Baselines3's SAC on Gymnasium's robot (`bench/peer_sac.py`) with
@@ -349,8 +349,8 @@ fn bench(args: BenchArgs) -> anyhow::Result<()> {
     }
     let s = &report.split_ms;
     outln!(
-        "{}: {:.1} env+update steps/s ({:.2}x SB3's {:.1}: {}), {:.1} gradient steps/s of update time",
-        args.env, report.env_steps_per_s, report.ratio_vs_sb3, report.sb3_steps_per_s, report.baseline, report.grad_steps_per_s
+        "{} on {} torch thread(s): {:.1} env+update steps/s ({:.2}x SB3's {:.1}: {}), {:.1} gradient steps/s of update time",
+        args.env, report.threads, report.env_steps_per_s, report.ratio_vs_sb3, report.sb3_steps_per_s, report.baseline, report.grad_steps_per_s
     );
     outln!(
         "{:.1} env+update steps per CPU second ({:.2}x the reference): the wall-clock figure is lower when other work shares the cores",
@@ -359,6 +359,11 @@ fn bench(args: BenchArgs) -> anyhow::Result<()> {
     outln!(
         "per step (ms): env {:.3}  act {:.3}  sample {:.3}  alpha {:.3}  critic {:.3}  actor {:.3}  polyak {:.3}  other {:.3}",
         s.env, s.act, s.sample, s.alpha, s.critic, s.actor, s.polyak, s.other
+    );
+    let r = &report.update_roofline;
+    outln!(
+        "update: {:.3} GFLOP of matrix products at {:.1} GFLOP/s, {:.2} of this machine's {:.1} (a {} x {} f32 product); at that rate the step would reach {:.2}x SB3",
+        r.step_gflop, r.step_gflops, r.fraction, r.peak_gflops, crate::analysis::bench::PEAK_N, crate::analysis::bench::PEAK_N, report.ceiling_ratio_vs_sb3
     );
     let a = &report.acting_us;
     outln!(

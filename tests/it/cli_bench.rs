@@ -67,12 +67,26 @@ fn the_training_benchmark_measures_its_peer_in_the_same_run() {
         r["peer"]["torch"].as_str().unwrap().starts_with("1.13"),
         "{r}"
     );
+    // Each step's products against the machine's rate: a step runs below the peak (up to
+    // the noise of a shared machine), and the floor is the products at the peak.
+    let rooflines = r["rooflines"].as_array().unwrap();
+    assert_eq!(rooflines.len(), 4, "{r}");
+    for pair in rooflines {
+        let roof = &pair[1];
+        let (fraction, floor) = (f(&roof["fraction"]), f(&roof["floor_ms"]));
+        assert!(fraction > 0.0 && fraction < 1.5, "{r}");
+        assert!(
+            (floor - 1e3 * f(&roof["step_gflop"]) / f(&roof["peak_gflops"])).abs() < 1e-9 * floor,
+            "{r}"
+        );
+    }
 }
 
 /// `expert bench --peer` runs Stable-Baselines3's SAC (the environment `scripts/setup.sh`
 /// makes, on Debian's torch) after ours, with the same steps, in the same run; the ratio is
-/// the quotient of the two rates; a robot Gymnasium has no peer for is refused before any
-/// work. (A short budget, for time: 300 warm-up and 100 timed steps.)
+/// the quotient of the two rates, both sides on the same torch threads; a robot Gymnasium
+/// has no peer for is refused before any work. (A short budget, for time: 300 warm-up and
+/// 100 timed steps.)
 #[test]
 fn the_sac_benchmark_measures_stable_baselines3_in_the_same_run() {
     let python = concat!(env!("CARGO_MANIFEST_DIR"), "/.venv-peer/bin/python");
@@ -82,7 +96,7 @@ fn the_sac_benchmark_measures_stable_baselines3_in_the_same_run() {
                 "expert", "bench", "--env", env, "--warmup", "300", "--steps", "100",
             ])
             .args([
-                "--act-calls", "10", "--peer", "--peer-python", python, "--json",
+                "--act-calls", "10", "--peer", "--peer-python", python, "--threads", "2", "--json",
             ])
             .current_dir(std::env::temp_dir())
             .output()
@@ -96,6 +110,13 @@ fn the_sac_benchmark_measures_stable_baselines3_in_the_same_run() {
     assert_eq!(r["peer"]["env"], "HalfCheetah-v5", "{r}");
     assert_eq!(r["peer"]["steps"], 100, "{r}");
     assert_eq!(r["peer"]["sb3"], "2.4.1", "{r}");
+    assert_eq!(
+        (&r["threads"], &r["peer"]["threads"]),
+        (&2.into(), &2.into()),
+        "{r}"
+    );
+    let fraction = f(&r["update_roofline"]["fraction"]);
+    assert!(fraction > 0.0 && fraction < 1.5, "{r}");
     assert!(
         r["baseline"]
             .as_str()

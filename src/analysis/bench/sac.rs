@@ -2,6 +2,7 @@
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
+use super::roofline::{backward_macs, forward_macs, peak_gflops, Roofline};
 use super::*;
 
 /// The Stable-Baselines3 SAC reference: env + update steps per second on half-cheetah from
@@ -25,6 +26,8 @@ pub struct SacPeer {
     pub sb3: String,
     /// Torch's version.
     pub torch: String,
+    /// Torch threads it ran on (the same as ours).
+    pub threads: usize,
 }
 
 /// Gymnasium's robot for one of ours, where there is one.
@@ -66,6 +69,8 @@ pub struct SacBench {
     pub env: EnvName,
     /// Timed env steps.
     pub steps: usize,
+    /// Torch threads of both sides (`--threads`).
+    pub threads: usize,
     /// Env steps (each with one gradient step) per second, wall clock.
     pub env_steps_per_s: f64,
     /// Gradient steps per second of update time.
@@ -84,14 +89,41 @@ pub struct SacBench {
     pub peer: Option<SacPeer>,
     /// Where a step's time goes.
     pub split_ms: SplitMs,
+    /// The update's matrix products against this machine's product rate, measured after
+    /// the timed steps ([`update_macs`]).
+    pub update_roofline: Roofline,
+    /// The ratio over the SB3 reference that a step with the update at the peak rate (and
+    /// the rest as measured) would reach: what these products allow on this machine.
+    pub ceiling_ratio_vs_sb3: f64,
     /// One observation's action by the ways SAC can act.
     pub acting_us: ActingTimes,
+}
+
+/// Multiply-adds of one SAC update of `batch` rows (the steps of [`Sac`]'s update, per row):
+/// the actor's sample for the temperature and the actor loss (one forward pass), the
+/// critics' target (the actor and both target critics forward), both critics forward and
+/// back to their weights, then both critics forward on the actor's sample and back to that
+/// sample (not to their weights), and the actor back to its weights.
+pub fn update_macs(obs_dim: usize, act_dim: usize, hidden: &[usize], batch: usize) -> f64 {
+    let widths = |input: usize, output: usize| {
+        let mut w = vec![input];
+        w.extend_from_slice(hidden);
+        w.push(output);
+        w
+    };
+    let (actor, critic) = (widths(obs_dim, 2 * act_dim), widths(obs_dim + act_dim, 1));
+    let per_row = 2.0 * forward_macs(&actor)
+        + 6.0 * forward_macs(&critic)
+        + 2.0 * backward_macs(&critic, true, false)
+        + 2.0 * backward_macs(&critic, false, true)
+        + backward_macs(&actor, true, false);
+    per_row * batch as f64
 }
 
 /// Runs SAC with the default settings on `env`: `warmup` random steps (not timed), then
 /// `steps` timed env steps with one gradient step each, then `act_calls` calls of each
 /// acting method; with `peer`, then Stable-Baselines3's SAC on Gymnasium's robot with the
-/// same settings and step counts (`bench/peer_sac.py`), the ratios against it. `progress`
+/// same settings, step counts and torch threads (`bench/peer_sac.py`), the ratios against it. `progress`
 /// hears the step count every 100 steps; `interrupted` stops it.
 pub fn sac(
     env: EnvName,
@@ -110,6 +142,8 @@ pub fn sac(
         ..Default::default()
     };
     config.validate()?;
+    let (obs_dim, act_dim) = env.dims().expect("a robot of causil's");
+    let macs = update_macs(obs_dim, act_dim, &config.hidden, config.batch);
     let mut learner = Sac::new(env.make(None)?, config)?;
     while learner.steps() < warmup {
         learner.step()?;
@@ -145,6 +179,10 @@ pub fn sac(
     let accounted = s.env + s.act + s.sample + s.alpha + s.critic + s.actor + s.polyak;
     split_ms.other = 1e3 * wall / steps as f64 - accounted;
     let env_steps_per_s = steps as f64 / wall;
+    let update_ms = 1e3 * (after.update_s() - before.update_s()) / steps as f64;
+    let update_roofline = Roofline::new(peak_gflops(), macs, update_ms);
+    let ceiling_steps_per_s = 1e3 / (1e3 / env_steps_per_s - update_ms + update_roofline.floor_ms);
+    let threads = tch::get_num_threads() as usize;
     let peer = match peer {
         Some(peer) => {
             let dir = std::env::temp_dir().join(format!("causil-bench-sac-{}", std::process::id()));
@@ -155,6 +193,8 @@ pub fn sac(
                 steps.to_string(),
                 "--warmup".into(),
                 warmup.to_string(),
+                "--threads".into(),
+                threads.to_string(),
             ];
             let args: Vec<&std::ffi::OsStr> = args.iter().map(|a| a.as_ref()).collect();
             let report = peer.run::<SacPeer>(("peer_sac.py", PEER_SCRIPT), &dir, &args);
@@ -173,14 +213,15 @@ pub fn sac(
         ),
         None => (
             SB3_STEPS_PER_S,
-            "SB3 on HalfCheetah-v5, a constant measured once".into(),
+            "SB3 on HalfCheetah-v5 on one torch thread, a constant measured once".into(),
         ),
     };
     Ok(SacBench {
         env,
         steps,
+        threads,
         env_steps_per_s,
-        grad_steps_per_s: steps as f64 / (after.update_s() - before.update_s()),
+        grad_steps_per_s: 1e3 / update_ms,
         env_steps_per_cpu_s,
         ratio_vs_sb3: env_steps_per_s / sb3,
         cpu_ratio_vs_sb3: env_steps_per_cpu_s / sb3,
@@ -188,6 +229,8 @@ pub fn sac(
         baseline,
         peer,
         split_ms,
+        update_roofline,
+        ceiling_ratio_vs_sb3: ceiling_steps_per_s / sb3,
         acting_us,
     })
 }

@@ -1,5 +1,6 @@
 //! The learners' training throughput and resimulation, beside the paper's loops.
 
+use super::roofline::Roofline;
 use super::*;
 
 /// Training throughput of the learners and resimulation throughput, on one dataset.
@@ -63,6 +64,10 @@ pub struct TrainBench {
     /// Wall time of each stage in seconds: record, bc, doubil (both stages and
     /// resimulation), residuil, deepiv (both stages), dfiv.
     pub stage_s: Vec<(String, f64)>,
+    /// The steps of BC, DoubIL's stage 2, ResiduIL and DeepIV's stage 1 against this
+    /// machine's product rate on the same (one) torch thread, measured after the fits
+    /// ([`step_macs`]): how much faster the same products could run here.
+    pub rooflines: Vec<(String, Roofline)>,
 }
 
 /// Milliseconds per step of the paper's loops, measured by `bench/peer_train.py`.
@@ -152,6 +157,42 @@ fn run_peer(
             steps.to_string().as_ref(),
         ],
     )
+}
+
+/// Multiply-adds per step of BC, DoubIL's stage 2 (its default loss: the A half of the K
+/// samples forward, the B half forward and back to the weights), ResiduIL (the policy's move:
+/// policy forward and back, adversary forward; the adversary's: policy forward, adversary
+/// forward and back) and DeepIV's stage 1 (its mixture network forward and back), for
+/// `obs_dim` observations (the instrument as long) and `act_dim` actions.
+fn step_macs(obs_dim: usize, act_dim: usize) -> Vec<(&'static str, f64)> {
+    use super::roofline::{backward_macs, forward_macs};
+    let fit = crate::learn::FitConfig::default();
+    let widths = |input: usize, hidden: &[usize], output: usize| {
+        let mut w = vec![input];
+        w.extend_from_slice(hidden);
+        w.push(output);
+        w
+    };
+    let pi = widths(obs_dim, &fit.hidden, act_dim);
+    let f = widths(
+        obs_dim,
+        &crate::learn::residuil::ResiduilConfig::default().adversary_hidden,
+        act_dim,
+    );
+    let m = crate::learn::deepiv::DeepivConfig::default().components;
+    let g = widths(obs_dim, &fit.hidden, m * (1 + 2 * obs_dim));
+    let trained = |w: &[usize]| forward_macs(w) + backward_macs(w, true, false);
+    let half = (fit.batch * crate::learn::doubil::DoubilConfig::default().samples / 2) as f64;
+    let b = fit.batch as f64;
+    vec![
+        ("bc", b * trained(&pi)),
+        ("doubil stage 2", half * (forward_macs(&pi) + trained(&pi))),
+        (
+            "residuil",
+            b * (trained(&pi) + forward_macs(&f) + forward_macs(&pi) + trained(&f)),
+        ),
+        ("deepiv stage 1", b * trained(&g)),
+    ]
 }
 
 /// Runs the training benchmark on half-cheetah with `episodes` demonstrations of the
@@ -364,6 +405,13 @@ pub fn train(episodes: usize, steps: usize, peer: Option<&Peer>) -> Result<Train
     };
     let base = peer_times.clone().unwrap_or(PAPER_MS);
     let ms = |o: &crate::learn::train::Outcome, i: usize| o.stages[i].ms_per_step;
+    let peak = super::roofline::peak_gflops();
+    let step_ms = [ms(&bc, 0), ms(&doubil, 1), ms(&residuil, 0), ms(&deepiv, 0)];
+    let rooflines = step_macs(spec.obs_dim, spec.act_dim)
+        .into_iter()
+        .zip(step_ms)
+        .map(|((name, macs), ms)| (name.to_string(), Roofline::new(peak, macs, ms)))
+        .collect();
     Ok(TrainBench {
         baseline: if peer_times.is_some() {
             "peer measured in this run".into()
@@ -394,5 +442,6 @@ pub fn train(episodes: usize, steps: usize, peer: Option<&Peer>) -> Result<Train
         env_steps_per_s_one_core: bare_one,
         resim_ratio: resim_one / bare_one,
         stage_s,
+        rooflines,
     })
 }
