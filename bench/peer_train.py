@@ -27,7 +27,8 @@ no torch.jit. It is the baseline causil's Rust loops are compared against, on th
 same data in the same run. Each loop gets W untimed warm-up steps, then N timed ones.
 
 Usage (Debian's Python, whose python3-torch is the libtorch causil links):
-    /usr/bin/python3 bench/peer_train.py DIR [--steps N] [--warmup W]     (N 2000, W 200)
+    /usr/bin/python3 bench/peer_train.py DIR [--steps N] [--warmup W] [--threads T]
+    (N 2000, W 200, T 1)
 
 DIR, written by `causil bench train --peer`:
   peer.json   {"rows": n, "obs_dim": o, "act_dim": a, "z_dim": zd, "samples": K,
@@ -49,7 +50,7 @@ DIR, written by `causil bench train --peer`:
 
 Output: one JSON object on stdout,
   {"bc_ms": .., "residuil_ms": .., "doubil_stage2_ms": .., "deepiv_stage1_ms": ..,
-   "dfiv_ms": .., "torch": "<version>", "threads": 1, "steps": N}
+   "dfiv_ms": .., "torch": "<version>", "threads": T, "steps": N}
 Exit code 1, with a message on stderr, for a malformed DIR (missing or unreadable file,
 missing or invalid field, file of the wrong size).
 """
@@ -448,11 +449,12 @@ def main(argv=None):
     parser.add_argument("dir", metavar="DIR", help="directory with peer.json and the .f32 files")
     parser.add_argument("--steps", type=int, default=2000, help="timed steps per loop (2000)")
     parser.add_argument("--warmup", type=int, default=200, help="untimed steps before them (200)")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads (1)")
     args = parser.parse_args(argv)
-    if args.steps < 1 or args.warmup < 0:
-        parser.error("--steps must be >= 1 and --warmup >= 0")
+    if args.steps < 1 or args.warmup < 0 or args.threads < 1:
+        parser.error("--steps and --threads must be >= 1 and --warmup >= 0")
 
-    torch.set_num_threads(1)
+    torch.set_num_threads(args.threads)
     torch.set_flush_denormal(True)
 
     try:

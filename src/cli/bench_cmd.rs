@@ -86,6 +86,9 @@ pub struct TrainBenchArgs {
     /// Gradient steps per learner (long enough to see subnormal slow-downs: 20000).
     #[arg(long, default_value_t = 20_000)]
     steps: usize,
+    /// Torch threads, ours and the peer's (1: as `causil train` and `sweep` run by default).
+    #[arg(long, default_value_t = 1)]
+    threads: usize,
     /// Also run the paper's PyTorch loops (`--peer-script`) on the same data in this run
     /// and compare against them (else against constants measured once).
     #[arg(long)]
@@ -173,15 +176,21 @@ pub fn bench(cmd: BenchCommand) -> anyhow::Result<()> {
                 python: args.peer_python.clone(),
                 script: args.peer_script.clone(),
             });
-            let r = crate::analysis::bench::train(args.episodes, args.steps, peer.as_ref())?;
+            let r = crate::analysis::bench::train(
+                args.episodes,
+                args.steps,
+                args.threads,
+                peer.as_ref(),
+            )?;
             if args.json {
                 return print_json(&r);
             }
             outln!(
-                "half-cheetah, {} demonstrations of {}, {} steps per learner",
+                "half-cheetah, {} demonstrations of {}, {} steps per learner, {} torch thread(s)",
                 r.episodes,
                 r.expert,
-                r.steps
+                r.steps,
+                r.threads
             );
             outln!(
                 "  bc               {:.3} ms/step ({:.2}x the paper's loop)",

@@ -31,13 +31,14 @@ fn the_evaluation_benchmark_runs_the_same_episodes_both_ways() {
 }
 
 /// `bench train --peer` runs the paper's PyTorch loops (Debian's python3-torch, the same
-/// libtorch) on the same data in the same run: both sides of every ratio are measured
-/// there, and the ratio is their quotient.
+/// libtorch) on the same data in the same run, on the same torch threads: both sides of
+/// every ratio are measured there, and the ratio is their quotient.
 #[test]
 fn the_training_benchmark_measures_its_peer_in_the_same_run() {
     let out = causil()
         .args([
-            "bench", "train", "--episodes", "2", "--steps", "60", "--peer", "--json",
+            "bench", "train", "--episodes", "2", "--steps", "60", "--peer", "--threads", "2",
+            "--json",
         ])
         // Outside the checkout: the peer script is built in, as the experts are.
         .current_dir(std::env::temp_dir())
@@ -47,6 +48,11 @@ fn the_training_benchmark_measures_its_peer_in_the_same_run() {
     assert!(out.status.success(), "{stderr}");
     let r: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(r["baseline"], "peer measured in this run");
+    assert_eq!(
+        (&r["threads"], &r["peer"]["threads"]),
+        (&2.into(), &2.into()),
+        "{r}"
+    );
     let f = |v: &serde_json::Value| v.as_f64().unwrap();
     for (ours, peer, speedup) in [
         ("bc_ms", "bc_ms", "speedup_bc"),

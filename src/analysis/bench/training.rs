@@ -12,6 +12,8 @@ pub struct TrainBench {
     pub expert: String,
     /// Gradient steps per learner.
     pub steps: usize,
+    /// Torch threads of ours and the peer's loops.
+    pub threads: usize,
     /// Milliseconds per gradient step, the step alone (validation and the selection's
     /// scoring apart, as the peer's loops have neither): BC.
     pub bc_ms: f64,
@@ -65,7 +67,7 @@ pub struct TrainBench {
     /// resimulation), residuil, deepiv (both stages), dfiv.
     pub stage_s: Vec<(String, f64)>,
     /// The steps of BC, DoubIL's stage 2, ResiduIL and DeepIV's stage 1 against this
-    /// machine's product rate on the same (one) torch thread, measured after the fits
+    /// machine's product rate on the same torch threads, measured after the fits
     /// ([`step_macs`]): how much faster the same products could run here.
     pub rooflines: Vec<(String, Roofline)>,
 }
@@ -85,6 +87,8 @@ pub struct PeerTimes {
     pub dfiv_ms: f64,
     /// The torch version that ran them.
     pub torch: String,
+    /// Its torch threads (the same as ours).
+    pub threads: usize,
 }
 
 /// The project's peer script, compiled in (as the shipped experts are), so that it runs
@@ -101,6 +105,7 @@ const PAPER_MS: PeerTimes = PeerTimes {
     deepiv_stage1_ms: 1.3,
     dfiv_ms: 52.0,
     torch: String::new(),
+    threads: 1,
 };
 
 /// Writes the peer's data (normalised `z`, `obs`, `act` and `samples` fresh states per row,
@@ -113,6 +118,7 @@ fn run_peer(
     dims: (usize, usize, usize),
     dfiv: &crate::learn::dfiv::DfivConfig,
     steps: usize,
+    threads: usize,
 ) -> Result<PeerTimes> {
     let (z, obs, act, fresh) = data;
     let (n, obs_dim, act_dim) = dims;
@@ -155,6 +161,8 @@ fn run_peer(
             dir.as_os_str(),
             "--steps".as_ref(),
             steps.to_string().as_ref(),
+            "--threads".as_ref(),
+            threads.to_string().as_ref(),
         ],
     )
 }
@@ -196,10 +204,16 @@ fn step_macs(obs_dim: usize, act_dim: usize) -> Vec<(&'static str, f64)> {
 }
 
 /// Runs the training benchmark on half-cheetah with `episodes` demonstrations of the
-/// shipped expert (a random 2x256 MLP if there is none yet) at the default noise; with
-/// `peer`, the paper's loops run on the same data in the same run and the speedups are
-/// against them, else against the constants.
-pub fn train(episodes: usize, steps: usize, peer: Option<&Peer>) -> Result<TrainBench> {
+/// shipped expert (a random 2x256 MLP if there is none yet) at the default noise, on
+/// `threads` torch threads; with `peer`, the paper's loops run on the same data in the same
+/// run on as many threads and the speedups are against them, else against the constants
+/// (measured on one thread).
+pub fn train(
+    episodes: usize,
+    steps: usize,
+    threads: usize,
+    peer: Option<&Peer>,
+) -> Result<TrainBench> {
     use crate::data::{Recorder, Recording, RecordingInfo};
     use crate::learn::resim::{self, Anchors};
     use crate::learn::train::TrainConfig;
@@ -208,7 +222,7 @@ pub fn train(episodes: usize, steps: usize, peer: Option<&Peer>) -> Result<Train
     if let Some(peer) = peer {
         peer.check()?;
     }
-    crate::nn::nets::init_torch(1)?;
+    crate::nn::nets::init_torch(threads)?;
     let mut stage_s = Vec::new();
     let t = Instant::now();
     let mut env = name.make(None)?;
@@ -397,6 +411,7 @@ pub fn train(episodes: usize, steps: usize, peer: Option<&Peer>) -> Result<Train
                 (n, o, spec.act_dim),
                 &dfiv,
                 steps,
+                threads,
             );
             let _ = std::fs::remove_dir_all(&dir);
             Some(times?)
@@ -422,6 +437,7 @@ pub fn train(episodes: usize, steps: usize, peer: Option<&Peer>) -> Result<Train
         episodes,
         expert,
         steps,
+        threads,
         bc_ms: ms(&bc, 0),
         doubil_stage1_ms: ms(&doubil, 0),
         doubil_stage2_ms: ms(&doubil, 1),
