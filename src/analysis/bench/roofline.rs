@@ -34,7 +34,8 @@ pub fn backward_macs(widths: &[usize], weights: bool, input: bool) -> f64 {
 #[derive(Debug, Clone, Serialize)]
 pub struct Roofline {
     /// An `N x N` by `N x N` f32 matrix product on torch's threads (N = [`PEAK_N`]), in
-    /// GFLOP/s (two per multiply-add): the best of [`PEAK_ROUNDS`] rounds.
+    /// GFLOP/s (two per multiply-add): the best of [`PEAK_ROUNDS`] rounds before the timed
+    /// steps and as many after (a shared machine's load moves between the two).
     pub peak_gflops: f64,
     /// The step's matrix products, GFLOP (two per multiply-add).
     pub step_gflop: f64,
@@ -48,8 +49,8 @@ pub struct Roofline {
 
 /// The peak product's size.
 pub const PEAK_N: i64 = 1024;
-/// Rounds of the peak product (each about 15 ms on two cores).
-pub const PEAK_ROUNDS: usize = 20;
+/// Rounds of the peak product (each 10 to 35 ms).
+pub const PEAK_ROUNDS: usize = 30;
 
 /// The rate of [`PEAK_N`]-square f32 products on torch's threads, GFLOP/s.
 pub fn peak_gflops() -> f64 {

@@ -89,8 +89,8 @@ pub struct SacBench {
     pub peer: Option<SacPeer>,
     /// Where a step's time goes.
     pub split_ms: SplitMs,
-    /// The update's matrix products against this machine's product rate, measured after
-    /// the timed steps ([`update_macs`]).
+    /// The update's matrix products against this machine's product rate, measured before
+    /// and after the timed steps ([`update_macs`]).
     pub update_roofline: Roofline,
     /// The ratio over the SB3 reference that a step with the update at the peak rate (and
     /// the rest as measured) would reach: what these products allow on this machine.
@@ -105,13 +105,14 @@ pub struct SacBench {
 /// back to their weights, then both critics forward on the actor's sample and back to that
 /// sample (not to their weights), and the actor back to its weights.
 pub fn update_macs(obs_dim: usize, act_dim: usize, hidden: &[usize], batch: usize) -> f64 {
-    let widths = |input: usize, output: usize| {
-        let mut w = vec![input];
-        w.extend_from_slice(hidden);
-        w.push(output);
-        w
+    let net = crate::nn::nets::NetConfig {
+        hidden: hidden.to_vec(),
+        ..Default::default()
     };
-    let (actor, critic) = (widths(obs_dim, 2 * act_dim), widths(obs_dim + act_dim, 1));
+    let (actor, critic) = (
+        net.widths(obs_dim, 2 * act_dim),
+        net.widths(obs_dim + act_dim, 1),
+    );
     let per_row = 2.0 * forward_macs(&actor)
         + 6.0 * forward_macs(&critic)
         + 2.0 * backward_macs(&critic, true, false)
@@ -123,8 +124,8 @@ pub fn update_macs(obs_dim: usize, act_dim: usize, hidden: &[usize], batch: usiz
 /// Runs SAC with the default settings on `env`: `warmup` random steps (not timed), then
 /// `steps` timed env steps with one gradient step each, then `act_calls` calls of each
 /// acting method; with `peer`, then Stable-Baselines3's SAC on Gymnasium's robot with the
-/// same settings, step counts and torch threads (`bench/peer_sac.py`), the ratios against it. `progress`
-/// hears the step count every 100 steps; `interrupted` stops it.
+/// same settings, step counts and torch threads (`bench/peer_sac.py`), the ratios against
+/// it. `progress` hears the step count every 100 steps; `interrupted` stops it.
 pub fn sac(
     env: EnvName,
     (warmup, steps, act_calls): (usize, usize, usize),
@@ -148,6 +149,7 @@ pub fn sac(
     while learner.steps() < warmup {
         learner.step()?;
     }
+    let peak_before = peak_gflops();
     let before = learner.timings();
     let cpu_before = cpu_seconds()?;
     let start = Instant::now();
@@ -180,7 +182,7 @@ pub fn sac(
     split_ms.other = 1e3 * wall / steps as f64 - accounted;
     let env_steps_per_s = steps as f64 / wall;
     let update_ms = 1e3 * (after.update_s() - before.update_s()) / steps as f64;
-    let update_roofline = Roofline::new(peak_gflops(), macs, update_ms);
+    let update_roofline = Roofline::new(peak_before.max(peak_gflops()), macs, update_ms);
     let ceiling_steps_per_s = 1e3 / (1e3 / env_steps_per_s - update_ms + update_roofline.floor_ms);
     let threads = tch::get_num_threads() as usize;
     let peer = match peer {

@@ -67,7 +67,7 @@ pub struct TrainBench {
     /// resimulation), residuil, deepiv (both stages), dfiv.
     pub stage_s: Vec<(String, f64)>,
     /// The steps of BC, DoubIL's stage 2, ResiduIL and DeepIV's stage 1 against this
-    /// machine's product rate on the same torch threads, measured after the fits
+    /// machine's product rate on the same torch threads, measured before and after the fits
     /// ([`step_macs`]): how much faster the same products could run here.
     pub rooflines: Vec<(String, Roofline)>,
 }
@@ -175,20 +175,14 @@ fn run_peer(
 fn step_macs(obs_dim: usize, act_dim: usize) -> Vec<(&'static str, f64)> {
     use super::roofline::{backward_macs, forward_macs};
     let fit = crate::learn::FitConfig::default();
-    let widths = |input: usize, hidden: &[usize], output: usize| {
-        let mut w = vec![input];
-        w.extend_from_slice(hidden);
-        w.push(output);
-        w
-    };
-    let pi = widths(obs_dim, &fit.hidden, act_dim);
-    let f = widths(
-        obs_dim,
-        &crate::learn::residuil::ResiduilConfig::default().adversary_hidden,
-        act_dim,
-    );
+    let pi = fit.net().widths(obs_dim, act_dim);
+    let f = crate::nn::nets::NetConfig {
+        hidden: crate::learn::residuil::ResiduilConfig::default().adversary_hidden,
+        ..Default::default()
+    }
+    .widths(obs_dim, act_dim);
     let m = crate::learn::deepiv::DeepivConfig::default().components;
-    let g = widths(obs_dim, &fit.hidden, m * (1 + 2 * obs_dim));
+    let g = fit.net().widths(obs_dim, m * (1 + 2 * obs_dim));
     let trained = |w: &[usize]| forward_macs(w) + backward_macs(w, true, false);
     let half = (fit.batch * crate::learn::doubil::DoubilConfig::default().samples / 2) as f64;
     let b = fit.batch as f64;
@@ -223,6 +217,7 @@ pub fn train(
         peer.check()?;
     }
     crate::nn::nets::init_torch(threads)?;
+    let peak_before = super::roofline::peak_gflops();
     let mut stage_s = Vec::new();
     let t = Instant::now();
     let mut env = name.make(None)?;
@@ -420,7 +415,7 @@ pub fn train(
     };
     let base = peer_times.clone().unwrap_or(PAPER_MS);
     let ms = |o: &crate::learn::train::Outcome, i: usize| o.stages[i].ms_per_step;
-    let peak = super::roofline::peak_gflops();
+    let peak = peak_before.max(super::roofline::peak_gflops());
     let step_ms = [ms(&bc, 0), ms(&doubil, 1), ms(&residuil, 0), ms(&deepiv, 0)];
     let rooflines = step_macs(spec.obs_dim, spec.act_dim)
         .into_iter()
