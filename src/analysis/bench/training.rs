@@ -170,9 +170,9 @@ fn run_peer(
 /// Multiply-adds per step of BC, DoubIL's stage 2 (its default loss: the A half of the K
 /// samples forward, the B half forward and back to the weights), ResiduIL (the policy's move:
 /// policy forward and back, adversary forward; the adversary's: policy forward, adversary
-/// forward and back) and DeepIV's stage 1 (its mixture network forward and back), for
-/// `obs_dim` observations (the instrument as long) and `act_dim` actions.
-fn step_macs(obs_dim: usize, act_dim: usize) -> Vec<(&'static str, f64)> {
+/// forward and back) and DeepIV's stage 1 (its mixture network forward and back), in that
+/// order, for `obs_dim` observations (the instrument as long) and `act_dim` actions.
+fn step_macs(obs_dim: usize, act_dim: usize) -> [f64; 4] {
     use super::roofline::{backward_macs, forward_macs};
     let fit = crate::learn::FitConfig::default();
     let pi = fit.net().widths(obs_dim, act_dim);
@@ -186,14 +186,11 @@ fn step_macs(obs_dim: usize, act_dim: usize) -> Vec<(&'static str, f64)> {
     let trained = |w: &[usize]| forward_macs(w) + backward_macs(w, true, false);
     let half = (fit.batch * crate::learn::doubil::DoubilConfig::default().samples / 2) as f64;
     let b = fit.batch as f64;
-    vec![
-        ("bc", b * trained(&pi)),
-        ("doubil stage 2", half * (forward_macs(&pi) + trained(&pi))),
-        (
-            "residuil",
-            b * (trained(&pi) + forward_macs(&f) + forward_macs(&pi) + trained(&f)),
-        ),
-        ("deepiv stage 1", b * trained(&g)),
+    [
+        b * trained(&pi),
+        half * (forward_macs(&pi) + trained(&pi)),
+        b * (trained(&pi) + forward_macs(&f) + forward_macs(&pi) + trained(&f)),
+        b * trained(&g),
     ]
 }
 
@@ -416,12 +413,16 @@ pub fn train(
     let base = peer_times.clone().unwrap_or(PAPER_MS);
     let ms = |o: &crate::learn::train::Outcome, i: usize| o.stages[i].ms_per_step;
     let peak = peak_before.max(super::roofline::peak_gflops());
-    let step_ms = [ms(&bc, 0), ms(&doubil, 1), ms(&residuil, 0), ms(&deepiv, 0)];
-    let rooflines = step_macs(spec.obs_dim, spec.act_dim)
-        .into_iter()
-        .zip(step_ms)
-        .map(|((name, macs), ms)| (name.to_string(), Roofline::new(peak, macs, ms)))
-        .collect();
+    let [bc_macs, doubil_macs, residuil_macs, deepiv_macs] = step_macs(spec.obs_dim, spec.act_dim);
+    let rooflines = [
+        ("bc", bc_macs, ms(&bc, 0)),
+        ("doubil stage 2", doubil_macs, ms(&doubil, 1)),
+        ("residuil", residuil_macs, ms(&residuil, 0)),
+        ("deepiv stage 1", deepiv_macs, ms(&deepiv, 0)),
+    ]
+    .into_iter()
+    .map(|(name, macs, ms)| (name.to_string(), Roofline::new(peak, macs, ms)))
+    .collect();
     Ok(TrainBench {
         baseline: if peer_times.is_some() {
             "peer measured in this run".into()
